@@ -1,0 +1,3 @@
+# Class hypotheses for a whole image.
+std_msgs/Header header
+vision_msgs/ObjectHypothesis[] results

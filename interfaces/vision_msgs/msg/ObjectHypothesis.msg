@@ -1,0 +1,3 @@
+# A class hypothesis: the class identifier and its score in [0, 1].
+string class_id
+float64 score
