@@ -19,6 +19,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
         (f"share/{PACKAGE}/config/objects", glob("config/objects/*.yaml")),
+        (f"share/{PACKAGE}/models", glob("models/*.pt")),
     ],
     zip_safe=False,
     entry_points={

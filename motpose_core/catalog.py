@@ -76,7 +76,8 @@ class ObjectCatalog:
 
     def __getitem__(self, obj_id: int) -> ObjectInfo:
         if not isinstance(obj_id, int | np.integer) or not 1 <= int(obj_id) <= len(self.objects):
-            raise CatalogError(f"unknown object id {obj_id!r} (catalogue {self.source} has ids 1..{len(self.objects)})")
+            raise CatalogError(f"unknown object id {obj_id!r} "
+                               f"(catalogue {self.source} has ids 1..{len(self.objects)})")
         return self.objects[int(obj_id) - 1]
 
     def resolve(self, key: int | str) -> int:
@@ -158,8 +159,8 @@ def _parse_object(entry: object, where: str) -> ObjectInfo:
     color = tuple(int(c) for c in proxy.get("color", (128, 128, 128)))
     if len(color) != 3 or not all(0 <= c <= 255 for c in color):
         raise CatalogError(f"{where}: proxy.color must be 3 integers in 0..255")
-    return ObjectInfo(obj_id, name, diameter, (size[0], size[1], size[2]), bool(entry.get("symmetric", False)),
-                      shape, color)  # type: ignore[arg-type]
+    return ObjectInfo(obj_id, name, diameter, (size[0], size[1], size[2]),
+                      bool(entry.get("symmetric", False)), shape, color)  # type: ignore[arg-type]
 
 
 def load_catalog(path: str | Path | None = None, models_dir: str | Path | None = None,
@@ -185,7 +186,8 @@ def load_catalog(path: str | Path | None = None, models_dir: str | Path | None =
     return catalog
 
 
-def apply_bop_models(catalog: ObjectCatalog, models_dir: str | Path, bop_symmetries: bool = False) -> ObjectCatalog:
+def apply_bop_models(catalog: ObjectCatalog, models_dir: str | Path,
+                     bop_symmetries: bool = False) -> ObjectCatalog:
     """Override sizes/diameters/symmetry from `models_info.json` and attach `obj_XXXXXX.ply` meshes."""
     models_dir = Path(models_dir)
     info_path = models_dir / "models_info.json"

@@ -6,6 +6,7 @@ import ast
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import pytest
 
@@ -45,7 +46,7 @@ def test_package_xml_is_format3_ament_python(repo_root):
     assert root.get("format") == "3"
     assert root.findtext("name") == "motpose"
     assert root.find("export/build_type").text == "ament_python"
-    assert EXEC_DEPENDS <= {e.text for e in root.findall("exec_depend")}
+    assert {e.text for e in root.findall("exec_depend")} >= EXEC_DEPENDS
 
 
 def test_setup_py_installs_what_colcon_needs(repo_root):
@@ -64,7 +65,7 @@ def test_cli_modules_exist_and_define_the_protocol():
     for name, (module, _) in COMMANDS.items():
         spec = importlib.util.find_spec(module)
         assert spec is not None, f"command {name}: module {module} missing"
-        source = open(spec.origin).read()
+        source = Path(spec.origin).read_text()
         assert "def add_arguments(" in source and "def run(" in source, module
 
 
@@ -88,4 +89,4 @@ def test_vision_msgs_field_layout(name):
     import vision_msgs.msg
 
     cls = getattr(vision_msgs.msg, name)
-    assert cls.get_fields_and_field_types() == {k: v for k, v in VISION_MSGS_LAYOUT[name].items()}
+    assert cls.get_fields_and_field_types() == VISION_MSGS_LAYOUT[name]

@@ -1,0 +1,71 @@
+# MOTPose "lite", single-frame baseline: synpick_lite.yaml with temporal fusion off (the paper's
+# "without temporal fusion" row), trained on the same data with the same budget: the same steps
+# and the same 8 supervised images per step (8 single frames instead of 2 windows of 4).
+#
+# MOTPose "lite": a CPU-sized version of synpick_paper.yaml that trains on 2 CPU cores in about an
+# hour on generated SynPick-style data. Same method, losses and loss weights as the paper; every
+# deviation from the paper's setting is marked "DEVIATION" below.
+# Data (320x240, as here):
+#   motpose generate --out data/synpick_lite --split train_pick3 train_move3 train_pick_bad \
+#     --sequences 16 --frames 45 --resolution 320x240 --objects 6 --seed 1 --workers 2
+# Train:
+#   motpose train --config config/synpick_lite.yaml
+model:
+  backbone: resnet18        # DEVIATION: ResNet-50 in the paper
+  pretrained: null          # a torchvision ImageNet resnet18 state-dict file helps a lot if you have one
+  d_model: 128              # DEVIATION: 256
+  nheads: 8
+  enc_layers: 3             # DEVIATION: 6
+  dec_layers: 3             # DEVIATION: 6
+  dim_feedforward: 512      # DEVIATION: 2048
+  dropout: 0.0              # DEVIATION: 0.1 (short schedule, DETR convergence aid)
+  num_queries: 15           # DEVIATION: 30 (DETR convergence aid: fewer queries; scenes hold <= 6 objects)
+  num_classes: 21
+  image_size: [320, 240]    # DEVIATION: 640x480
+  window: 1                 # single frame
+  temporal_fusion: false
+  tefm: true
+  tofm_keypoints: true
+  tofm_pose: true
+  f_train: 907.4            # (fx + fy) / 2 at 320x240 of the generator's camera (20 deg FOV)
+  depth_prior: 1.9          # metres: the camera is about 2 m above the tote floor
+
+data:
+  root: data/synpick_lite
+  train_splits: [train_pick3, train_move3, train_pick_bad]
+  val_splits: []
+  val_holdout: 0.125        # 3 of the 24 generated sequences validate
+  catalog: null
+  models_dir: null
+  stride: 1                 # every frame, as the fused model's windows cover
+  val_stride: 8
+  min_visib: 0.3
+  augment: true             # DEVIATION: photometric jitter (small data set)
+  max_val_windows: 24       # DEVIATION: validate on a subset to keep epochs short
+
+optim:
+  lr: 2.0e-4                # DEVIATION: 1e-4 (DETR convergence aid: higher lr)
+  lr_backbone: 2.0e-4       # DEVIATION: 1e-5 (no ImageNet weights: the backbone learns from scratch)
+  weight_decay: 1.0e-4
+  epochs: 10                # DEVIATION: 150 (10 x 150 steps ~ 50 min at ~2 s per step on one core)
+  batch_size: 8             # 8 single frames = the fused model's 2 windows x 4 frames
+  clip: 0.1
+  schedule: cosine          # DEVIATION: step (a short schedule decays smoothly)
+  warmup_steps: 50          # DEVIATION: none
+  patience: 3               # DEVIATION: 20 (fewer epochs)
+  steps_per_epoch: 150      # DEVIATION: a full pass (an "epoch" is 150 steps here)
+  monitor: loss
+  monitor_mode: min
+  amp: auto
+
+loss:
+  weights: {cls: 1.0, bbox: 5.0, giou: 2.0, keypoints: 10.0, cross_ratio: 1.0, pose: 0.05, temporal: 0.1}
+  eos_coef: 0.1
+  model_points: 300         # a few hundred points for PLoss / SLoss
+  cr_min_edge: 0.1
+
+device: cpu
+workers: 1
+seed: 42
+out_dir: runs/synpick_lite_single
+log_every: 50

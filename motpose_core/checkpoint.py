@@ -1,0 +1,91 @@
+"""Model checkpoints: a state dict plus the model config and extra information as JSON strings.
+
+File layout (torch.save of a plain dict, loadable with `torch.load(..., weights_only=True)`):
+    {"format": "motpose-checkpoint", "version": 1, "state_dict": {name: tensor},
+     "config": JSON of ModelConfig.to_dict(), "extra": JSON of the caller's dict, "half": bool}
+With `half=True` floating-point tensors are stored as float16 (half the size) and loaded back
+as float32.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from motpose_core.model.config import ModelConfig
+from motpose_core.model.motpose import MOTPose
+
+FORMAT = "motpose-checkpoint"
+VERSION = 1
+# The model that ships with the repository (the lite configuration with temporal fusion).
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parent.parent / "models" / "motpose_lite.pt"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is missing, unreadable, or does not match its config; names the file."""
+
+
+def save_checkpoint(path: str | Path, model: MOTPose, cfg: ModelConfig, extra: dict[str, Any] | None = None,
+                    half: bool = False) -> Path:
+    """Write `model`'s weights with `cfg` and the JSON-serialisable `extra` to `path`."""
+    path = Path(path)
+    state = {}
+    for name, tensor in model.state_dict().items():
+        tensor = tensor.detach().cpu()
+        state[name] = tensor.half() if half and tensor.is_floating_point() else tensor.clone()
+    try:
+        extra_json = json.dumps(extra or {})
+    except TypeError as exc:
+        raise CheckpointError(f"{path}: 'extra' must be JSON-serialisable ({exc})") from exc
+    payload = {"format": FORMAT, "version": VERSION, "state_dict": state,
+               "config": json.dumps(cfg.to_dict()), "extra": extra_json, "half": bool(half)}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(path)
+    return path
+
+
+def read_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], ModelConfig, dict[str, Any]]:
+    """The validated contents of a checkpoint file: (state_dict in float32, config, extra)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a MOTPose checkpoint (no '{FORMAT}' marker)")
+    if payload.get("version") != VERSION:
+        raise CheckpointError(f"{path}: checkpoint version {payload.get('version')!r}, expected {VERSION}")
+    try:
+        cfg_dict = json.loads(payload["config"])
+        extra = json.loads(payload["extra"])
+        state = payload["state_dict"]
+    except (KeyError, TypeError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"{path}: damaged checkpoint ({exc})") from exc
+    try:
+        cfg = ModelConfig.from_dict(cfg_dict, source=f"{path} (config)")
+    except (ValueError, TypeError) as exc:
+        raise CheckpointError(str(exc)) from exc
+    state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
+    return state, cfg, extra
+
+
+def load_checkpoint(path: str | Path,
+                    device: str | torch.device = "cpu") -> tuple[MOTPose, ModelConfig, dict]:
+    """Build the model of a checkpoint, load its weights, move it to `device`, set eval mode."""
+    state, cfg, extra = read_checkpoint(path)
+    # The weights come from the checkpoint: do not read the ImageNet file named in the config.
+    model = MOTPose(dataclasses.replace(cfg, pretrained=None))
+    model.cfg = cfg
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        raise CheckpointError(f"{path}: weights do not match the stored model config ({exc})") from exc
+    return model.to(device).eval(), cfg, extra

@@ -1,0 +1,173 @@
+"""ResNet backbone (18 / 34 / 50) with torchvision's module and parameter names, as in DETR.
+
+torchvision is not a dependency; the ResNet here uses the same names (conv1, bn1, layer1..layer4,
+downsample.0 / downsample.1), so an ImageNet state-dict file saved from torchvision loads with exact
+key matching (its classifier `fc.*` is dropped, `num_batches_tracked` is ignored). BatchNorm is
+frozen (`FrozenBatchNorm2d`: fixed statistics and affine terms, DETR) and the stem and layer1 do not
+train. The output is the last stage (stride 32) projected to d by a 1x1 convolution.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import nn
+
+# name -> (block type, blocks per stage)
+ARCHITECTURES = {
+    "resnet18": ("basic", (2, 2, 2, 2)),
+    "resnet34": ("basic", (3, 4, 6, 3)),
+    "resnet50": ("bottleneck", (3, 4, 6, 3)),
+}
+FROZEN_PREFIXES = ("conv1.", "bn1.", "layer1.")
+CLASSIFIER_KEYS = ("fc.weight", "fc.bias")
+
+
+class FrozenBatchNorm2d(nn.Module):
+    """BatchNorm2d whose statistics and affine parameters are fixed buffers (DETR)."""
+
+    def __init__(self, num_features: int, eps: float = 1e-5) -> None:
+        super().__init__()
+        self.eps = eps
+        self.register_buffer("weight", torch.ones(num_features))
+        self.register_buffer("bias", torch.zeros(num_features))
+        self.register_buffer("running_mean", torch.zeros(num_features))
+        self.register_buffer("running_var", torch.ones(num_features))
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
+                              unexpected_keys, error_msgs):
+        state_dict.pop(prefix + "num_batches_tracked", None)
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
+                                      unexpected_keys, error_msgs)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        scale = self.weight * (self.running_var + self.eps).rsqrt()  # (C,)
+        shift = self.bias - self.running_mean * scale
+        return x * scale[None, :, None, None] + shift[None, :, None, None]
+
+
+def _conv3x3(cin: int, cout: int, stride: int = 1) -> nn.Conv2d:
+    return nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False)
+
+
+def _conv1x1(cin: int, cout: int, stride: int = 1) -> nn.Conv2d:
+    return nn.Conv2d(cin, cout, 1, stride=stride, bias=False)
+
+
+class BasicBlock(nn.Module):
+    expansion = 1
+
+    def __init__(self, cin: int, width: int, stride: int = 1, downsample: nn.Module | None = None) -> None:
+        super().__init__()
+        self.conv1 = _conv3x3(cin, width, stride)
+        self.bn1 = FrozenBatchNorm2d(width)
+        self.conv2 = _conv3x3(width, width)
+        self.bn2 = FrozenBatchNorm2d(width)
+        self.relu = nn.ReLU(inplace=True)
+        self.downsample = downsample
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        identity = x if self.downsample is None else self.downsample(x)
+        out = self.relu(self.bn1(self.conv1(x)))
+        out = self.bn2(self.conv2(out))
+        return self.relu(out + identity)
+
+
+class Bottleneck(nn.Module):
+    """torchvision's ResNet v1.5 bottleneck (stride on the 3x3 convolution)."""
+
+    expansion = 4
+
+    def __init__(self, cin: int, width: int, stride: int = 1, downsample: nn.Module | None = None) -> None:
+        super().__init__()
+        self.conv1 = _conv1x1(cin, width)
+        self.bn1 = FrozenBatchNorm2d(width)
+        self.conv2 = _conv3x3(width, width, stride)
+        self.bn2 = FrozenBatchNorm2d(width)
+        self.conv3 = _conv1x1(width, width * self.expansion)
+        self.bn3 = FrozenBatchNorm2d(width * self.expansion)
+        self.relu = nn.ReLU(inplace=True)
+        self.downsample = downsample
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        identity = x if self.downsample is None else self.downsample(x)
+        out = self.relu(self.bn1(self.conv1(x)))
+        out = self.relu(self.bn2(self.conv2(out)))
+        out = self.bn3(self.conv3(out))
+        return self.relu(out + identity)
+
+
+class ResNet(nn.Module):
+    """torchvision-named ResNet trunk without the classifier: image (B, 3, H, W) -> (B, C, H/32, W/32)."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__()
+        if name not in ARCHITECTURES:
+            raise ValueError(f"unknown backbone {name!r}; choose one of {', '.join(ARCHITECTURES)}")
+        kind, blocks = ARCHITECTURES[name]
+        block = BasicBlock if kind == "basic" else Bottleneck
+        self.conv1 = nn.Conv2d(3, 64, 7, stride=2, padding=3, bias=False)
+        self.bn1 = FrozenBatchNorm2d(64)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(kernel_size=3, stride=2, padding=1)
+        self.inplanes = 64
+        self.layer1 = self._make_layer(block, 64, blocks[0], 1)
+        self.layer2 = self._make_layer(block, 128, blocks[1], 2)
+        self.layer3 = self._make_layer(block, 256, blocks[2], 2)
+        self.layer4 = self._make_layer(block, 512, blocks[3], 2)
+        self.num_channels = 512 * block.expansion
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+
+    def _make_layer(self, block: type[nn.Module], width: int, count: int, stride: int) -> nn.Sequential:
+        downsample = None
+        if stride != 1 or self.inplanes != width * block.expansion:
+            downsample = nn.Sequential(_conv1x1(self.inplanes, width * block.expansion, stride),
+                                       FrozenBatchNorm2d(width * block.expansion))
+        layers = [block(self.inplanes, width, stride, downsample)]
+        self.inplanes = width * block.expansion
+        layers += [block(self.inplanes, width) for _ in range(1, count)]
+        return nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        return self.layer4(self.layer3(self.layer2(self.layer1(x))))
+
+
+def load_torchvision_weights(resnet: ResNet, path: str | Path) -> None:
+    """Load a torchvision ImageNet state dict file into `resnet` (exact key match besides fc.*)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"pretrained backbone weights not found: {path} (config field 'pretrained')")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise ValueError(f"{path}: cannot read pretrained backbone weights ({exc})") from exc
+    if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
+        state = state["state_dict"]
+    if not isinstance(state, dict):
+        raise ValueError(f"{path}: expected a torchvision ResNet state dict, got {type(state).__name__}")
+    state = {k: v for k, v in state.items() if k not in CLASSIFIER_KEYS}
+    try:
+        resnet.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        raise ValueError(f"{path}: does not match the configured ResNet ({exc})") from exc
+
+
+class Backbone(nn.Module):
+    """ResNet trunk + 1x1 projection to d: (B, 3, H, W) normalised image -> (B, d, H/32, W/32)."""
+
+    def __init__(self, name: str, d_model: int, pretrained: str | Path | None = None) -> None:
+        super().__init__()
+        self.body = ResNet(name)
+        if pretrained is not None:
+            load_torchvision_weights(self.body, pretrained)
+        for pname, param in self.body.named_parameters():
+            if pname.startswith(FROZEN_PREFIXES):
+                param.requires_grad_(False)
+        self.input_proj = nn.Conv2d(self.body.num_channels, d_model, kernel_size=1)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.input_proj(self.body(images))

@@ -1,0 +1,125 @@
+"""The model configuration: one validated dataclass shared by training, checkpoints and the node.
+
+`ModelConfig.from_dict` is the only way configs from YAML / JSON enter the model; it rejects unknown
+keys and wrong values with a `ValueError` naming the field (and the file when `source` is given).
+Defaults are the paper's (ResNet-50, d=256, 8 heads, 6+6 layers, FFN 2048, N=30, T=8, 640x480).
+
+`f_train` is the focal length in pixels, (fx + fy) / 2 at the model's input size `image_size`, of
+the camera the model is trained with; at inference depth is rescaled by f / f_train, where f is the
+same quantity of the current frame's K after rescaling to `image_size`. The default is the
+YCB-V / SynPick camera at 640x480.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+BACKBONES = ("resnet18", "resnet34", "resnet50")
+
+
+@dataclass
+class ModelConfig:
+    """Everything needed to build a `MOTPose` (weights come from a checkpoint)."""
+
+    backbone: str = "resnet50"
+    pretrained: str | None = None  # path to a torchvision ImageNet state-dict file, or None
+    d_model: int = 256
+    nheads: int = 8
+    enc_layers: int = 6
+    dec_layers: int = 6
+    dim_feedforward: int = 2048
+    dropout: float = 0.1
+    num_queries: int = 30
+    num_classes: int = 21
+    image_size: tuple[int, int] = (640, 480)  # (W, H) of the model input
+    window: int = 8  # T, frames per window including the current one
+    temporal_fusion: bool = True
+    tefm: bool = True
+    tofm_keypoints: bool = True
+    tofm_pose: bool = True
+    f_train: float = 1067.13  # pixels at image_size (see the module docstring)
+    depth_prior: float = 1.0  # metres: the depth the zero-initialised translation head starts at
+    source: str = field(default="<memory>", compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.image_size = _size_pair(self.image_size, self.source)
+        self.validate()
+
+    # Derived switches: a fusion module exists only when temporal fusion is on and it is enabled.
+    @property
+    def use_tefm(self) -> bool:
+        return self.temporal_fusion and self.tefm
+
+    @property
+    def use_tofm_keypoints(self) -> bool:
+        return self.temporal_fusion and self.tofm_keypoints
+
+    @property
+    def use_tofm_pose(self) -> bool:
+        return self.temporal_fusion and self.tofm_pose
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad field."""
+        where = self.source
+        if self.backbone not in BACKBONES:
+            _fail(where, "backbone", f"must be one of {', '.join(BACKBONES)}, got {self.backbone!r}")
+        if self.pretrained is not None and not isinstance(self.pretrained, str):
+            _fail(where, "pretrained", f"must be a file path or null, got {self.pretrained!r}")
+        for name in ("d_model", "nheads", "enc_layers", "dec_layers", "dim_feedforward",
+                     "num_queries", "num_classes", "window"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                _fail(where, name, f"must be a positive integer, got {value!r}")
+        if self.d_model % self.nheads != 0:
+            _fail(where, "nheads", f"d_model {self.d_model} must be divisible by nheads {self.nheads}")
+        if self.d_model % 2 != 0:
+            _fail(where, "d_model", f"must be even (sine encodings), got {self.d_model}")
+        if not isinstance(self.dropout, int | float) or not 0.0 <= float(self.dropout) < 1.0:
+            _fail(where, "dropout", f"must be in [0, 1), got {self.dropout!r}")
+        for name in ("temporal_fusion", "tefm", "tofm_keypoints", "tofm_pose"):
+            if not isinstance(getattr(self, name), bool):
+                _fail(where, name, f"must be true or false, got {getattr(self, name)!r}")
+        if self.temporal_fusion and self.window < 2:
+            _fail(where, "window", f"must be >= 2 with temporal_fusion, got {self.window}")
+        for name in ("f_train", "depth_prior"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not float(value) > 0:
+                _fail(where, name, f"must be a positive number, got {value!r}")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "<dict>") -> ModelConfig:
+        """Build from a mapping (a YAML `model:` section or a checkpoint's JSON config)."""
+        if not isinstance(data, dict):
+            raise ValueError(f"{source}: model config must be a mapping, got {type(data).__name__}")
+        known = {f.name for f in dataclasses.fields(cls) if f.name != "source"}
+        for key in data:
+            if key not in known:
+                raise ValueError(f"{source}: unknown model config field '{key}' "
+                                 f"(known: {', '.join(sorted(known))})")
+        values = dict(data)
+        for name in ("f_train", "depth_prior", "dropout"):
+            if isinstance(values.get(name), int) and not isinstance(values[name], bool):
+                values[name] = float(values[name])
+        return cls(**values, source=source)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready mapping; `from_dict(to_dict())` gives an equal config."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "source"}
+        out["image_size"] = list(self.image_size)
+        return out
+
+
+def _fail(where: str, name: str, problem: str) -> None:
+    raise ValueError(f"{where}: model config field '{name}' {problem}")
+
+
+def _size_pair(value: Any, where: str) -> tuple[int, int]:
+    if not isinstance(value, list | tuple) or len(value) != 2:
+        _fail(where, "image_size", f"must be [W, H], got {value!r}")
+    w, h = value
+    for v in (w, h):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 32:
+            _fail(where, "image_size", f"must be two integers >= 32 ([W, H]), got {value!r}")
+    return int(w), int(h)

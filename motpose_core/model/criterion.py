@@ -1,0 +1,221 @@
+"""The MOTPose training loss: Hungarian matching, then the paper's five weighted loss components.
+
+Terms (paper weights in `LossWeights`): class NLL with the no-object class weighted 0.1 (1); box L1 (5)
+and generalised IoU (2); IBB keypoint L1 (10) and cross-ratio consistency (1); pose (0.05) =
+translation L2 + rotation PLoss (non-symmetric) or ShapeMatch-loss SLoss (symmetric objects, PoseCNN);
+temporal consistency (0.1) = L2 between object embeddings of consecutive frames. Every decoder layer in
+`aux_outputs` gets the same per-frame losses with its own matching (DETR auxiliary losses).
+
+Normalisation (DETR): sums over matched objects are divided by the number of ground-truth objects,
+averaged over the data-parallel group. Our choices where the paper is silent: keypoint L1 is summed over
+(x, y) and averaged over the 32 points of an object; translation L2 is the squared distance in metres;
+the cross-ratio term is the mean over an object's usable edges (predicted edge length >= `cr_min_edge`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.distributed as dist
+import torch.nn.functional as F
+from torch import nn
+
+from motpose_core.geometry import ibb_edges
+from motpose_core.model.geometry import CROSS_RATIO_SQ, cross_ratio_sq
+from motpose_core.model.matcher import HungarianMatcher, box_cxcywh_to_xyxy, generalized_box_iou
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Weights of the loss terms; the defaults are the paper's (Implementation Details)."""
+
+    cls: float = 1.0
+    bbox: float = 5.0
+    giou: float = 2.0
+    keypoints: float = 10.0
+    cross_ratio: float = 1.0
+    pose: float = 0.05
+    temporal: float = 0.1
+
+    def per_term(self) -> dict[str, float]:
+        """Weight of each loss key the criterion returns (both pose parts share the pose weight)."""
+        return {"loss_ce": self.cls, "loss_bbox": self.bbox, "loss_giou": self.giou,
+                "loss_kp": self.keypoints, "loss_cr": self.cross_ratio, "loss_t": self.pose,
+                "loss_rot": self.pose, "loss_temporal": self.temporal}
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+def cross_ratio_loss(keypoints: torch.Tensor, min_edge: float = 0.1) -> torch.Tensor:
+    """(M, 32, 2) IBB keypoints -> (M,) mean smooth-L1(CR^2 / (4/3)^2, 1) over the usable edges.
+
+    An edge whose end points lie closer than `min_edge` (normalised image units) is foreshortened and
+    skipped; an object without usable edges contributes 0.
+    """
+    keypoints = keypoints.float()
+    edges = torch.as_tensor(ibb_edges(), device=keypoints.device)  # (12, 4)
+    length = (keypoints[:, edges[:, 0]] - keypoints[:, edges[:, 3]]).norm(dim=-1)  # (M, 12)
+    usable = (length >= min_edge).float()
+    ratio = cross_ratio_sq(keypoints) / CROSS_RATIO_SQ  # (M, 12)
+    per_edge = F.smooth_l1_loss(ratio, torch.ones_like(ratio), reduction="none")
+    return (per_edge * usable).sum(-1) / usable.sum(-1).clamp(min=1.0)
+
+
+def ploss(R_pred: torch.Tensor, R_gt: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """PoseCNN PLoss: R (M, 3, 3), points (M, P, 3) -> (M,) 1/(2P) sum_x ||R_pred x - R_gt x||^2."""
+    diff = points @ (R_pred - R_gt).transpose(-1, -2)  # (M, P, 3)
+    return 0.5 * diff.pow(2).sum(-1).mean(-1)
+
+
+def sloss(R_pred: torch.Tensor, R_gt: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """PoseCNN ShapeMatch-loss: (M,) 1/(2P) sum_x1 min_x2 ||R_pred x1 - R_gt x2||^2 (symmetric objects)."""
+    est = points @ R_pred.transpose(-1, -2)  # (M, P, 3)
+    gt = points @ R_gt.transpose(-1, -2)  # (M, P, 3)
+    nearest = torch.cdist(est, gt).min(dim=-1).values  # (M, P)
+    return 0.5 * nearest.pow(2).mean(-1)
+
+
+def num_targets_global(targets: list[dict[str, torch.Tensor]], device: torch.device) -> float:
+    """Number of GT objects in the batch, averaged over the data-parallel group; at least 1 (DETR)."""
+    count = torch.tensor([float(sum(len(t["labels"]) for t in targets))], device=device)
+    if dist.is_available() and dist.is_initialized():
+        dist.all_reduce(count)
+        count = count / dist.get_world_size()
+    return max(float(count.item()), 1.0)
+
+
+class SetCriterion(nn.Module):
+    """Computes the weighted Hungarian loss of a MOTPose output dict against per-image targets."""
+
+    def __init__(self, num_classes: int, matcher: HungarianMatcher, model_points: torch.Tensor,
+                 symmetric: torch.Tensor, weights: LossWeights | None = None, eos_coef: float = 0.1,
+                 cr_min_edge: float = 0.1) -> None:
+        """model_points (C, P, 3) metres per class index; symmetric (C,) bool per class index."""
+        super().__init__()
+        if model_points.shape[0] != num_classes or symmetric.shape != (num_classes,):
+            raise ValueError(f"criterion: need model points and symmetry flags for {num_classes} classes, "
+                             f"got {tuple(model_points.shape)} and {tuple(symmetric.shape)}")
+        self.num_classes = num_classes
+        self.matcher = matcher
+        self.weights = weights or LossWeights()
+        self.cr_min_edge = cr_min_edge
+        empty_weight = torch.ones(num_classes + 1)
+        empty_weight[-1] = eos_coef
+        self.register_buffer("empty_weight", empty_weight)
+        self.register_buffer("model_points", model_points.float())
+        self.register_buffer("symmetric", symmetric.bool())
+
+    @classmethod
+    def from_catalog(cls, catalog, matcher: HungarianMatcher, weights: LossWeights | None = None,
+                     num_points: int = 500, eos_coef: float = 0.1, cr_min_edge: float = 0.1) -> SetCriterion:
+        """Build with `num_points` model points per object from an ObjectCatalog (class = obj_id - 1)."""
+        points = torch.stack([torch.as_tensor(catalog.model_points(i, num_points)) for i in catalog.ids])
+        symmetric = torch.tensor([catalog[i].symmetric for i in catalog.ids], dtype=torch.bool)
+        return cls(catalog.num_classes, matcher, points, symmetric, weights, eos_coef, cr_min_edge)
+
+    def forward(self, outputs: dict, targets: list[dict[str, torch.Tensor]],
+                frame_targets: list[list[dict[str, torch.Tensor]]] | None = None) -> dict[str, torch.Tensor]:
+        """Loss terms (unweighted, aux layers suffixed `_0`, `_1`, ...) plus `loss`, the weighted total.
+
+        `targets` holds one dict per image of the frame the outputs are for (labels, boxes, keypoints, R, t).
+        With `outputs["frame_outputs"]` (earlier frames of the window), `frame_targets` holds their
+        targets in the same order and every term is the mean over the supervised frames.
+        """
+        pairs = [(outputs, targets)]
+        if "frame_outputs" in outputs:
+            if frame_targets is None or len(frame_targets) != len(outputs["frame_outputs"]):
+                raise ValueError("frame_outputs need frame_targets, one target list per earlier frame")
+            pairs = list(zip(outputs["frame_outputs"], frame_targets, strict=True)) + pairs
+        per_frame = [self.layer_losses(o, t) for o, t in pairs]
+        losses = {k: torch.stack([f[k] for f in per_frame]).mean() for k in per_frame[-1]}
+        if "frame_embeddings" in outputs:
+            losses["loss_temporal"] = temporal_consistency_loss(outputs["frame_embeddings"])
+        losses["loss"] = self.weighted_total(losses)
+        return losses
+
+    def layer_losses(self, outputs: dict, targets: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+        """The terms of one frame's outputs: the last decoder layer and each auxiliary layer."""
+        num_boxes = num_targets_global(targets, outputs["pred_logits"].device)
+        losses = self.frame_losses(outputs, targets, num_boxes)
+        for i, aux in enumerate(outputs.get("aux_outputs", [])):
+            losses.update({f"{k}_{i}": v for k, v in self.frame_losses(aux, targets, num_boxes).items()})
+        return losses
+
+    def weighted_total(self, losses: dict[str, torch.Tensor]) -> torch.Tensor:
+        per_term = self.weights.per_term()
+        total = torch.zeros((), device=self.empty_weight.device)
+        for key, value in losses.items():
+            base = key if key in per_term else key.rsplit("_", 1)[0]
+            total = total + per_term[base] * value
+        return total
+
+    def frame_losses(self, outputs: dict, targets: list[dict[str, torch.Tensor]],
+                     num_boxes: float) -> dict[str, torch.Tensor]:
+        """Losses of one decoder layer's outputs; keypoint / pose terms when the outputs carry them."""
+        indices = self.matcher(outputs, targets)
+        batch_idx = torch.cat([torch.full_like(p, b) for b, (p, _) in enumerate(indices)])
+        pred_idx = torch.cat([p for p, _ in indices])
+        src = (batch_idx.to(outputs["pred_logits"].device), pred_idx.to(outputs["pred_logits"].device))
+
+        def matched_target(key: str) -> torch.Tensor:
+            pairs = zip(targets, indices, strict=True)
+            return torch.cat([t[key][j.to(t[key].device)] for t, (_, j) in pairs])
+
+        labels = matched_target("labels").to(src[0].device)
+        losses = {"loss_ce": self.class_loss(outputs["pred_logits"], src, labels)}
+        losses.update(self.box_losses(outputs["pred_boxes"][src], matched_target("boxes"), num_boxes))
+        if "pred_keypoints" in outputs:
+            losses.update(self.keypoint_losses(outputs["pred_keypoints"][src], matched_target("keypoints"),
+                                               num_boxes))
+        if "pred_R" in outputs and "pred_t" in outputs:
+            losses.update(self.pose_losses(outputs["pred_R"][src], outputs["pred_t"][src], labels,
+                                           matched_target("R"), matched_target("t"), num_boxes))
+        return losses
+
+    def class_loss(self, logits: torch.Tensor, src: tuple[torch.Tensor, torch.Tensor],
+                   labels: torch.Tensor) -> torch.Tensor:
+        """NLL over all N queries (B, N, C+1); unmatched queries are trained to the no-object class."""
+        target_classes = torch.full(logits.shape[:2], self.num_classes, dtype=torch.int64,
+                                    device=logits.device)  # (B, N)
+        target_classes[src] = labels
+        return F.cross_entropy(logits.float().transpose(1, 2), target_classes, self.empty_weight)
+
+    def box_losses(self, boxes: torch.Tensor, tgt_boxes: torch.Tensor,
+                   num_boxes: float) -> dict[str, torch.Tensor]:
+        """Matched boxes (K, 4) vs targets (K, 4), both cxcywh normalised: L1 and 1 - GIoU."""
+        boxes, tgt_boxes = boxes.float(), tgt_boxes.to(boxes.device).float()
+        l1 = F.l1_loss(boxes, tgt_boxes, reduction="none").sum() / num_boxes
+        giou = torch.diag(generalized_box_iou(box_cxcywh_to_xyxy(boxes), box_cxcywh_to_xyxy(tgt_boxes)))
+        return {"loss_bbox": l1, "loss_giou": (1.0 - giou).sum() / num_boxes}
+
+    def keypoint_losses(self, kp: torch.Tensor, tgt_kp: torch.Tensor,
+                        num_boxes: float) -> dict[str, torch.Tensor]:
+        """Matched keypoints (K, 32, 2) vs targets: per-point L1 and the cross-ratio consistency loss."""
+        kp, tgt_kp = kp.float(), tgt_kp.to(kp.device).float()
+        l1 = (kp - tgt_kp).abs().sum(-1).mean(-1)  # (K,)
+        cr = cross_ratio_loss(kp, self.cr_min_edge)  # (K,)
+        return {"loss_kp": l1.sum() / num_boxes, "loss_cr": cr.sum() / num_boxes}
+
+    def pose_losses(self, R: torch.Tensor, t: torch.Tensor, labels: torch.Tensor, tgt_R: torch.Tensor,
+                    tgt_t: torch.Tensor, num_boxes: float) -> dict[str, torch.Tensor]:
+        """Translation L2 (K, 3) and rotation PLoss / SLoss (K, 3, 3) chosen by the class's symmetry."""
+        R, t = R.float(), t.float()
+        tgt_R, tgt_t = tgt_R.to(R.device).float(), tgt_t.to(R.device).float()
+        loss_t = (t - tgt_t).pow(2).sum(-1)  # (K,)
+        points = self.model_points[labels]  # (K, P, 3)
+        sym = self.symmetric[labels]  # (K,)
+        loss_rot = torch.zeros(len(labels), device=R.device)
+        if (~sym).any():
+            loss_rot[~sym] = ploss(R[~sym], tgt_R[~sym], points[~sym])
+        if sym.any():
+            loss_rot[sym] = sloss(R[sym], tgt_R[sym], points[sym])
+        return {"loss_t": loss_t.sum() / num_boxes, "loss_rot": loss_rot.sum() / num_boxes}
+
+
+def temporal_consistency_loss(embeddings: torch.Tensor) -> torch.Tensor:
+    """(B, T, N, d) object embeddings of a window -> mean squared change between consecutive frames."""
+    if embeddings.shape[1] < 2:
+        return embeddings.sum() * 0.0
+    return (embeddings[:, 1:] - embeddings[:, :-1]).float().pow(2).mean()

@@ -1,0 +1,113 @@
+"""Feed-forward prediction networks (FFPNs) on the object embeddings, and the pose decoding.
+
+Per object embedding (d): class logits (C+1, last = no object), 2-D box (cx, cy, w, h normalised,
+sigmoid), 32 IBB keypoints (normalised image coordinates, unbounded so points may leave the image).
+From the flattened 64 keypoint values: rotation (6-D, Zhou et al.) and translation parameters.
+
+Pose parameters, the 9 values per object that TOFM2 fuses: [a1 (3), a2 (3), u, v, log z_raw]
+with (u, v) the projected object centre normalised by (W, H) and z_raw the depth in metres the
+model would predict with the training camera. Decoding (`decode_pose`): R = rot6d(a1, a2),
+z = z_raw * f / f_train (f = (fx + fy) / 2 of the frame's K at the model input size), and
+t = (z (u W - cx) / fx, z (v H - cy) / fy, z).
+The last layers of the rotation and translation MLPs start at zero, so the initial pose is the
+identity rotation at `depth_prior` metres, centred on the keypoints' centroid.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import torch
+from torch import nn
+
+from motpose_core.model import geometry
+
+NUM_KEYPOINTS = 32
+POSE_DIM = 9  # 6-D rotation + (u, v, log z_raw)
+CLASS_PRIOR = 0.01
+
+
+class MLP(nn.Module):
+    """Linear layers with ReLU between them (DETR's MLP)."""
+
+    def __init__(self, in_dim: int, hidden: int, out_dim: int, num_layers: int) -> None:
+        super().__init__()
+        dims = [in_dim] + [hidden] * (num_layers - 1) + [out_dim]
+        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise(dims))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for i, layer in enumerate(self.layers):
+            x = layer(x)
+            if i < len(self.layers) - 1:
+                x = torch.relu(x)
+        return x
+
+    def zero_last(self) -> None:
+        nn.init.zeros_(self.layers[-1].weight)
+        nn.init.zeros_(self.layers[-1].bias)
+
+
+class DetectionHeads(nn.Module):
+    """Embeddings (..., N, d) -> logits (..., N, C+1), boxes (..., N, 4), keypoints (..., N, 32, 2)."""
+
+    def __init__(self, d_model: int, num_classes: int) -> None:
+        super().__init__()
+        self.class_embed = nn.Linear(d_model, num_classes + 1)
+        self.bbox_embed = MLP(d_model, d_model, 4, 3)
+        self.keypoint_embed = MLP(d_model, d_model, NUM_KEYPOINTS * 2, 3)
+        # Softmax prior: every object class starts at probability CLASS_PRIOR, no-object gets the rest.
+        prior = min(CLASS_PRIOR, 0.5 / num_classes)
+        nn.init.constant_(self.class_embed.bias, math.log(prior))
+        with torch.no_grad():
+            self.class_embed.bias[-1] = math.log(1.0 - prior * num_classes)
+
+    def keypoints(self, emb: torch.Tensor) -> torch.Tensor:
+        """(..., N, d) -> (..., N, 32, 2) normalised keypoints."""
+        return (0.5 + self.keypoint_embed(emb)).unflatten(-1, (NUM_KEYPOINTS, 2))
+
+    def forward(self, emb: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {
+            "pred_logits": self.class_embed(emb),
+            "pred_boxes": self.bbox_embed(emb).sigmoid(),
+            "pred_keypoints": self.keypoints(emb),
+        }
+
+
+class PoseHeads(nn.Module):
+    """Keypoints (..., N, 32, 2) normalised -> pose parameters (..., N, 9) (see the module docstring)."""
+
+    def __init__(self, d_model: int, depth_prior: float) -> None:
+        super().__init__()
+        self.rotation_embed = MLP(NUM_KEYPOINTS * 2, d_model, 6, 3)
+        self.translation_embed = MLP(NUM_KEYPOINTS * 2, d_model, 3, 3)
+        self.rotation_embed.zero_last()
+        self.translation_embed.zero_last()
+        self.register_buffer("rot6d_offset", torch.tensor(geometry.IDENTITY_6D), persistent=False)
+        self.log_depth_prior = math.log(depth_prior)
+
+    def forward(self, keypoints: torch.Tensor) -> torch.Tensor:
+        flat = keypoints.flatten(-2)  # (..., N, 64)
+        rot6d = self.rotation_embed(flat) + self.rot6d_offset  # (..., N, 6)
+        delta = self.translation_embed(flat)  # (..., N, 3)
+        uv = keypoints.mean(dim=-2) + delta[..., :2]  # (..., N, 2)
+        log_z = self.log_depth_prior + delta[..., 2:]  # (..., N, 1)
+        return torch.cat([rot6d, uv, log_z], dim=-1)
+
+
+def decode_pose(pose: torch.Tensor, K: torch.Tensor, image_size: tuple[int, int],
+                f_train: float) -> dict[str, torch.Tensor]:
+    """Pose parameters (B, N, 9) with K (B, 3, 3) at image_size (W, H) -> rot6d, R, uvz, t (metres)."""
+    w, h = image_size
+    pose, K = pose.float(), K.float()  # full precision for the geometry, also under autocast
+    rot6d = pose[..., :6]  # (B, N, 6)
+    uv = pose[..., 6:8] * pose.new_tensor([w, h]) - 0.5  # (B, N, 2) pixels; normalised = (u + 0.5) / W
+    scale = geometry.mean_focal(K)[:, None] / f_train  # (B, 1)
+    z = pose[..., 8].exp() * scale  # (B, N)
+    t = geometry.backproject(uv, z, K[:, None])  # (B, N, 3)
+    return {
+        "pred_rot6d": rot6d,
+        "pred_R": geometry.rot6d_to_matrix(rot6d),
+        "pred_uvz": torch.cat([uv, z[..., None]], dim=-1),
+        "pred_t": t,
+    }

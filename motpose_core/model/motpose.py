@@ -1,0 +1,136 @@
+"""The MOTPose network: YOLOPose single-frame path + temporal fusion (TEFM, TOFM1, TOFM2).
+
+Single-frame path, per frame: image -> ResNet -> 1x1 projection + sine position -> DETR
+encoder / decoder with N object queries -> embeddings (N, d) -> class, box, keypoints ->
+pose parameters (rotation, translation) from the keypoints.
+
+Fused path for the current (last) frame of a window, with the P = T-1 earlier frames contributing
+their own single-frame (unfused, hence cacheable) embeddings, keypoints and pose parameters:
+    emb_fused       = TEFM(emb_t, past embeddings)
+    logits, boxes, keypoints_t = heads(emb_fused)
+    keypoints_fused = TOFM1(keypoints_t, past keypoints)
+    pose_t          = pose heads(keypoints_fused)
+    pose_fused      = TOFM2(pose_t, past pose parameters)  -> R, t with the current frame's K
+A disabled module is the identity; with no past frame the result is the single-frame output.
+
+`forward(images (B, T, 3, H, W) in [0, 1], K (B, T, 3, 3))` returns, for the last frame:
+    pred_logits (B, N, C+1), pred_boxes (B, N, 4) cxcywh normalised, pred_keypoints (B, N, 32, 2)
+    normalised (fused), pred_rot6d (B, N, 6), pred_R (B, N, 3, 3), pred_t (B, N, 3) metres,
+    pred_uvz (B, N, 3) projected centre in pixels + depth in metres, embeddings (B, N, d) (after
+    TEFM), aux_outputs (list over the earlier decoder layers of dicts with the same pred_* keys
+    and embeddings, fused with the same past frames), frame_embeddings (B, T, N, d) single-frame
+    last-layer embeddings of every frame (for the temporal-consistency loss).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from motpose_core.model.backbone import Backbone
+from motpose_core.model.config import ModelConfig
+from motpose_core.model.heads import POSE_DIM, DetectionHeads, PoseHeads, decode_pose
+from motpose_core.model.position_encoding import PositionEmbeddingSine
+from motpose_core.model.preprocess import normalize_images
+from motpose_core.model.temporal import TEFM, TOFM
+from motpose_core.model.transformer import Transformer
+
+# A frame's cached single-frame state: "embeddings" (B, N, d), "keypoints" (B, N, 32, 2),
+# "pose" (B, N, 9); stacked over past frames in time order they get a P axis after B.
+FrameState = dict[str, torch.Tensor]
+
+
+class MOTPose(nn.Module):
+    def __init__(self, cfg: ModelConfig, load_pretrained: bool = True) -> None:
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.d_model
+        self.backbone = Backbone(cfg.backbone, d, cfg.pretrained if load_pretrained else None)
+        self.position = PositionEmbeddingSine(d)
+        self.transformer = Transformer(d, cfg.nheads, cfg.enc_layers, cfg.dec_layers,
+                                       cfg.dim_feedforward, cfg.dropout)
+        self.query_embed = nn.Embedding(cfg.num_queries, d)
+        self.heads = DetectionHeads(d, cfg.num_classes)
+        self.pose_heads = PoseHeads(d, cfg.depth_prior)
+        self.tefm = TEFM(d, cfg.nheads, cfg.dropout) if cfg.use_tefm else None
+        self.tofm_keypoints = TOFM(64, d, cfg.nheads, cfg.dropout) if cfg.use_tofm_keypoints else None
+        self.tofm_pose = TOFM(POSE_DIM, d, cfg.nheads, cfg.dropout) if cfg.use_tofm_pose else None
+
+    # ---- single-frame path -------------------------------------------------------------------
+    def encode_frames(self, images: torch.Tensor) -> torch.Tensor:
+        """(M, 3, H, W) images in [0, 1] -> (L, M, N, d) decoder outputs of every layer."""
+        features = self.backbone(normalize_images(images))  # (M, d, h, w)
+        pos = self.position(features)
+        return self.transformer(features, pos, self.query_embed.weight)
+
+    def frame_state(self, embeddings: torch.Tensor) -> FrameState:
+        """Single-frame (unfused) values that later frames fuse: (..., N, d) -> FrameState."""
+        state = {"embeddings": embeddings}
+        if self.tofm_keypoints is not None or self.tofm_pose is not None:
+            keypoints = self.heads.keypoints(embeddings)
+            state["keypoints"] = keypoints
+            if self.tofm_pose is not None:
+                state["pose"] = self.pose_heads(keypoints)
+        return state
+
+    # ---- fusion and outputs for the current frame ----------------------------------------------
+    def predict(self, emb: torch.Tensor, past: FrameState | None, K: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Current embeddings (B, N, d), past states (B, P, ...) or None, K (B, 3, 3) -> outputs."""
+        p = 0 if past is None else past["embeddings"].shape[1]
+        offsets = torch.arange(p, 0, -1, device=emb.device)  # (P,) frames back, oldest first
+        if self.tefm is not None and p:
+            emb = self.tefm(emb, past["embeddings"], offsets)
+        out = self.heads(emb)
+        keypoints = out["pred_keypoints"]  # (B, N, 32, 2)
+        if self.tofm_keypoints is not None and p:
+            flat = self.tofm_keypoints(keypoints.flatten(-2), past["keypoints"].flatten(-2), offsets)
+            keypoints = flat.unflatten(-1, (32, 2))
+        pose = self.pose_heads(keypoints)  # (B, N, 9)
+        if self.tofm_pose is not None and p:
+            pose = self.tofm_pose(pose, past["pose"], offsets)
+        out["pred_keypoints"] = keypoints
+        out.update(decode_pose(pose, K, self.cfg.image_size, self.cfg.f_train))
+        out["embeddings"] = emb
+        return out
+
+    def forward(self, images: torch.Tensor, K: torch.Tensor, aux: bool = True,
+                all_frames: bool = False) -> dict:
+        """Window (B, T, 3, H, W) in [0, 1] with K (B, T, 3, 3) -> outputs for frame T-1 (module doc).
+
+        With `all_frames`, `frame_outputs` also holds the outputs of frames 0..T-2, each fused with
+        its own earlier frames of the window only (as streaming would produce them).
+        """
+        b, t = self._check_inputs(images, K)
+        hs = self.encode_frames(images.flatten(0, 1))  # (L, B*T, N, d)
+        hs = hs.unflatten(1, (b, t))  # (L, B, T, N, d)
+        frame_embeddings = hs[-1]  # (B, T, N, d)
+        fuse = self.cfg.temporal_fusion and t > 1
+        states = self.frame_state(frame_embeddings[:, :-1]) if fuse else None  # (B, T-1, ...)
+        frames = range(t) if all_frames else [t - 1]
+        outputs = [self._frame_output(hs, states, K[:, k], k, aux) for k in frames]
+        out = outputs[-1]
+        if all_frames:
+            out["frame_outputs"] = outputs[:-1]
+        out["frame_embeddings"] = frame_embeddings
+        return out
+
+    def _frame_output(self, hs: torch.Tensor, states: FrameState | None, K: torch.Tensor, k: int,
+                      aux: bool) -> dict:
+        """Outputs of window frame k from decoder outputs hs (L, B, T, N, d), fused with frames < k."""
+        past = None if states is None or k == 0 else {key: v[:, :k] for key, v in states.items()}
+        out = self.predict(hs[-1, :, k], past, K)
+        if aux:
+            out["aux_outputs"] = [self.predict(hs[i, :, k], past, K) for i in range(hs.shape[0] - 1)]
+        return out
+
+    def _check_inputs(self, images: torch.Tensor, K: torch.Tensor) -> tuple[int, int]:
+        w, h = self.cfg.image_size
+        if images.dim() != 5 or images.shape[2] != 3 or tuple(images.shape[-2:]) != (h, w):
+            raise ValueError(f"images must be (B, T, 3, {h}, {w}) for image_size [{w}, {h}], "
+                             f"got {tuple(images.shape)}")
+        b, t = images.shape[:2]
+        if t > self.cfg.window:
+            raise ValueError(f"window of {t} frames is longer than the configured window {self.cfg.window}")
+        if tuple(K.shape) != (b, t, 3, 3):
+            raise ValueError(f"K must be (B, T, 3, 3) = ({b}, {t}, 3, 3), got {tuple(K.shape)}")
+        return b, t

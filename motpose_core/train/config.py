@@ -1,0 +1,265 @@
+"""The training configuration: a dataclass tree read from YAML and validated on load.
+
+`load_train_config(path)` reads `config/synpick_*.yaml` style files with `yaml.safe_load`; sections
+`model` (a `ModelConfig`), `data`, `optim`, `loss` and top-level run settings. Unknown keys and bad values
+raise `ConfigError` naming the file and the dotted field, e.g. `synpick_lite.yaml: optim.lr: must be a
+positive number, got -1`. Defaults are the paper's setting (Implementation Details).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from motpose_core.model.config import ModelConfig
+from motpose_core.model.criterion import LossWeights
+
+SCHEDULES = ("step", "cosine", "none")
+AMP_MODES = ("auto", "bf16", "fp16", "off")
+MONITOR_MODES = ("min", "max")
+
+
+class ConfigError(ValueError):
+    """A training config is invalid; the message names the file and the field."""
+
+
+@dataclass
+class DataConfig:
+    """Where the sequences are and how training windows are cut from them."""
+
+    root: str = "data/synpick"  # dataset folder holding the split folders
+    train_splits: list[str] = field(default_factory=lambda: ["train_pick3", "train_move3", "train_pick_bad"])
+    val_splits: list[str] = field(default_factory=list)  # validation split folders (may be empty)
+    val_holdout: float = 0.05  # fraction of the training sequences held out for validation (the last ones)
+    catalog: str | None = None  # object catalogue YAML; null = config/objects/ycbv.yaml
+    models_dir: str | None = None  # BOP models/ folder (models_info.json, meshes) or null
+    image_size: tuple[int, int] | None = None  # (W, H); null = the model's image_size (must agree)
+    window: int | None = None  # T; null = the model's window (must agree)
+    stride: int = 1  # step between the first frames of consecutive training windows
+    val_stride: int = 8  # the same for validation windows
+    min_visib: float = 0.3  # objects less visible than this are not targets
+    augment: bool = False  # photometric jitter of training windows (the paper names no augmentation)
+    max_train_windows: int | None = None  # use at most this many training windows (evenly spread)
+    max_val_windows: int | None = None
+
+
+@dataclass
+class OptimConfig:
+    """AdamW, learning-rate schedule, clipping and stopping (DETR's recipe, paper's lr and epochs)."""
+
+    lr: float = 1e-4
+    lr_backbone: float = 1e-5  # DETR trains the backbone at a tenth of the lr
+    weight_decay: float = 1e-4
+    epochs: int = 150
+    batch_size: int = 4  # windows per step and per process; frames per step = batch_size * window
+    clip: float = 0.1  # max gradient norm; 0 disables clipping
+    schedule: str = "step"  # step | cosine | none
+    lr_drop: int = 100  # step schedule: epoch at which lr is multiplied by gamma
+    gamma: float = 0.1
+    warmup_steps: int = 0  # linear lr warm-up over the first steps (0 = none, the paper's setting)
+    patience: int = 20  # early stopping: epochs without improvement of `monitor`; 0 disables it
+    monitor: str = "loss"  # validation metric early stopping and best.pt follow
+    monitor_mode: str = "min"  # min | max
+    steps_per_epoch: int | None = None  # cap on optimiser steps per epoch; null = one pass over the data
+    amp: str = "auto"  # mixed precision on CUDA: auto (bf16 when supported, else fp16) | bf16 | fp16 | off
+
+
+@dataclass
+class LossConfig:
+    """Loss weights (paper), matching costs (DETR) and loss details."""
+
+    weights: LossWeights = field(default_factory=LossWeights)
+    eos_coef: float = 0.1  # weight of the no-object class in the class NLL
+    match_class: float = 1.0
+    match_bbox: float = 5.0
+    match_giou: float = 2.0
+    model_points: int = 500  # points per object for PLoss / SLoss
+    cr_min_edge: float = 0.1  # cross-ratio: skip edges shorter than this (normalised image units)
+    # Supervise every frame of a window (frame k fused with its k earlier frames), not only the last.
+    # Off in the paper's recipe; a convergence aid that gives T times the supervision per image encoded.
+    all_frames: bool = False
+
+
+@dataclass
+class TrainConfig:
+    """Everything `motpose train` needs."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    device: str = "cpu"  # cpu | cuda | cuda:N (cuda without a GPU: a warning, then cpu)
+    workers: int = 2  # DataLoader worker processes
+    seed: int = 42
+    out_dir: str = "runs/motpose"
+    log_every: int = 50  # also write a JSON-lines record every this many steps; 0 = epoch records only
+    source: str = field(default="<memory>", compare=False, repr=False)
+
+    @property
+    def window(self) -> int:
+        return self.model.window
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return self.model.image_size
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain mapping (JSON / YAML ready); `train_config_from_dict(to_dict())` gives an equal config."""
+        out: dict[str, Any] = {"model": self.model.to_dict()}
+        for name in ("data", "optim", "loss"):
+            out[name] = _plain(getattr(self, name))
+        for f in dataclasses.fields(self):
+            if f.name not in ("model", "data", "optim", "loss", "source"):
+                out[f.name] = getattr(self, f.name)
+        return out
+
+
+def _plain(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj):
+        return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, tuple):
+        return list(obj)
+    return obj
+
+
+def load_train_config(path: str | Path) -> TrainConfig:
+    """Read and validate a training YAML; errors name the file and the field."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: training config not found")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})") from exc
+    return train_config_from_dict(data if data is not None else {}, str(path))
+
+
+def train_config_from_dict(data: Any, source: str = "<dict>") -> TrainConfig:
+    """Build and validate a TrainConfig from a mapping (a parsed YAML file)."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: expected a mapping at the top level, got {type(data).__name__}")
+    values = dict(data)
+    model_data = values.pop("model", {}) or {}
+    try:
+        model = ModelConfig.from_dict(model_data, source)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(str(exc)) from exc
+    cfg = _build(TrainConfig, values, source, "", skip={"model", "source"})
+    cfg.model = model
+    cfg.source = source
+    _validate(cfg)
+    return cfg
+
+
+def _fail(source: str, name: str, problem: str) -> typing.NoReturn:
+    raise ConfigError(f"{source}: {name}: {problem}")
+
+
+def _build(cls: type, data: Any, source: str, prefix: str, skip: frozenset[str] | set[str] = frozenset()):
+    """Instantiate dataclass `cls` from `data`, checking keys and value types field by field."""
+    where = prefix.rstrip(".") or "<top level>"
+    if not isinstance(data, dict):
+        _fail(source, where, f"must be a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    known = [f.name for f in dataclasses.fields(cls) if f.name not in skip]
+    for key in data:
+        if key not in known:
+            _fail(source, f"{prefix}{key}", f"unknown field (known: {', '.join(known)})")
+    kwargs = {name: _convert(hints[name], data[name], source, f"{prefix}{name}")
+              for name in known if name in data}
+    return cls(**kwargs)
+
+
+def _convert(hint: Any, value: Any, source: str, name: str) -> Any:
+    """Check `value` against a field's type hint; return it converted (int -> float, list -> tuple)."""
+    if dataclasses.is_dataclass(hint):
+        return _build(hint, value if value is not None else {}, source, f"{name}.")
+    args = typing.get_args(hint)
+    if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _convert(inner[0], value, source, name)
+    if typing.get_origin(hint) is list:
+        if not isinstance(value, list):
+            _fail(source, name, f"must be a list, got {value!r}")
+        return [_convert(args[0], v, source, f"{name}[{i}]") for i, v in enumerate(value)]
+    if typing.get_origin(hint) is tuple:
+        if not isinstance(value, list | tuple) or len(value) != len(args):
+            _fail(source, name, f"must be a list of {len(args)} values, got {value!r}")
+        return tuple(_convert(a, v, source, name) for a, v in zip(args, value, strict=True))
+    if hint is bool:
+        if not isinstance(value, bool):
+            _fail(source, name, f"must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            _fail(source, name, f"must be an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            _fail(source, name, f"must be a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            _fail(source, name, f"must be a string, got {value!r}")
+        return value
+    raise TypeError(f"config field {name}: unsupported type {hint!r}")
+
+
+def _validate(cfg: TrainConfig) -> None:
+    """Range checks and cross-field agreement (data vs model window / image size)."""
+    src, d, o, lo = cfg.source, cfg.data, cfg.optim, cfg.loss
+    if d.window is not None and d.window != cfg.model.window:
+        _fail(src, "data.window", f"{d.window} differs from model.window {cfg.model.window} "
+                                  "(set one of them)")
+    if d.image_size is not None and tuple(d.image_size) != cfg.model.image_size:
+        _fail(src, "data.image_size", f"{list(d.image_size)} differs from model.image_size "
+                                      f"{list(cfg.model.image_size)} (set one of them)")
+    for name, value in (("data.stride", d.stride), ("data.val_stride", d.val_stride),
+                        ("optim.epochs", o.epochs), ("optim.batch_size", o.batch_size),
+                        ("optim.lr_drop", o.lr_drop), ("loss.model_points", lo.model_points)):
+        if value < 1:
+            _fail(src, name, f"must be >= 1, got {value}")
+    for name, value in (("data.max_train_windows", d.max_train_windows), ("data.max_val_windows",
+                        d.max_val_windows), ("optim.steps_per_epoch", o.steps_per_epoch)):
+        if value is not None and value < 1:
+            _fail(src, name, f"must be >= 1 or null, got {value}")
+    for name, value in (("optim.lr", o.lr), ("optim.gamma", o.gamma)):
+        if not value > 0:
+            _fail(src, name, f"must be a positive number, got {value}")
+    for name, value in (("optim.lr_backbone", o.lr_backbone), ("optim.weight_decay", o.weight_decay),
+                        ("optim.clip", o.clip), ("optim.warmup_steps", o.warmup_steps),
+                        ("optim.patience", o.patience), ("workers", cfg.workers),
+                        ("log_every", cfg.log_every), ("loss.cr_min_edge", lo.cr_min_edge),
+                        ("loss.match_class", lo.match_class), ("loss.match_bbox", lo.match_bbox),
+                        ("loss.match_giou", lo.match_giou)):
+        if value < 0:
+            _fail(src, name, f"must be >= 0, got {value}")
+    for key, value in dataclasses.asdict(lo.weights).items():
+        if value < 0:
+            _fail(src, f"loss.weights.{key}", f"must be >= 0, got {value}")
+    if not d.train_splits:
+        _fail(src, "data.train_splits", "must name at least one split folder")
+    if not 0.0 <= d.val_holdout < 1.0:
+        _fail(src, "data.val_holdout", f"must be in [0, 1), got {d.val_holdout}")
+    if not 0.0 <= d.min_visib <= 1.0:
+        _fail(src, "data.min_visib", f"must be in [0, 1], got {d.min_visib}")
+    if not 0.0 < lo.eos_coef <= 1.0:
+        _fail(src, "loss.eos_coef", f"must be in (0, 1], got {lo.eos_coef}")
+    if lo.match_class == 0 and lo.match_bbox == 0 and lo.match_giou == 0:
+        _fail(src, "loss.match_class", "the matching costs cannot all be zero")
+    for name, value, allowed in (("optim.schedule", o.schedule, SCHEDULES), ("optim.amp", o.amp, AMP_MODES),
+                                 ("optim.monitor_mode", o.monitor_mode, MONITOR_MODES)):
+        if value not in allowed:
+            _fail(src, name, f"must be one of {', '.join(allowed)}, got {value!r}")
+    if not (cfg.device == "cpu" or cfg.device == "cuda" or cfg.device.startswith("cuda:")):
+        _fail(src, "device", f"must be cpu, cuda or cuda:N, got {cfg.device!r}")
+    if not d.root:
+        _fail(src, "data.root", "must name the dataset folder")

@@ -1,0 +1,385 @@
+"""`motpose bench`: every speed measurement of the project in one run on this machine, saved as JSON.
+
+Entries (`--only` picks some; each records its settings):
+- `streaming`: single-frame vs fused streaming inference time (motpose_core.model.bench);
+- `node`: node end-to-end latency p50 / p99 vs the node's model time (motpose_ros.bench_node);
+- `replay`: direct replay throughput of bags/pick_targeted vs the model's rate (motpose_ros.replay);
+- `generation`: `motpose generate` frames/s at 640x480 and 320x240 (motpose_core.synth.bench);
+- `training`: training frames/s, forward + loss + backward + step (motpose_core.train.bench);
+- `flops`: the model's achieved GFLOP/s in a single-frame forward (FLOPs counted with
+  torch.utils.flop_counter, divided by the measured time) next to the machine's float32 matrix
+  multiply GFLOP/s (torch.mm).
+The JSON holds one key per entry that ran, a `machine` section, the `model` measured and a `ratios`
+summary. Without --checkpoint the shipped
+models/motpose_lite.pt is used, or, when it does not exist, a randomly initialised model of the lite
+config (config/synpick_lite.yaml, model section): speed does not depend on the weights. The file is
+written atomically once every selected entry has run; a failed entry is recorded with its error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm import tqdm
+
+from motpose_core.model.config import ModelConfig
+
+REPO = Path(__file__).resolve().parent.parent
+LITE_CONFIG = REPO / "config" / "synpick_lite.yaml"
+REPLAY_BAG = REPO / "bags" / "pick_targeted"
+DEFAULT_OUT = Path("benchmarks") / "bench.json"
+ENTRIES = ("streaming", "node", "replay", "generation", "training", "flops")
+
+# Per entry: settings of the full run and of --quick (tests, smoke runs).
+SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
+    "streaming": {"full": {"frames": 40}, "quick": {"frames": 3}},
+    "node": {"full": {"frames": 100, "overload_s": 15.0, "image_size": [640, 480]},
+             "quick": {"frames": 10, "overload_s": 2.0, "image_size": [320, 240]}},
+    "replay": {"full": {"bag": str(REPLAY_BAG), "repeats": 2},
+               "quick": {"bag": str(REPLAY_BAG), "repeats": 1}},
+    "generation": {"full": {"resolutions": [[640, 480], [320, 240]], "frames": 60, "sequences": 2,
+                            "workers": 2},
+                   "quick": {"resolutions": [[640, 480], [320, 240]], "frames": 2, "sequences": 1,
+                             "workers": 1}},
+    "training": {"full": {"config": str(LITE_CONFIG), "steps": 10, "warmup": 2},
+                 "quick": {"config": str(LITE_CONFIG), "steps": 1, "warmup": 1}},
+    "flops": {"full": {"repeats": 20, "matmul_size": 1024, "matmul_repeats": 20},
+              "quick": {"repeats": 2, "matmul_size": 512, "matmul_repeats": 3}},
+}
+
+
+class BenchError(ValueError):
+    """A problem with the command's inputs, reported without a traceback."""
+
+
+@dataclass
+class ModelSource:
+    """The model every entry measures: its config, a checkpoint file of it and where it came from."""
+
+    cfg: ModelConfig
+    checkpoint: Path
+    description: str
+    random: bool
+
+
+def shipped_checkpoint() -> Path:
+    from motpose_core.checkpoint import SHIPPED_CHECKPOINT
+
+    return SHIPPED_CHECKPOINT
+
+
+def model_source(checkpoint: Path | None, tmp: Path) -> ModelSource:
+    """The given checkpoint, else the shipped one, else a random lite model saved under `tmp`."""
+    from motpose_core.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
+    from motpose_core.model.bench import load_model_config
+    from motpose_core.model.motpose import MOTPose
+
+    path = checkpoint if checkpoint is not None else shipped_checkpoint()
+    if checkpoint is not None or path.is_file():
+        try:
+            _, cfg, _ = read_checkpoint(path)
+        except CheckpointError as exc:
+            raise BenchError(str(exc)) from exc
+        return ModelSource(cfg, path, str(path), False)
+    cfg = dataclasses.replace(load_model_config(LITE_CONFIG), pretrained=None)
+    torch.manual_seed(0)
+    saved = save_checkpoint(tmp / "random_lite.pt", MOTPose(cfg, load_pretrained=False), cfg)
+    note = (f"randomly initialised model of {LITE_CONFIG.relative_to(REPO)} (model section): {path} does "
+            "not exist and no --checkpoint was given; speed does not depend on the weights")
+    return ModelSource(cfg, saved, note, True)
+
+
+# ---- the entries ----------------------------------------------------------------------------------
+
+
+def bench_streaming(src: ModelSource, device: str, s: dict) -> dict:
+    from motpose_core.model.bench import measure_streaming
+
+    return measure_streaming(src.cfg, s["frames"], device)
+
+
+def bench_node(src: ModelSource, device: str, s: dict) -> dict:
+    from motpose_ros.bench_node import measure_node_latency
+
+    return measure_node_latency(src.checkpoint, s["frames"], image_size=tuple(s["image_size"]), device=device,
+                                overload_s=s["overload_s"])
+
+
+def bench_replay(src: ModelSource, device: str, s: dict) -> dict:
+    from motpose_ros.replay import measure_replay
+
+    return measure_replay(s["bag"], src.checkpoint, device, repeats=s["repeats"])
+
+
+def bench_generation(src: ModelSource, device: str, s: dict) -> dict:
+    from motpose_core.synth.bench import measure
+
+    runs = [measure(tuple(res), s["frames"], s["sequences"], s["workers"]) for res in s["resolutions"]]
+    return {"device": "cpu (pybullet)", "runs": runs,
+            "frames_per_s": {r["resolution"]: r["frames_per_s"] for r in runs}}
+
+
+def bench_training(src: ModelSource, device: str, s: dict) -> dict:
+    from motpose_core.train.bench import measure_training
+    from motpose_core.train.config import load_train_config
+
+    cfg = load_train_config(s["config"])
+    cfg.model = dataclasses.replace(src.cfg, pretrained=None)
+    cfg.device = device
+    result = measure_training(cfg, s["steps"], s["warmup"])
+    result["model_from"] = src.description
+    return result
+
+
+def _median_seconds(fn: Callable[[], object], repeats: int, device: torch.device) -> float:
+    times = []
+    for _ in range(repeats):
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        t0 = time.perf_counter()
+        fn()
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def matmul_gflops(size: int, repeats: int, device: torch.device) -> dict:
+    """The machine's float32 matrix-multiply rate: median time of torch.mm on (size, size) matrices."""
+    a = torch.randn(size, size, device=device)
+    b = torch.randn(size, size, device=device)
+    torch.mm(a, b)  # warm-up
+    seconds = _median_seconds(lambda: torch.mm(a, b), repeats, device)
+    return {"size": size, "dtype": "float32", "repeats": repeats, "ms_median": round(seconds * 1e3, 3),
+            "gflops_per_s": round(2.0 * size**3 / seconds / 1e9, 2)}
+
+
+def bench_flops(src: ModelSource, device: str, s: dict) -> dict:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from motpose_core.checkpoint import load_checkpoint
+    from motpose_core.device import resolve_device
+
+    dev = resolve_device(device)
+    model, cfg, _ = load_checkpoint(src.checkpoint, dev)
+    w, h = cfg.image_size
+    images = torch.rand(1, 1, 3, h, w, generator=torch.Generator().manual_seed(0)).to(dev)  # (B, T, 3, H, W)
+    K = torch.tensor([[cfg.f_train, 0.0, (w - 1) / 2], [0.0, cfg.f_train, (h - 1) / 2], [0.0, 0.0, 1.0]],
+                     device=dev)[None, None]  # (B, T, 3, 3)
+    forward = lambda: model(images, K, aux=False)  # noqa: E731
+    counter = FlopCounterMode(display=False)
+    with counter:  # with autograd on: the counter's module tracking needs the autograd graph
+        forward()
+    flops = counter.get_total_flops()
+    with torch.inference_mode():
+        forward()  # warm-up
+        seconds = _median_seconds(forward, s["repeats"], dev)
+    model_rate = flops / seconds / 1e9
+    mm = matmul_gflops(s["matmul_size"], s["matmul_repeats"], dev)
+    return {"what": "one single-frame forward (B = T = 1, no auxiliary outputs, preprocessing excluded)",
+            "counted": "FLOPs of matmul, convolution and attention ops (torch.utils.flop_counter)",
+            "device": str(dev), "torch_threads": torch.get_num_threads(), "image_size": [w, h],
+            "backbone": cfg.backbone, "repeats": s["repeats"], "gflop_per_frame": round(flops / 1e9, 4),
+            "forward_ms_median": round(seconds * 1e3, 3), "model_gflops_per_s": round(model_rate, 2),
+            "matmul": mm, "model_over_matmul": round(model_rate / mm["gflops_per_s"], 4)}
+
+
+RUNNERS: dict[str, Callable[[ModelSource, str, dict], dict]] = {
+    "streaming": bench_streaming, "node": bench_node, "replay": bench_replay,
+    "generation": bench_generation, "training": bench_training, "flops": bench_flops,
+}
+
+
+# ---- the report -------------------------------------------------------------------------------------
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine(device: str) -> dict:
+    from motpose_core.device import resolve_device
+
+    dev = resolve_device(device)
+    return {"cpu": cpu_model(), "cores": os.cpu_count(), "cores_usable": len(os.sched_getaffinity(0)),
+            "torch": torch.__version__, "torch_threads": torch.get_num_threads(), "device": str(dev),
+            "gpu": torch.cuda.get_device_name(dev) if dev.type == "cuda" else None,
+            "platform": platform.platform(), "python": platform.python_version(),
+            "loadavg": [round(v, 2) for v in os.getloadavg()]}
+
+
+def _get(entries: dict, *keys: str) -> float | None:
+    value: Any = entries
+    for key in keys:
+        if not isinstance(value, dict) or key not in value:
+            return None
+        value = value[key]
+    return value if isinstance(value, int | float) else None
+
+
+def ratios(entries: dict) -> dict:
+    """The headline ratios of the entries that ran (None where an entry did not run or failed)."""
+    return {"fused_over_single": _get(entries, "streaming", "fused_over_single"),
+            "node_overhead_fraction_p50": _get(entries, "node", "live", "node_overhead_fraction_p50"),
+            "replay_over_model": _get(entries, "replay", "ratio"),
+            "model_gflops_over_matmul_gflops": _get(entries, "flops", "model_over_matmul")}
+
+
+def _finite(value: Any) -> Any:
+    """JSON-safe copy: NaN / inf -> None, tuples and paths -> lists and strings."""
+    if isinstance(value, dict):
+        return {str(k): _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def write_atomic(path: Path, data: dict) -> None:
+    """Write JSON to a temporary sibling, then rename it over `path`."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(json.dumps(_finite(data), indent=2, allow_nan=False) + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def run_entries(names: list[str], src: ModelSource, device: str, quick: bool, progress: bool,
+                log: Callable[[str], None]) -> dict:
+    """Run the named entries in order; each result carries its settings and wall time."""
+    entries: dict[str, dict] = {}
+    threads = torch.get_num_threads()
+    with tqdm(names, desc="bench", unit="entry", disable=not progress) as bar:
+        for name in bar:
+            bar.set_postfix_str(name)
+            settings = SETTINGS[name]["quick" if quick else "full"]
+            t0 = time.perf_counter()
+            try:
+                result = RUNNERS[name](src, device, settings)
+            except Exception as exc:  # a failed entry is recorded; the others still run
+                result = {"error": f"{type(exc).__name__}: {exc}"}
+            finally:
+                torch.set_num_threads(threads)  # an entry may change it (the node benchmark does)
+            result = {"settings": settings, **result, "wall_s": round(time.perf_counter() - t0, 2)}
+            entries[name] = result
+            log(f"{name}: {summary_line(name, result)}")
+    return entries
+
+
+def summary_line(name: str, r: dict) -> str:
+    """One line with an entry's headline numbers."""
+    if "error" in r:
+        return f"FAILED ({r['error']})"
+    if name == "streaming":
+        return (f"single {r['single_frame_ms_median']} ms, fused {r['fused_streaming_ms_median']} ms "
+                f"(x{r['fused_over_single']})")
+    if name == "node":
+        live = r["live"]
+        return (f"end-to-end p50 {live['latency_ms']['p50']} ms, p99 {live['latency_ms']['p99']} ms, "
+                f"node model p50 {live['node_model_ms_p50']} ms "
+                f"(overhead {live['node_overhead_fraction_p50']})")
+    if name == "replay":
+        return (f"replay {r['replay_fps']:.2f} frames/s, model {r['model_fps']:.2f} frames/s "
+                f"(ratio {r['ratio']:.3f})")
+    if name == "generation":
+        return ", ".join(f"{k}: {v} frames/s" for k, v in r["frames_per_s"].items())
+    if name == "training":
+        return f"{r['frames_per_s']} frames/s ({r['step_s']} s per step)"
+    return (f"model {r['model_gflops_per_s']} GFLOP/s ({r['gflop_per_frame']} GFLOP per frame), "
+            f"matmul {r['matmul']['gflops_per_s']} GFLOP/s (x{r['model_over_matmul']})")
+
+
+# ---- command line -------------------------------------------------------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="FILE.json",
+                        help=f"result JSON (default {DEFAULT_OUT})")
+    parser.add_argument("--only", nargs="+", default=None, metavar="NAME",
+                        help=f"run only these entries ({', '.join(ENTRIES)})")
+    parser.add_argument("--checkpoint", type=Path, default=None, metavar="FILE",
+                        help="model checkpoint (default: models/motpose_lite.pt, else a random lite model)")
+    parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    parser.add_argument("--quick", action="store_true", help="tiny frame counts (tests and smoke runs)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def selected(only: list[str] | None) -> list[str]:
+    if not only:
+        return list(ENTRIES)
+    unknown = [n for n in only if n not in ENTRIES]
+    if unknown:
+        raise BenchError(f"unknown benchmark {', '.join(map(repr, unknown))}; "
+                         f"valid names: {', '.join(ENTRIES)}")
+    return [n for n in ENTRIES if n in only]
+
+
+def command_line(args: argparse.Namespace) -> str:
+    parts = ["motpose bench", "--out", str(args.out), "--device", args.device]
+    if args.only:
+        parts += ["--only", *args.only]
+    if args.checkpoint is not None:
+        parts += ["--checkpoint", str(args.checkpoint)]
+    if args.quick:
+        parts.append("--quick")
+    return " ".join(parts)
+
+
+def run(args: argparse.Namespace) -> int:
+    from motpose_core.device import resolve_device
+
+    try:
+        names = selected(args.only)
+        try:
+            resolve_device(args.device)
+        except ValueError as exc:
+            raise BenchError(str(exc)) from exc
+        with tempfile.TemporaryDirectory(prefix="motpose_bench_") as tmp:
+            src = model_source(args.checkpoint, Path(tmp))
+            log = print if args.no_progress else tqdm.write
+            log(f"model: {src.description}")
+            started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+            entries = run_entries(names, src, args.device, args.quick, not args.no_progress, log)
+    except BenchError as exc:
+        print(f"motpose bench: error: {exc}", file=sys.stderr)
+        return 2
+    report = {
+        "command": command_line(args),
+        "started": started,
+        "quick": bool(args.quick),
+        "machine": machine(args.device),
+        "model": {"source": src.description, "random_weights": src.random, "config": src.cfg.to_dict()},
+        **entries,
+        "ratios": ratios(entries),
+    }
+    write_atomic(args.out, report)
+    failed = [n for n, r in entries.items() if "error" in r]
+    print(f"written to {args.out}" + (f"; failed: {', '.join(failed)}" if failed else ""))
+    return 1 if failed else 0

@@ -1,0 +1,221 @@
+"""Model detections -> ROS messages: PoseArray, vision_msgs Detection3D/2D arrays, RViz markers,
+LabelInfo, the debug overlay and the diagnostics status.
+
+Every output header is the source image's header (stamp and frame_id copied, never now()). A
+detection is anything with `obj_id, score, R (3, 3), t (3,), box_xyxy (4,)` (the model's
+`Detection`); `track_ids` are the tracker's ids for the same list, published as `Detection*.id`.
+The builders take the frame's `poses` (from `poses(detections)`, computed once per frame) so that
+the node converts each rotation only once; message construction is most of the node's overhead.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from typing import Any
+
+import cv2
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point, Pose, PoseArray, PoseWithCovariance, Quaternion, Vector3
+from std_msgs.msg import ColorRGBA, Header
+from vision_msgs.msg import (
+    BoundingBox2D,
+    BoundingBox3D,
+    Detection2D,
+    Detection2DArray,
+    Detection3D,
+    Detection3DArray,
+    LabelInfo,
+    ObjectHypothesis,
+    ObjectHypothesisWithPose,
+    Point2D,
+    Pose2D,
+    VisionClass,
+)
+from visualization_msgs.msg import Marker, MarkerArray
+
+from motpose_core.catalog import ObjectCatalog
+from motpose_core.geometry import BOX_EDGES, box_corners, project, transform
+
+MARKER_NAMESPACES = ("boxes", "labels")
+
+
+def copy_header(header: Header) -> Header:
+    """A new Header with the same stamp and frame_id (messages must not share one object)."""
+    out = Header(frame_id=header.frame_id)
+    out.stamp.sec, out.stamp.nanosec = header.stamp.sec, header.stamp.nanosec
+    return out
+
+
+def quaternions(R: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotation matrices -> (n, 4) unit quaternions x, y, z, w with w >= 0 (numpy, batched).
+
+    Shepperd's method: each matrix uses the formula of its largest of trace, R00, R11, R22.
+    """
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    m = R.reshape(-1, 9)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = m.T
+    trace = r00 + r11 + r22
+    case = np.argmax(np.stack([trace, r00, r11, r22], axis=1), axis=1)  # (n,)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s0 = np.sqrt(np.maximum(trace + 1.0, 0.0)) * 2.0
+        s1 = np.sqrt(np.maximum(1.0 + r00 - r11 - r22, 0.0)) * 2.0
+        s2 = np.sqrt(np.maximum(1.0 + r11 - r00 - r22, 0.0)) * 2.0
+        s3 = np.sqrt(np.maximum(1.0 + r22 - r00 - r11, 0.0)) * 2.0
+        candidates = np.stack([
+            np.stack([(r21 - r12) / s0, (r02 - r20) / s0, (r10 - r01) / s0, s0 / 4.0], axis=1),
+            np.stack([s1 / 4.0, (r01 + r10) / s1, (r02 + r20) / s1, (r21 - r12) / s1], axis=1),
+            np.stack([(r01 + r10) / s2, s2 / 4.0, (r12 + r21) / s2, (r02 - r20) / s2], axis=1),
+            np.stack([(r02 + r20) / s3, (r12 + r21) / s3, s3 / 4.0, (r10 - r01) / s3], axis=1),
+        ], axis=1)  # (n, 4 cases, 4)
+    q = candidates[np.arange(R.shape[0]), case]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return np.where(q[:, 3:4] < 0, -q, q)
+
+
+def pose_msg(R: np.ndarray, t: np.ndarray, quat: np.ndarray | None = None) -> Pose:
+    """geometry_msgs/Pose of the object in the camera frame (x_cam = R x_model + t)."""
+    x, y, z, w = (float(v) for v in (quaternions(R)[0] if quat is None else quat))
+    tx, ty, tz = (float(v) for v in np.asarray(t, dtype=np.float64).reshape(3))
+    return Pose(position=Point(x=tx, y=ty, z=tz), orientation=Quaternion(x=x, y=y, z=z, w=w))
+
+
+def poses(detections: Sequence[Any]) -> list[Pose]:
+    """The Pose of every detection (rotations converted in one batch)."""
+    if not detections:
+        return []
+    quats = quaternions(np.stack([d.R for d in detections]))
+    return [pose_msg(d.R, d.t, q) for d, q in zip(detections, quats, strict=True)]
+
+
+def _poses_or(detections: Sequence[Any], frame_poses: Sequence[Pose] | None) -> Sequence[Pose]:
+    return poses(detections) if frame_poses is None else frame_poses
+
+
+def pose_array(detections: Sequence[Any], header: Header,
+               frame_poses: Sequence[Pose] | None = None) -> PoseArray:
+    return PoseArray(header=copy_header(header), poses=list(_poses_or(detections, frame_poses)))
+
+
+def _hypothesis(det: Any, catalog: ObjectCatalog, pose: Pose) -> ObjectHypothesisWithPose:
+    """Class (object name), score and pose; covariance left zero (unknown)."""
+    return ObjectHypothesisWithPose(
+        hypothesis=ObjectHypothesis(class_id=catalog[int(det.obj_id)].name, score=float(det.score)),
+        pose=PoseWithCovariance(pose=pose))
+
+
+def detection3d_array(detections: Sequence[Any], track_ids: Sequence[int], header: Header,
+                      catalog: ObjectCatalog, frame_poses: Sequence[Pose] | None = None) -> Detection3DArray:
+    """class_id = object name, bbox = the object's box (catalogue size, metres) at its pose."""
+    out = Detection3DArray(header=copy_header(header))
+    for det, tid, pose in zip(detections, track_ids, _poses_or(detections, frame_poses), strict=True):
+        sx, sy, sz = (float(v) for v in catalog[int(det.obj_id)].size_m)
+        out.detections.append(Detection3D(
+            header=copy_header(header), results=[_hypothesis(det, catalog, pose)],
+            bbox=BoundingBox3D(center=pose, size=Vector3(x=sx, y=sy, z=sz)), id=str(tid)))
+    return out
+
+
+def detection2d_array(detections: Sequence[Any], track_ids: Sequence[int], header: Header,
+                      catalog: ObjectCatalog, frame_poses: Sequence[Pose] | None = None) -> Detection2DArray:
+    """bbox = the predicted image box (pixels); the hypothesis also carries the 6-D pose."""
+    out = Detection2DArray(header=copy_header(header))
+    for det, tid, pose in zip(detections, track_ids, _poses_or(detections, frame_poses), strict=True):
+        x1, y1, x2, y2 = (float(v) for v in np.asarray(det.box_xyxy).reshape(4))
+        bbox = BoundingBox2D(center=Pose2D(position=Point2D(x=(x1 + x2) / 2.0, y=(y1 + y2) / 2.0), theta=0.0),
+                             size_x=x2 - x1, size_y=y2 - y1)
+        out.detections.append(Detection2D(header=copy_header(header),
+                                          results=[_hypothesis(det, catalog, pose)],
+                                          bbox=bbox, id=str(tid)))
+    return out
+
+
+def _color(catalog: ObjectCatalog, obj_id: int, alpha: float) -> ColorRGBA:
+    r, g, b = catalog[int(obj_id)].proxy_color
+    return ColorRGBA(r=r / 255.0, g=g / 255.0, b=b / 255.0, a=alpha)
+
+
+_MARKER_TEMPLATE = Marker()
+
+
+def _marker(header: Header, ns: str, marker_id: int, action: int, **fields: Any) -> Marker:
+    """A Marker from a shallow copy of a default one (a fresh Marker() costs ~10x more); every
+    field set here is a new object, the untouched defaults are shared and never modified."""
+    m = copy.copy(_MARKER_TEMPLATE)
+    m.header, m.ns, m.id, m.action = copy_header(header), ns, int(marker_id), action
+    for name, value in fields.items():
+        setattr(m, name, value)
+    return m
+
+
+def marker_array(detections: Sequence[Any], track_ids: Sequence[int], header: Header, catalog: ObjectCatalog,
+                 vanished_ids: Sequence[int] = (), frame_poses: Sequence[Pose] | None = None) -> MarkerArray:
+    """A box (CUBE) and a label (TEXT) per detection, marker id = track id; DELETE for `vanished_ids`."""
+    out = MarkerArray()
+    for tid in vanished_ids:
+        for ns in MARKER_NAMESPACES:
+            out.markers.append(_marker(header, ns, tid, Marker.DELETE))
+    for det, tid, pose in zip(detections, track_ids, _poses_or(detections, frame_poses), strict=True):
+        info = catalog[int(det.obj_id)]
+        sx, sy, sz = (float(v) for v in info.size_m)
+        out.markers.append(_marker(header, "boxes", tid, Marker.ADD, type=Marker.CUBE, pose=pose,
+                                   scale=Vector3(x=sx, y=sy, z=sz), color=_color(catalog, det.obj_id, 0.5)))
+        label = Pose(position=Point(x=pose.position.x, y=pose.position.y - 0.6 * info.diameter_m,
+                                    z=pose.position.z), orientation=Quaternion(w=1.0))
+        out.markers.append(_marker(header, "labels", tid, Marker.ADD, type=Marker.TEXT_VIEW_FACING,
+                                   pose=label, scale=Vector3(z=0.02), color=_color(catalog, det.obj_id, 1.0),
+                                   text=f"{info.name} #{tid} {float(det.score):.2f}"))
+    return out
+
+
+def delete_all_markers(header: Header) -> MarkerArray:
+    """Clears every marker of this publisher (sent on reset and deactivate)."""
+    return MarkerArray(markers=[_marker(header, "", 0, Marker.DELETEALL)])
+
+
+def label_info(catalog: ObjectCatalog, header: Header, threshold: float) -> LabelInfo:
+    """The class map (object id -> name) of the catalogue and the score threshold."""
+    classes = [VisionClass(class_id=o.obj_id, class_name=o.name) for o in catalog.objects]
+    return LabelInfo(header=copy_header(header), class_map=classes, threshold=float(threshold))
+
+
+def draw_detections(rgb: np.ndarray, detections: Sequence[Any], track_ids: Sequence[int], K: np.ndarray,
+                    catalog: ObjectCatalog) -> np.ndarray:
+    """A copy of the RGB image with each detection's 3-D box (12 projected edges) and label drawn."""
+    out = np.ascontiguousarray(rgb).copy()
+    for det, tid in zip(detections, track_ids, strict=True):
+        info = catalog[int(det.obj_id)]
+        corners = transform(box_corners(info.size_m), det.R, det.t)  # (8, 3) camera frame
+        color = tuple(int(c) for c in info.proxy_color)
+        if np.any(corners[:, 2] <= 1e-6):
+            continue  # behind or at the camera: no valid projection
+        px = project(corners, K)
+        if not np.all(np.isfinite(px)) or np.abs(px).max() > 1e5:
+            continue
+        pts = np.round(px).astype(np.int32)
+        for a, b in BOX_EDGES:
+            cv2.line(out, (int(pts[a, 0]), int(pts[a, 1])), (int(pts[b, 0]), int(pts[b, 1])), color, 2,
+                     cv2.LINE_AA)
+        x, y = int(pts[:, 0].min()), int(pts[:, 1].min())
+        cv2.putText(out, f"{info.name} #{tid} {float(det.score):.2f}", (x, max(y - 4, 10)),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, color, 1, cv2.LINE_AA)
+    return out
+
+
+def diagnostics(header_stamp, name: str, level: int | bytes, message: str,
+                values: dict[str, Any]) -> DiagnosticArray:
+    """One DiagnosticStatus (name, level OK/WARN/ERROR as int or DiagnosticStatus constant, message,
+    key/values) at `header_stamp`."""
+    level_byte = level if isinstance(level, bytes) else bytes([int(level)])
+    status = DiagnosticStatus(level=level_byte, name=name, message=message, hardware_id="motpose",
+                              values=[KeyValue(key=str(k), value=_format(v)) for k, v in values.items()])
+    out = DiagnosticArray(status=[status])
+    out.header.stamp = header_stamp
+    return out
+
+
+def _format(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.3f}"
+    return str(value)

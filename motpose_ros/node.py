@@ -1,0 +1,474 @@
+"""`motpose_node`: the MOTPose ROS 2 lifecycle node (multi-object 6-D poses from an RGB stream).
+
+Lifecycle: configure loads the checkpoint (and builds the streaming predictor and tracker),
+activate subscribes and starts the inference thread, deactivate stops it and frees the queued
+frames, the temporal cache and the tracks, cleanup frees the model. With `autostart` (default) the
+node configures and activates itself.
+
+Inputs: `image` (sensor_msgs/Image) or, with `compressed`, `<image>/compressed`
+(sensor_msgs/CompressedImage); `camera_info` for K (missing: the checkpoint's training camera,
+with a warning once). Outputs (headers copied from the image): `~/poses`, `~/detections`,
+`~/detections_2d`, `~/markers`, `~/debug_image` (only while subscribed), `~/label_info`
+(latched) and `/diagnostics` once per second.
+
+Threads: subscription callbacks only queue the message. The inference thread takes the newest
+frame (live mode: frames arriving while busy replace the waiting one and are counted as dropped)
+or every frame in order (`lossless`), decodes it and hands it to `motpose_ros.pipeline.FramePipeline`
+(camera, temporal-buffer resets on time jumps / gaps / frame_id or resolution changes, model,
+tracker, messages); this module is the ROS transport around it.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+import warnings
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseArray
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+from std_msgs.msg import Header
+from vision_msgs.msg import Detection2DArray, Detection3DArray, LabelInfo
+from visualization_msgs.msg import MarkerArray
+
+from motpose_core.catalog import CatalogError, ObjectCatalog, load_catalog
+from motpose_ros import messages
+from motpose_ros.image_conversion import ImageConversionError, compressed_to_rgb, image_to_rgb
+from motpose_ros.params import (
+    NodeParams,
+    ParamError,
+    apply_updates,
+    declare_parameters,
+    image_qos,
+    resolve_known_objects,
+)
+from motpose_ros.pipeline import FRAME_OUTPUTS, FramePipeline
+
+NODE_NAME = "motpose_node"
+DIAGNOSTICS_PERIOD_S = 1.0
+OUTPUT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+DEBUG_IMAGE_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+@dataclass
+class QueuedFrame:
+    """A received image message, still encoded, with its arrival time (monotonic seconds)."""
+
+    msg: Any
+    compressed: bool
+    received: float
+
+
+class FrameQueue:
+    """Hand-over between the subscription callback and the inference thread.
+
+    Live mode keeps one slot: a frame arriving while one waits replaces it (`put` returns True:
+    one frame dropped). Lossless mode is a FIFO: every frame is processed, in order.
+    """
+
+    def __init__(self, lossless: bool) -> None:
+        self.lossless = lossless
+        self._items: deque[QueuedFrame] = deque()
+        self._cond = threading.Condition()
+
+    def put(self, item: QueuedFrame) -> bool:
+        with self._cond:
+            dropped = not self.lossless and bool(self._items)
+            if dropped:
+                self._items.clear()
+            self._items.append(item)
+            self._cond.notify()
+            return dropped
+
+    def get(self, timeout: float) -> QueuedFrame | None:
+        with self._cond:
+            if not self._items:
+                self._cond.wait(timeout)
+            return self._items.popleft() if self._items else None
+
+    def clear(self) -> None:
+        with self._cond:
+            self._items.clear()
+
+    def __len__(self) -> int:
+        with self._cond:
+            return len(self._items)
+
+
+class Stats:
+    """Counters and per-period timings for /diagnostics (thread-safe)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.totals = {"received": 0, "processed": 0, "dropped": 0, "bad": 0, "errors": 0, "resets": 0}
+        self._latency_ms: list[float] = []
+        self._model_ms: list[float] = []
+        self._period = {"received": 0, "processed": 0, "dropped": 0}
+        self._since = time.monotonic()
+
+    def count(self, key: str) -> None:
+        with self._lock:
+            self.totals[key] += 1
+            if key in self._period:
+                self._period[key] += 1
+
+    def processed(self, latency_ms: float, model_ms: float) -> None:
+        with self._lock:
+            self.totals["processed"] += 1
+            self._period["processed"] += 1
+            self._latency_ms.append(latency_ms)
+            self._model_ms.append(model_ms)
+
+    def take_period(self) -> dict[str, Any]:
+        """The values of the period since the last call, then a new period starts."""
+        with self._lock:
+            now = time.monotonic()
+            dt = max(now - self._since, 1e-6)
+            lat, mod = np.asarray(self._latency_ms), np.asarray(self._model_ms)
+            out = {
+                "rate_hz": self._period["processed"] / dt,
+                "input_rate_hz": self._period["received"] / dt,
+                "latency_ms_p50": float(np.median(lat)) if lat.size else 0.0,
+                "latency_ms_max": float(lat.max()) if lat.size else 0.0,
+                "model_ms_p50": float(np.median(mod)) if mod.size else 0.0,
+                "dropped_in_period": self._period["dropped"],
+                "frames_received": self.totals["received"],
+                "frames_processed": self.totals["processed"],
+                "dropped_frames": self.totals["dropped"],
+                "bad_frames": self.totals["bad"],
+                "inference_errors": self.totals["errors"],
+                "buffer_resets": self.totals["resets"],
+            }
+            self._latency_ms, self._model_ms = [], []
+            self._period = dict.fromkeys(self._period, 0)
+            self._since = now
+            return out
+
+
+class MotposeNode(LifecycleNode):
+    """The managed MOTPose node (see the module docstring)."""
+
+    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.params: NodeParams = declare_parameters(self)
+        self.catalog: ObjectCatalog = self._load_catalog(self.params.catalog)
+        resolve_known_objects(self.params.known_objects, self.catalog)  # ParamError at start
+        self._active = False
+        self._lock = threading.Lock()  # guards the pending runtime settings
+        self._pending: dict[str, Any] = {}
+        self._camera = None  # the camera of a cleaned-up pipeline, for the next one
+        self._pipeline: FramePipeline | None = None
+        self._last_header = None
+        self._queue = FrameQueue(self.params.lossless)
+        self._worker: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._subs: list = []
+        self._pubs: dict[str, Any] = {}
+        self._diag_pub = None
+        self._diag_timer = None
+        self.stats = Stats()
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    # ---- parameters --------------------------------------------------------------------------
+    @staticmethod
+    def _load_catalog(path: str) -> ObjectCatalog:
+        try:
+            return load_catalog(path or None)
+        except CatalogError as exc:
+            raise ParamError(f"catalog: {exc}") from exc
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        changes = {p.name: p.value for p in parameters}
+        try:
+            new = apply_updates(self.params, changes, self._active)
+            catalog = self._load_catalog(new.catalog) if new.catalog != self.params.catalog else self.catalog
+            known_ids = resolve_known_objects(new.known_objects, catalog)
+        except ParamError as exc:
+            self.get_logger().warning(f"parameter update rejected: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.params, self.catalog = new, catalog
+        with self._lock:
+            if "known_objects" in changes:
+                self._pending["known_objects"] = known_ids
+            for name in ("score_threshold", "max_gap_s"):
+                if name in changes:
+                    self._pending[name] = getattr(new, name)
+        if "known_objects" in changes:
+            self.get_logger().info(f"known_objects: {list(new.known_objects) or 'all objects'}")
+        if "score_threshold" in changes and "label_info" in self._pubs:
+            self._publish_label_info()
+        return SetParametersResult(successful=True)
+
+    # ---- lifecycle ---------------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self._build_pipeline()
+        except (ValueError, OSError, RuntimeError) as exc:
+            self.get_logger().error(f"configure failed: {exc}")
+            self._pipeline = None
+            return TransitionCallbackReturn.FAILURE
+        self._pubs = {
+            "poses": self.create_lifecycle_publisher(PoseArray, "~/poses", OUTPUT_QOS),
+            "detections": self.create_lifecycle_publisher(Detection3DArray, "~/detections", OUTPUT_QOS),
+            "detections_2d": self.create_lifecycle_publisher(Detection2DArray, "~/detections_2d", OUTPUT_QOS),
+            "markers": self.create_lifecycle_publisher(MarkerArray, "~/markers", OUTPUT_QOS),
+            "debug_image": self.create_lifecycle_publisher(Image, "~/debug_image", DEBUG_IMAGE_QOS),
+            "label_info": self.create_lifecycle_publisher(LabelInfo, "~/label_info", LATCHED_QOS),
+        }
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS)
+        self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        self.get_logger().info("configured")
+        return super().on_configure(state)
+
+    def _build_pipeline(self) -> None:
+        p = self.params
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                pipeline = FramePipeline(p, self.catalog, self._camera, self._on_reset, self._on_fallback)
+            finally:
+                for w in caught:
+                    self.get_logger().warning(str(w.message))
+        self._pipeline = pipeline
+        cfg, window = pipeline.model_cfg, pipeline.predictor.window
+        self.get_logger().info(
+            f"loaded {p.checkpoint} on {pipeline.device}: {cfg.backbone}, {cfg.num_queries} queries, input "
+            f"{cfg.image_size[0]}x{cfg.image_size[1]}, window {window} (trained {cfg.window}), "
+            f"temporal fusion {'on' if window > 1 else 'off'}, poses {p.pose_source}")
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        p = self.params
+        qos = image_qos(p)
+        self._last_header = None
+        self._pipeline.reset()
+        self._queue = FrameQueue(p.lossless)
+        if p.compressed:
+            topic = self.resolve_topic_name("image") + "/compressed"
+            self._subs.append(self.create_subscription(CompressedImage, topic, self._on_compressed, qos))
+        else:
+            self._subs.append(self.create_subscription(Image, "image", self._on_image, qos))
+        self._subs.append(self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos))
+        if p.lossless and (p.qos_reliability != "reliable" or p.qos_depth < 10):
+            self.get_logger().warning(
+                "lossless with best_effort QoS or a small qos_depth: DDS itself may drop frames; "
+                "use qos_reliability: reliable and a larger qos_depth for replay")
+        self._stop.clear()
+        self._worker = threading.Thread(target=self._run_worker, name="motpose-inference", daemon=True)
+        self._worker.start()
+        ret = super().on_activate(state)
+        self._active = True
+        self._publish_label_info()
+        self.get_logger().info(f"activated: {'lossless' if p.lossless else 'live'} mode, input "
+                               f"{self._subs[0].topic_name}")
+        return ret
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_processing()
+        if "markers" in self._pubs:
+            self._pubs["markers"].publish(messages.delete_all_markers(self._last_header or Header()))
+        self.get_logger().info("deactivated")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        self.get_logger().info("cleaned up")
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_processing()
+        self._release()
+        return super().on_shutdown(state)
+
+    def _stop_processing(self) -> None:
+        """Unsubscribe, stop the inference thread, free queued frames, temporal cache and tracks."""
+        self._active = False
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        self._subs = []
+        self._stop.set()
+        if self._worker is not None:
+            self._worker.join(timeout=30.0)
+            self._worker = None
+        self._queue.clear()
+        if self._pipeline is not None:
+            self._pipeline.reset()
+        self._free_device_memory()
+
+    def _release(self) -> None:
+        """Free the model and the publishers (back to unconfigured)."""
+        for pub in self._pubs.values():
+            self.destroy_lifecycle_publisher(pub)
+        self._pubs = {}
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = None
+        if self._diag_pub is not None:
+            self.destroy_publisher(self._diag_pub)
+            self._diag_pub = None
+        if self._pipeline is not None:
+            self._camera = self._pipeline.camera
+        self._pipeline = None
+        self._free_device_memory()
+
+    @staticmethod
+    def _free_device_memory() -> None:
+        torch = sys.modules.get("torch")
+        if torch is not None and torch.cuda.is_available():
+            torch.cuda.empty_cache()
+
+    # ---- subscription callbacks (never block) --------------------------------------------------
+    def _on_image(self, msg: Image) -> None:
+        self._enqueue(QueuedFrame(msg, False, time.monotonic()))
+
+    def _on_compressed(self, msg: CompressedImage) -> None:
+        self._enqueue(QueuedFrame(msg, True, time.monotonic()))
+
+    def _enqueue(self, frame: QueuedFrame) -> None:
+        self.stats.count("received")
+        if self._queue.put(frame):
+            self.stats.count("dropped")
+
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        try:
+            first = self._pipeline.set_camera_info(msg)
+        except ImageConversionError as exc:
+            self.get_logger().warning(f"camera_info skipped: {exc}", throttle_duration_sec=5.0)
+            return
+        if first:
+            K = self._pipeline.camera[0]
+            self.get_logger().info(f"camera_info received: fx={K[0, 0]:.1f} fy={K[1, 1]:.1f} "
+                                   f"cx={K[0, 2]:.1f} cy={K[1, 2]:.1f} for {msg.width}x{msg.height}")
+
+    # ---- inference thread ----------------------------------------------------------------------
+    def _run_worker(self) -> None:
+        while not self._stop.is_set():
+            frame = self._queue.get(timeout=0.1)
+            if frame is None:
+                continue
+            try:
+                self._process(frame)
+            except Exception as exc:
+                self.stats.count("errors")
+                self.get_logger().error(f"inference failed on a frame: {type(exc).__name__}: {exc}",
+                                        throttle_duration_sec=5.0)
+
+    def _decode(self, frame: QueuedFrame) -> np.ndarray | None:
+        try:
+            return compressed_to_rgb(frame.msg) if frame.compressed else image_to_rgb(frame.msg)
+        except ImageConversionError as exc:
+            self.stats.count("bad")
+            self.get_logger().warning(f"image skipped: {exc}", throttle_duration_sec=5.0)
+            return None
+
+    def _on_fallback(self, K: np.ndarray, size: tuple[int, int]) -> None:
+        self.get_logger().warning(
+            f"no camera_info on {self.resolve_topic_name('camera_info')}: using the checkpoint's "
+            f"training camera (fx={K[0, 0]:.1f}, fy={K[1, 1]:.1f} at {size[0]}x{size[1]}) "
+            "until one arrives")
+
+    def _on_reset(self, reason: str) -> None:
+        self.stats.count("resets")
+        self.get_logger().info(f"temporal buffer reset: {reason}")
+
+    def _apply_pending(self) -> None:
+        with self._lock:
+            pending, self._pending = self._pending, {}
+        predictor = self._pipeline.predictor
+        if "known_objects" in pending:
+            predictor.set_known_objects(pending["known_objects"])
+        if "score_threshold" in pending:
+            predictor.score_threshold = pending["score_threshold"]
+        if "max_gap_s" in pending:
+            self._pipeline.max_gap_s = pending["max_gap_s"]
+
+    def _process(self, frame: QueuedFrame) -> None:
+        rgb = self._decode(frame)
+        if rgb is None:
+            return
+        self._apply_pending()
+        pubs = self._pubs
+        wanted = [name for name in FRAME_OUTPUTS if pubs[name].get_subscription_count() > 0]
+        result = self._pipeline.process(frame.msg.header, rgb, wanted)
+        for name, msg in result.messages.items():
+            pubs[name].publish(msg)
+        self._last_header = frame.msg.header
+        self.stats.processed((time.monotonic() - frame.received) * 1e3, result.model_ms)
+
+    def _publish_label_info(self) -> None:
+        header = Header(frame_id="")
+        header.stamp = self.get_clock().now().to_msg()
+        info = messages.label_info(self.catalog, header, self.params.score_threshold)
+        self._pubs["label_info"].publish(info)
+
+    def _publish_diagnostics(self) -> None:
+        if self._diag_pub is None:
+            return
+        values = self.stats.take_period()
+        values["state"] = "active" if self._active else "inactive"
+        values["queue_length"] = len(self._queue)
+        values["mode"] = "lossless" if self.params.lossless else "live"
+        pipeline = self._pipeline
+        camera = pipeline.camera if pipeline is not None else self._camera
+        values["frames_in_window"] = pipeline.predictor.frames_in_window if pipeline is not None else 0
+        values["camera_info"] = "received" if camera is not None else "fallback (training camera)"
+        level, message = DiagnosticStatus.OK, "ok"
+        if not self._active:
+            message = "inactive"
+        elif values["inference_errors"]:
+            level, message = DiagnosticStatus.ERROR, "inference errors"
+        elif values["dropped_in_period"]:
+            level, message = DiagnosticStatus.WARN, "dropping frames (inference slower than the input)"
+        elif values["frames_received"] and camera is None:
+            level, message = DiagnosticStatus.WARN, "no camera_info: using the training camera"
+        stamp = self.get_clock().now().to_msg()
+        name = f"{self.get_name()}: inference"
+        self._diag_pub.publish(messages.diagnostics(stamp, name, level, message, values))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of `motpose_node` (`ros2 run motpose motpose_node --ros-args ...`)."""
+    rclpy.init(args=args)
+    try:
+        node = MotposeNode()
+    except (ParamError, ParameterException) as exc:
+        rclpy.logging.get_logger(NODE_NAME).error(f"invalid parameters: {exc}")
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    code = 0
+    try:
+        if node.params.autostart:
+            if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                node.get_logger().error("autostart: configure failed (see above); exiting")
+                code = 1
+            elif node.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+                node.get_logger().error("autostart: activate failed; exiting")
+                code = 1
+        if code == 0:
+            executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node._stop_processing()
+        executor.remove_node(node)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,184 @@
+"""The node's parameters: declaration with descriptions, validation with reasons, the input QoS.
+
+`NodeParams` is the validated, immutable view of every parameter. `declare_parameters(node)`
+declares them (values from `--params-file config/node.yaml` or `-p name:=value` override the
+defaults) and returns the validated set, raising `ParamError(reason)` for a bad value;
+`apply_updates(params, changes)` validates a runtime update the same way, so the set-parameters
+callback can answer `SetParametersResult(successful=False, reason=...)` and keep the old values.
+Only `RUNTIME` parameters change while the node is active; the others take effect at the next
+configure / activate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from dataclasses import dataclass
+from typing import Any
+
+from motpose_core.catalog import CatalogError, ObjectCatalog
+
+RELIABILITIES = ("best_effort", "reliable")
+POSE_SOURCES = ("regressed", "pnp")
+RUNTIME = frozenset({"known_objects", "score_threshold", "max_gap_s"})
+_DEVICE = re.compile(r"^(cpu|cuda(:\d+)?)$")
+
+
+class ParamError(ValueError):
+    """An invalid parameter value; the message is the reason given back to the caller."""
+
+
+@dataclass(frozen=True)
+class NodeParams:
+    """Every parameter of `motpose_node`, validated (see config/node.yaml for the meaning)."""
+
+    checkpoint: str = ""
+    catalog: str = ""
+    device: str = "cpu"
+    score_threshold: float = 0.5
+    window: int = 0
+    temporal_fusion: bool = True
+    pose_source: str = "regressed"
+    max_gap_s: float = 0.5
+    qos_reliability: str = "best_effort"
+    qos_depth: int = 1
+    lossless: bool = False
+    compressed: bool = False
+    autostart: bool = True
+    known_objects: tuple[str, ...] = ()
+
+
+DESCRIPTIONS: dict[str, str] = {
+    "checkpoint": "path of the MOTPose checkpoint (.pt) loaded on configure ('' = the shipped model)",
+    "catalog": "object catalogue YAML ('' = config/objects/ycbv.yaml)",
+    "device": "cpu, cuda or cuda:N (CUDA unavailable: a warning and the CPU)",
+    "score_threshold": "minimum detection score in [0, 1] (runtime-changeable)",
+    "window": "temporal window T in frames; 0 = the model's trained window, never more than it",
+    "temporal_fusion": "fuse the last T frames (false: single-frame inference)",
+    "pose_source": "regressed (pose head) or pnp (PnP on the predicted keypoints)",
+    "max_gap_s": "reset the temporal buffer when consecutive stamps are further apart (runtime-changeable)",
+    "qos_reliability": "image / camera_info subscription reliability: best_effort or reliable",
+    "qos_depth": "image / camera_info subscription history depth (keep last N)",
+    "lossless": "queue and process every frame in order (bag replay) instead of dropping while busy",
+    "compressed": "subscribe to image/compressed (sensor_msgs/CompressedImage) instead of image",
+    "autostart": "configure and activate at start (without a lifecycle manager)",
+    "known_objects": "informed detection: object names or ids, repeated per instance "
+                     "([] = all objects; runtime-changeable)",
+}
+
+
+def _fields() -> dict[str, dataclasses.Field]:
+    return {f.name: f for f in dataclasses.fields(NodeParams)}
+
+
+def _known_objects_value(value: Any) -> tuple[str, ...]:
+    """A known_objects parameter value (string array, integer array, empty, or one string) as strings."""
+    if value is None:
+        return ()
+    if isinstance(value, str):
+        return tuple(v.strip() for v in value.split(",") if v.strip())
+    if isinstance(value, list | tuple) or hasattr(value, "tolist"):
+        items = list(value.tolist() if hasattr(value, "tolist") else value)
+        if not items:
+            return ()
+        if all(isinstance(v, str) for v in items):
+            if any(not v.strip() for v in items):
+                raise ParamError("known_objects: empty name in the list")
+            return tuple(v.strip() for v in items)
+        if all(isinstance(v, int) and not isinstance(v, bool) for v in items):
+            return tuple(str(v) for v in items)
+    raise ParamError(f"known_objects must be a list of object names or ids, got {value!r}")
+
+
+def validate(name: str, value: Any) -> Any:
+    """The normalised value of parameter `name`, or ParamError naming the parameter and the problem."""
+    fields = _fields()
+    if name not in fields:
+        raise ParamError(f"unknown parameter '{name}'")
+    if name == "known_objects":
+        return _known_objects_value(value)
+    if name in ("score_threshold", "max_gap_s"):
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise ParamError(f"{name} must be a finite number, got {value!r}")
+        value = float(value)
+        if name == "score_threshold" and not 0.0 <= value <= 1.0:
+            raise ParamError(f"score_threshold must be in [0, 1], got {value}")
+        if name == "max_gap_s" and not value > 0.0:
+            raise ParamError(f"max_gap_s must be positive, got {value}")
+        return value
+    if name in ("window", "qos_depth"):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ParamError(f"{name} must be an integer, got {value!r}")
+        if name == "window" and value < 0:
+            raise ParamError(f"window must be >= 0 (0 = the model's trained window), got {value}")
+        if name == "qos_depth" and not 1 <= value <= 10000:
+            raise ParamError(f"qos_depth must be in 1..10000, got {value}")
+        return int(value)
+    if fields[name].type in ("bool", bool):
+        if not isinstance(value, bool):
+            raise ParamError(f"{name} must be true or false, got {value!r}")
+        return value
+    if not isinstance(value, str):
+        raise ParamError(f"{name} must be a string, got {value!r}")
+    if name == "device" and not _DEVICE.match(value):
+        raise ParamError(f"device must be cpu, cuda or cuda:N, got {value!r}")
+    if name == "pose_source" and value not in POSE_SOURCES:
+        raise ParamError(f"pose_source must be one of {', '.join(POSE_SOURCES)}, got {value!r}")
+    if name == "qos_reliability" and value not in RELIABILITIES:
+        raise ParamError(f"qos_reliability must be one of {', '.join(RELIABILITIES)}, got {value!r}")
+    return value
+
+
+def resolve_known_objects(names: tuple[str, ...], catalog: ObjectCatalog) -> list[int] | None:
+    """Object ids (repetition kept) for known_objects, None when empty; ParamError for unknown names."""
+    if not names:
+        return None
+    ids = []
+    for name in names:
+        try:
+            ids.append(catalog.resolve(name))
+        except CatalogError as exc:
+            raise ParamError(f"known_objects: {exc}") from exc
+    return ids
+
+
+def declare_parameters(node) -> NodeParams:
+    """Declare every parameter on `node` and return them validated (ParamError on a bad value)."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    defaults = NodeParams()
+    values = {}
+    for name in _fields():
+        if name == "known_objects":
+            # dynamically typed so that names, ids and an empty list ([] or '') are all accepted
+            descriptor = ParameterDescriptor(description=DESCRIPTIONS[name], dynamic_typing=True)
+            param = node.declare_parameter(name, None, descriptor)
+        else:
+            descriptor = ParameterDescriptor(description=DESCRIPTIONS[name])
+            param = node.declare_parameter(name, getattr(defaults, name), descriptor)
+        values[name] = validate(name, param.value)
+    return NodeParams(**values)
+
+
+def apply_updates(params: NodeParams, changes: dict[str, Any], active: bool) -> NodeParams:
+    """`params` with `changes` (name -> new value) applied and validated; ParamError with the reason."""
+    values = {}
+    for name, value in changes.items():
+        if name not in _fields():
+            continue  # not ours (e.g. use_sim_time)
+        if active and name not in RUNTIME:
+            raise ParamError(f"{name} cannot change while the node is active (deactivate first; "
+                             f"changeable while active: {', '.join(sorted(RUNTIME))})")
+        values[name] = validate(name, value)
+    return dataclasses.replace(params, **values)
+
+
+def image_qos(params: NodeParams):
+    """The QoS of the image and camera_info subscriptions (default: sensor data, keep last 1)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    reliable = params.qos_reliability == "reliable"
+    reliability = ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=params.qos_depth, reliability=reliability,
+                      durability=DurabilityPolicy.VOLATILE)

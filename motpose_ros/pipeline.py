@@ -1,0 +1,221 @@
+"""Per-frame processing of `motpose_node` without ROS transport: a decoded image in, the messages of
+the node's per-frame outputs out.
+
+`FramePipeline` loads the checkpoint into a `StreamingPredictor` (window and temporal fusion from
+the node parameters) and, for each image: takes K from the latest camera_info (else the
+checkpoint's training camera), rescaled to the image's size; resets the temporal buffer and the
+tracker when time jumps backwards, the gap exceeds `max_gap_s`, or the frame_id or resolution
+changes; runs the model and the tracker; builds the asked-for messages (`motpose_ros.messages`),
+with the marker bookkeeping: DELETE for track ids that vanished, DELETEALL first after a reset.
+`motpose_node` publishes the messages; `motpose replay` (direct mode) records them.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Collection
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from motpose_core.catalog import ObjectCatalog
+from motpose_core.geometry import scale_intrinsics
+from motpose_ros import messages
+from motpose_ros.image_conversion import camera_info_to_K, rgb_to_image
+from motpose_ros.params import NodeParams, resolve_known_objects
+
+FRAME_OUTPUTS = ("poses", "detections", "detections_2d", "markers", "debug_image")
+Camera = tuple[np.ndarray, tuple[int, int]]  # K (3, 3) for an image of (W, H) pixels, 0 = unknown
+
+
+def fallback_camera(cfg, extra: dict) -> Camera:
+    """The training camera of a checkpoint: (K, (W, H)) from extra["camera_K"] / ["image_size"],
+    else a pinhole with the config's f_train centred in the model input size."""
+    K_raw, size = extra.get("camera_K"), extra.get("image_size")
+    if K_raw is not None and size is not None:
+        K = np.asarray(K_raw, dtype=np.float64)
+        if K.shape == (3, 3) and np.all(np.isfinite(K)) and K[0, 0] > 0 and K[1, 1] > 0 and len(size) == 2:
+            return K, (int(size[0]), int(size[1]))
+    w, h = cfg.image_size
+    f = float(cfg.f_train)
+    return np.array([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]]), (int(w), int(h))
+
+
+def K_for_size(K: np.ndarray, size: tuple[int, int], image_wh: tuple[int, int]) -> np.ndarray:
+    """K (for an image of `size` (W, H), 0 = unknown) rescaled to an image of `image_wh`."""
+    w, h = size
+    if w <= 0 or h <= 0 or (w, h) == tuple(image_wh):
+        return K
+    return scale_intrinsics(K, image_wh[0] / w, image_wh[1] / h)
+
+
+def camera_from_info(msg) -> Camera:
+    """(K, (W, H)) of a sensor_msgs/CameraInfo; ImageConversionError for an invalid one."""
+    return camera_info_to_K(msg), (int(msg.width), int(msg.height))
+
+
+@dataclass
+class FrameResult:
+    """What one frame gave: the messages (output short name -> rclpy message, FRAME_OUTPUTS order,
+    only the asked-for outputs), the detections with their track ids, the K used and the model time."""
+
+    messages: dict[str, Any]
+    detections: list
+    track_ids: list[int]
+    K: np.ndarray  # (3, 3) for the image's pixels
+    model_ms: float
+
+
+def shipped_checkpoint() -> Path:
+    """The shipped model: beside the sources (checkout, pip -e) or in the package's share folder (colcon)."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+    from motpose_core.checkpoint import SHIPPED_CHECKPOINT
+
+    if SHIPPED_CHECKPOINT.is_file():
+        return SHIPPED_CHECKPOINT
+    try:
+        installed = Path(get_package_share_directory("motpose")) / "models" / SHIPPED_CHECKPOINT.name
+    except PackageNotFoundError:
+        installed = None
+    if installed is None or not installed.is_file():
+        raise ValueError(f"parameter 'checkpoint' is empty and the shipped model {SHIPPED_CHECKPOINT} is "
+                         "missing: give the path of a MOTPose checkpoint")
+    return installed
+
+
+class FramePipeline:
+    """The node's per-frame logic (module docstring). `camera` is the camera to start with;
+    `on_reset(reason)` is called when the temporal buffer is reset, `on_fallback(K, size)` the first
+    time (since construction or `reset`) a frame has no camera_info and gets the training camera.
+
+    `set_camera_info` may be called from another thread than `process`; `max_gap_s`,
+    `predictor.score_threshold` and `predictor.set_known_objects` may change between frames.
+    """
+
+    def __init__(self, params: NodeParams, catalog: ObjectCatalog, camera: Camera | None = None,
+                 on_reset: Callable[[str], None] | None = None,
+                 on_fallback: Callable[[np.ndarray, tuple[int, int]], None] | None = None) -> None:
+        from motpose_core.checkpoint import load_checkpoint
+        from motpose_core.device import resolve_device
+        from motpose_core.model.streaming import StreamingPredictor
+        from motpose_core.tracking import Tracker
+
+        checkpoint = params.checkpoint or shipped_checkpoint()
+        self.catalog = catalog
+        self.max_gap_s = params.max_gap_s
+        self.device = resolve_device(params.device)
+        model, self.model_cfg, extra = load_checkpoint(checkpoint, self.device)
+        window = (params.window or None) if params.temporal_fusion else 1
+        known = resolve_known_objects(params.known_objects, catalog)
+        self.predictor = StreamingPredictor(model, catalog, self.device, params.score_threshold,
+                                            params.pose_source, known, window=window)
+        self.tracker = Tracker()
+        self.fallback = fallback_camera(self.model_cfg, extra)
+        self._on_reset, self._on_fallback = on_reset, on_fallback
+        self._lock = threading.Lock()  # guards the camera
+        self._camera = camera
+        self.reset()
+
+    @property
+    def camera(self) -> Camera | None:
+        """The latest camera_info's (K, (W, H)), None before the first one."""
+        with self._lock:
+            return self._camera
+
+    def set_camera_info(self, msg) -> bool:
+        """Use this sensor_msgs/CameraInfo from now on; True when it is the first one.
+        ImageConversionError (nothing changed) for an invalid one."""
+        camera = camera_from_info(msg)
+        with self._lock:
+            first = self._camera is None
+            self._camera = camera
+        return first
+
+    def reset(self) -> None:
+        """Start over: empty temporal buffer, no tracks, no previous frame or markers."""
+        self.predictor.reset()
+        self.tracker.reset()
+        self._last: tuple[int, str, tuple[int, int]] | None = None
+        self._marker_ids: set[int] = set()
+        self._clear_markers = False
+        self._warned_fallback = False
+
+    def process(self, header, rgb: np.ndarray, outputs: Collection[str] = FRAME_OUTPUTS) -> FrameResult:
+        """One decoded (H, W, 3) RGB image with its header -> the messages of `outputs` and more."""
+        unknown = set(outputs) - set(FRAME_OUTPUTS)
+        if unknown:
+            raise ValueError(f"unknown outputs {sorted(unknown)}; known: {', '.join(FRAME_OUTPUTS)}")
+        image_wh = (int(rgb.shape[1]), int(rgb.shape[0]))
+        K = self._camera_K(image_wh)
+        reason = self._reset_reason(header, image_wh)
+        if reason is not None:
+            self.predictor.reset()
+            self.tracker.reset()
+            self._clear_markers = True
+            if self._on_reset is not None:
+                self._on_reset(reason)
+        t0 = time.perf_counter()
+        detections = self.predictor.step(rgb, K)
+        model_ms = (time.perf_counter() - t0) * 1e3
+        track_ids = self.tracker.update([d.obj_id for d in detections],
+                                        np.array([d.t for d in detections]).reshape(-1, 3),
+                                        np.array([d.box_xyxy for d in detections]).reshape(-1, 4))
+        msgs = self._messages(header, rgb, K, detections, track_ids, set(outputs))
+        return FrameResult(msgs, detections, track_ids, K, model_ms)
+
+    def _camera_K(self, image_wh: tuple[int, int]) -> np.ndarray:
+        camera = self.camera
+        if camera is not None:
+            return K_for_size(camera[0], camera[1], image_wh)
+        K, size = self.fallback
+        if not self._warned_fallback:
+            self._warned_fallback = True
+            if self._on_fallback is not None:
+                self._on_fallback(K, size)
+        return K_for_size(K, size, image_wh)
+
+    def _reset_reason(self, header, image_wh: tuple[int, int]) -> str | None:
+        stamp = int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+        last, self._last = self._last, (stamp, header.frame_id, image_wh)
+        if last is None:
+            return None
+        last_stamp, last_frame, last_wh = last
+        if header.frame_id != last_frame:
+            return f"frame_id changed from {last_frame!r} to {header.frame_id!r}"
+        if image_wh != last_wh:
+            return f"resolution changed from {last_wh[0]}x{last_wh[1]} to {image_wh[0]}x{image_wh[1]}"
+        if stamp < last_stamp:
+            return f"time jumped backwards by {(last_stamp - stamp) / 1e9:.3f} s"
+        if (stamp - last_stamp) / 1e9 > self.max_gap_s:
+            return f"gap of {(stamp - last_stamp) / 1e9:.3f} s exceeds max_gap_s {self.max_gap_s}"
+        return None
+
+    def _messages(self, header, rgb: np.ndarray, K: np.ndarray, detections: list, track_ids: list[int],
+                  wanted: set[str]) -> dict[str, Any]:
+        """The wanted messages; the marker ids are tracked whether or not markers are wanted."""
+        catalog = self.catalog
+        poses = messages.poses(detections) if wanted else []
+        out: dict[str, Any] = {}
+        if "poses" in wanted:
+            out["poses"] = messages.pose_array(detections, header, poses)
+        if "detections" in wanted:
+            out["detections"] = messages.detection3d_array(detections, track_ids, header, catalog, poses)
+        if "detections_2d" in wanted:
+            out["detections_2d"] = messages.detection2d_array(detections, track_ids, header, catalog, poses)
+        current = set(track_ids)
+        if "markers" in wanted:
+            vanished = [] if self._clear_markers else sorted(self._marker_ids - current)
+            markers = messages.marker_array(detections, track_ids, header, catalog, vanished, poses)
+            if self._clear_markers:
+                markers.markers.insert(0, messages.delete_all_markers(header).markers[0])
+                self._clear_markers = False
+            out["markers"] = markers
+        self._marker_ids = current
+        if "debug_image" in wanted:
+            overlay = messages.draw_detections(rgb, detections, track_ids, K, catalog)
+            out["debug_image"] = rgb_to_image(overlay, messages.copy_header(header), "rgb8")
+        return out

@@ -1,0 +1,508 @@
+"""Shared utilities for tests that exchange real DDS traffic (node tests, vision_msgs, bag tests).
+
+- Isolation: every test process gets its own ROS domain id (from its pid, 1..200) and discovery
+  limited to localhost, so parallel test runs of other engineers never see each other's topics.
+- `RosTestContext`: an rclpy context + one test node + an executor, with bounded waits.
+- `Collector`: a subscription that keeps what it received (thread-safe, queried by stamp).
+- `NodeProcess`: `motpose_node` started as a separate process with `--ros-args`, its log in a file.
+- Message builders: `stamp_msg`, `image_msg`, `camera_info_msg`.
+Every wait here is bounded by a timeout; nothing blocks forever.
+"""
+
+from __future__ import annotations
+
+import array
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+NODE_NAME = "motpose_node"
+
+
+def ros_domain_id(pid: int | None = None) -> int:
+    """A domain id in 1..200 derived from the process id (one per test process)."""
+    return 1 + (os.getpid() if pid is None else pid) % 200
+
+
+def isolate_ros_env(env: dict[str, str] | None = None, domain_id: int | None = None) -> dict[str, str]:
+    """Set (in `env`, default os.environ) the variables that keep DDS traffic in this test run."""
+    env = os.environ if env is None else env
+    env["ROS_DOMAIN_ID"] = str(ros_domain_id() if domain_id is None else domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated in Jazzy; the range above replaces it
+    env.pop("ROS_STATIC_PEERS", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    env["RCUTILS_LOGGING_BUFFERED_STREAM"] = "0"
+    return env
+
+
+def wait_until(predicate: Callable[[], bool], timeout: float, spin: Callable[[float], None] | None = None,
+               period: float = 0.02) -> bool:
+    """Poll `predicate` (spinning `spin(period)` between polls when given) until true or timeout."""
+    deadline = time.monotonic() + timeout
+    while True:
+        if predicate():
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        if spin is not None:
+            spin(period)
+        else:
+            time.sleep(period)
+
+
+class RosTestContext:
+    """An isolated rclpy context with one node and a background executor thread."""
+
+    def __init__(self, node_name: str = "test_client", domain_id: int | None = None) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        isolate_ros_env(domain_id=domain_id)
+        self.domain_id = int(os.environ["ROS_DOMAIN_ID"])
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=self.domain_id)
+        self.node = rclpy.create_node(node_name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name=f"{node_name}-spin", daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:
+                if self._stop.is_set() or not self.context.ok():
+                    return
+                raise
+
+    def add_node(self, node) -> None:
+        self.executor.add_node(node)
+
+    def create_node(self, name: str):
+        import rclpy
+
+        node = rclpy.create_node(name, context=self.context)
+        self.executor.add_node(node)
+        return node
+
+    def shutdown(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        for node in list(self.executor.get_nodes()):
+            self.executor.remove_node(node)
+            node.destroy_node()
+        self.executor.shutdown(timeout_sec=2.0)
+        if self.context.ok():
+            self.context.shutdown()
+
+    def __enter__(self) -> RosTestContext:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.shutdown()
+
+
+def stamp_key(stamp) -> int:
+    """Nanoseconds of a builtin_interfaces/Time (a hashable key for matching by stamp)."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def header_of(msg):
+    """The header of a message; a MarkerArray has none: its first marker's (None when empty)."""
+    if hasattr(msg, "header"):
+        return msg.header
+    markers = getattr(msg, "markers", None)
+    return markers[0].header if markers else None
+
+
+def msg_key(msg) -> int | None:
+    """`stamp_key` of a message's header (None for an empty MarkerArray)."""
+    header = header_of(msg)
+    return None if header is None else stamp_key(header.stamp)
+
+
+class Collector:
+    """Subscribes to one topic and keeps every message with its receive time (monotonic)."""
+
+    def __init__(self, node, msg_type, topic: str, qos=10) -> None:
+        self.topic = topic
+        self._lock = threading.Lock()
+        self._items: list[tuple[float, Any]] = []
+        self.subscription = node.create_subscription(msg_type, topic, self._callback, qos)
+
+    def _callback(self, msg) -> None:
+        with self._lock:
+            self._items.append((time.monotonic(), msg))
+
+    @property
+    def messages(self) -> list:
+        with self._lock:
+            return [m for _, m in self._items]
+
+    @property
+    def timed(self) -> list[tuple[float, Any]]:
+        with self._lock:
+            return list(self._items)
+
+    def count(self) -> int:
+        with self._lock:
+            return len(self._items)
+
+    def by_stamp(self) -> dict[int, Any]:
+        """Last message per header stamp (nanoseconds)."""
+        return {msg_key(m): m for m in self.messages if msg_key(m) is not None}
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+
+    def wait_for_count(self, count: int, timeout: float) -> bool:
+        return wait_until(lambda: self.count() >= count, timeout)
+
+    def wait_for_publisher(self, timeout: float) -> bool:
+        return wait_until(lambda: self.subscription.get_publisher_count() > 0, timeout)
+
+
+# ----------------------------------------------------------------------------------------------
+# Messages
+
+
+def stamp_msg(seconds: float):
+    from builtin_interfaces.msg import Time
+
+    ns = round(seconds * 1e9)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def image_msg(array_hwc: np.ndarray, encoding: str = "rgb8", stamp: float = 0.0, frame_id: str = "camera",
+              step: int | None = None, is_bigendian: bool = False):
+    """A sensor_msgs/Image from an array already laid out for `encoding` (rows padded to `step`)."""
+    from sensor_msgs.msg import Image
+
+    a = np.ascontiguousarray(array_hwc)
+    height, width = a.shape[:2]
+    row = a.reshape(height, -1).view(np.uint8)
+    row_bytes = row.shape[1]
+    step = row_bytes if step is None else step
+    buf = np.zeros((height, step), dtype=np.uint8)
+    buf[:, :row_bytes] = row
+    msg = Image()
+    msg.header.stamp = stamp_msg(stamp)
+    msg.header.frame_id = frame_id
+    msg.height, msg.width, msg.encoding = height, width, encoding
+    msg.is_bigendian = int(is_bigendian)
+    msg.step = step
+    msg.data = array.array("B", buf.tobytes())
+    return msg
+
+
+def camera_info_msg(K: np.ndarray, width: int, height: int, stamp: float = 0.0, frame_id: str = "camera"):
+    from sensor_msgs.msg import CameraInfo
+
+    msg = CameraInfo()
+    msg.header.stamp = stamp_msg(stamp)
+    msg.header.frame_id = frame_id
+    msg.width, msg.height = int(width), int(height)
+    msg.distortion_model = "plumb_bob"
+    msg.d = [0.0] * 5
+    msg.k = [float(v) for v in np.asarray(K, dtype=np.float64).reshape(9)]
+    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    P = np.zeros((3, 4))
+    P[:, :3] = K
+    msg.p = [float(v) for v in P.reshape(12)]
+    return msg
+
+
+def message_to_dict(msg: Any) -> Any:
+    """A ROS message as nested dicts / lists of plain values (for field-by-field comparison)."""
+    if hasattr(msg, "get_fields_and_field_types"):
+        return {name: message_to_dict(getattr(msg, name)) for name in msg.get_fields_and_field_types()}
+    if isinstance(msg, list | tuple):
+        return [message_to_dict(v) for v in msg]
+    if isinstance(msg, array.array | np.ndarray):
+        return [v.item() if hasattr(v, "item") else v for v in msg]
+    return msg
+
+
+# ----------------------------------------------------------------------------------------------
+# The node as a separate process
+
+
+def _param_text(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, list | tuple):
+        return "[" + ",".join(_param_text(v) for v in value) + "]"
+    if isinstance(value, str) and value == "":
+        return "''"
+    return str(value)
+
+
+class NodeProcess:
+    """`python -m motpose_ros.node --ros-args ...` in its own process, isolated like this one."""
+
+    def __init__(self, params: dict[str, Any] | None = None, log_path: str | Path | None = None,
+                 params_file: str | Path | None = None, remaps: dict[str, str] | None = None,
+                 extra_args: Iterable[str] = ()) -> None:
+        self.params = dict(params or {})
+        args = [sys.executable, "-m", "motpose_ros.node", "--ros-args"]
+        if params_file is not None:
+            args += ["--params-file", str(params_file)]
+        for name, value in self.params.items():
+            args += ["-p", f"{name}:={_param_text(value)}"]
+        for src, dst in (remaps or {}).items():
+            args += ["-r", f"{src}:={dst}"]
+        args += list(extra_args)
+        self.args = args
+        self.log_path = Path(log_path) if log_path is not None else None
+        self._log = open(self.log_path, "w") if self.log_path is not None else subprocess.DEVNULL  # noqa: SIM115
+        env = isolate_ros_env(dict(os.environ))
+        env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+        self.process = subprocess.Popen(args, cwd=REPO, env=env, stdout=self._log, stderr=subprocess.STDOUT)
+
+    @property
+    def pid(self) -> int:
+        return self.process.pid
+
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace") if self.log_path is not None else ""
+
+    def wait_for_log(self, text: str, timeout: float) -> bool:
+        return wait_until(lambda: text in self.log() or not self.alive(), timeout) and text in self.log()
+
+    def wait_exit(self, timeout: float) -> int | None:
+        try:
+            return self.process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def rss_bytes(self) -> int:
+        """Resident memory of the process (from /proc), 0 when it is gone."""
+        try:
+            for line in Path(f"/proc/{self.pid}/status").read_text().splitlines():
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) * 1024
+        except OSError:
+            return 0
+        return 0
+
+    def stop(self, timeout: float = 10.0) -> int | None:
+        """SIGINT (a clean shutdown), then SIGKILL after `timeout`; returns the exit code."""
+        if self.alive():
+            self.process.send_signal(signal.SIGINT)
+            if self.wait_exit(timeout) is None:
+                self.process.kill()
+                self.wait_exit(5.0)
+        if self._log is not subprocess.DEVNULL:
+            self._log.close()
+        return self.process.returncode
+
+    def __enter__(self) -> NodeProcess:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+# ----------------------------------------------------------------------------------------------
+# Checkpoints, services and a harness around a running node
+
+TINY_MODEL = {"backbone": "resnet18", "d_model": 32, "nheads": 2, "enc_layers": 1, "dec_layers": 1,
+              "dim_feedforward": 64, "num_queries": 8, "image_size": [64, 48], "window": 4}
+TINY_K = [[80.0, 0.0, 31.5], [0.0, 80.0, 23.5], [0.0, 0.0, 1.0]]
+
+
+def make_tiny_checkpoint(path: str | Path, seed: int = 0, **overrides: Any) -> Path:
+    """A randomly initialised tiny MOTPose checkpoint (64x48 input, T=4) with a training camera."""
+    import torch
+
+    from motpose_core.checkpoint import save_checkpoint
+    from motpose_core.model.config import ModelConfig
+    from motpose_core.model.motpose import MOTPose
+
+    cfg = ModelConfig.from_dict({**TINY_MODEL, **overrides})
+    torch.manual_seed(seed)
+    model = MOTPose(cfg)
+    return save_checkpoint(path, model, cfg, {"camera_K": TINY_K, "image_size": list(cfg.image_size)})
+
+
+def call_service(node, srv_type, name: str, request, timeout: float = 10.0):
+    """Call a service from `node` (spun elsewhere) and return the response, None on timeout."""
+    client = node.create_client(srv_type, name)
+    try:
+        if not client.wait_for_service(timeout_sec=timeout):
+            return None
+        future = client.call_async(request)
+        if not wait_until(future.done, timeout):
+            return None
+        return future.result()
+    finally:
+        node.destroy_client(client)
+
+
+def set_parameters(node, target: str, values: dict[str, Any], timeout: float = 10.0):
+    """SetParametersResult list for `values` set on node `target` (e.g. '/motpose_node')."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    params = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+    request = SetParameters.Request(parameters=params)
+    response = call_service(node, SetParameters, f"{target}/set_parameters", request, timeout)
+    return None if response is None else list(response.results)
+
+
+def get_parameter(node, target: str, name: str, timeout: float = 10.0):
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.parameter import parameter_value_to_python
+
+    request = GetParameters.Request(names=[name])
+    response = call_service(node, GetParameters, f"{target}/get_parameters", request, timeout)
+    return None if response is None else parameter_value_to_python(response.values[0])
+
+
+def change_state(node, target: str, transition: str, timeout: float = 30.0) -> bool:
+    """Trigger a lifecycle transition ('configure', 'activate', 'deactivate', 'cleanup') on `target`."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+
+    transition_id = getattr(Transition, f"TRANSITION_{transition.upper()}")
+    request = ChangeState.Request(transition=Transition(id=transition_id))
+    response = call_service(node, ChangeState, f"{target}/change_state", request, timeout)
+    return bool(response is not None and response.success)
+
+
+def lifecycle_state(node, target: str, timeout: float = 10.0) -> str | None:
+    from lifecycle_msgs.srv import GetState
+
+    response = call_service(node, GetState, f"{target}/get_state", GetState.Request(), timeout)
+    return None if response is None else response.current_state.label
+
+
+class NodeHarness:
+    """Publishers for the node's inputs and collectors for all its outputs, in one test context."""
+
+    OUTPUTS = ("poses", "detections", "detections_2d", "markers")
+
+    def __init__(self, ctx: RosTestContext, node_name: str = NODE_NAME, reliable_input: bool = False,
+                 input_depth: int = 10, image_topic: str = "image") -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseArray
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+        from vision_msgs.msg import Detection2DArray, Detection3DArray, LabelInfo
+        from visualization_msgs.msg import MarkerArray
+
+        self.ctx, self.node, self.name = ctx, ctx.node, node_name
+        reliability = ReliabilityPolicy.RELIABLE if reliable_input else ReliabilityPolicy.BEST_EFFORT
+        in_qos = QoSProfile(depth=input_depth, reliability=reliability)
+        self.image_pub = self.node.create_publisher(Image, image_topic, in_qos)
+        self.compressed_pub = self.node.create_publisher(CompressedImage, f"{image_topic}/compressed", in_qos)
+        self.info_pub = self.node.create_publisher(CameraInfo, "camera_info", in_qos)
+        out_qos = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
+        types = {"poses": PoseArray, "detections": Detection3DArray, "detections_2d": Detection2DArray,
+                 "markers": MarkerArray}
+        self.out = {k: Collector(self.node, t, f"/{node_name}/{k}", out_qos) for k, t in types.items()}
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.label_info = Collector(self.node, LabelInfo, f"/{node_name}/label_info", latched)
+        self.diagnostics = Collector(self.node, DiagnosticArray, "/diagnostics", out_qos)
+        self._debug: Collector | None = None
+        self._image_type = Image
+
+    def subscribe_debug_image(self) -> Collector:
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        if self._debug is None:
+            self._debug = Collector(self.node, self._image_type, f"/{self.name}/debug_image",
+                                    QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
+        return self._debug
+
+    def collectors(self) -> list[Collector]:
+        extra = [self._debug] if self._debug is not None else []
+        return [*self.out.values(), self.label_info, self.diagnostics, *extra]
+
+    def wait_ready(self, timeout: float, compressed: bool = False) -> bool:
+        """The node is active: it subscribes our image topic and publishes every output to us."""
+        pub = self.compressed_pub if compressed else self.image_pub
+
+        def ready() -> bool:
+            return (pub.get_subscription_count() > 0 and self.info_pub.get_subscription_count() > 0
+                    and all(c.subscription.get_publisher_count() > 0 for c in self.out.values()))
+
+        return wait_until(ready, timeout)
+
+    def clear(self) -> None:
+        for c in self.collectors():
+            c.clear()
+
+    def send(self, rgb: np.ndarray | None = None, stamp: float = 0.0, frame_id: str = "camera",
+             K: np.ndarray | None = None, msg=None) -> int:
+        """Publish camera_info (when K is given), then an image (rgb8 from `rgb`, or `msg`).
+
+        Returns the stamp key of the image.
+        """
+        if K is not None:
+            h, w = (rgb.shape[:2] if rgb is not None else (msg.height, msg.width))
+            self.info_pub.publish(camera_info_msg(K, w, h, stamp, frame_id))
+        if msg is None:
+            msg = image_msg(rgb, "rgb8", stamp, frame_id)
+        (self.compressed_pub if hasattr(msg, "format") else self.image_pub).publish(msg)
+        return stamp_key(msg.header.stamp)
+
+    def outputs_for(self, key: int) -> dict[str, Any] | None:
+        """The last message of every output topic with header stamp `key` (ns), None until all arrived.
+
+        The markers of a frame without detections (an empty MarkerArray carries no stamp) are None.
+        """
+        found = {}
+        for name, collector in self.out.items():
+            hits = [m for m in collector.messages if msg_key(m) == key]
+            found[name] = hits[-1] if hits else None
+        if any(found[n] is None for n in ("poses", "detections", "detections_2d")):
+            return None
+        if found["markers"] is None and found["detections"].detections:
+            return None
+        return found
+
+    def wait_outputs(self, key: int, timeout: float) -> dict[str, Any] | None:
+        result: dict[str, Any] = {}
+
+        def arrived() -> bool:
+            got = self.outputs_for(key)
+            if got is not None:
+                result.update(got)
+            return got is not None
+
+        return result if wait_until(arrived, timeout) else None
+
+    def send_and_wait(self, rgb: np.ndarray, stamp: float, frame_id: str = "camera",
+                      K: np.ndarray | None = None, timeout: float = 10.0,
+                      tries: int = 2) -> dict[str, Any] | None:
+        """Send one frame and wait for all its outputs (resent once: best effort may lose a frame)."""
+        for _ in range(tries):
+            got = self.wait_outputs(self.send(rgb, stamp, frame_id, K), timeout)
+            if got is not None:
+                return got
+        return None
+
+    def close(self) -> None:
+        for c in self.collectors():
+            self.node.destroy_subscription(c.subscription)
+        for pub in (self.image_pub, self.compressed_pub, self.info_pub):
+            self.node.destroy_publisher(pub)

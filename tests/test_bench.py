@@ -1,0 +1,94 @@
+"""`motpose bench`: --quick --only streaming flops writes valid JSON with every expected key and
+positive numbers (never timed assertions), and bad --only names fail with the list of valid ones."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from motpose_core.checkpoint import save_checkpoint
+from motpose_core.model.config import ModelConfig
+from motpose_core.model.motpose import MOTPose
+from motpose_ros import bench
+from motpose_ros.cli import main as cli_main
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    """A tiny randomly initialised model (speed entries only need its shape)."""
+    cfg = ModelConfig(backbone="resnet18", d_model=32, nheads=2, enc_layers=1, dec_layers=1,
+                      dim_feedforward=64, num_queries=5, image_size=(64, 48), window=3, f_train=100.0)
+    torch.manual_seed(0)
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", MOTPose(cfg), cfg)
+
+
+def _positive(value) -> bool:
+    return isinstance(value, int | float) and math.isfinite(value) and value > 0
+
+
+def test_quick_streaming_and_flops(tmp_path, checkpoint, capsys):
+    out = tmp_path / "sub" / "bench.json"
+    code = cli_main(["bench", "--quick", "--only", "streaming", "flops", "--checkpoint", str(checkpoint),
+                     "--out", str(out), "--no-progress"])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "streaming:" in text and "flops:" in text and str(out) in text
+    data = json.loads(out.read_text())
+    assert {"machine", "model", "streaming", "flops", "ratios", "command"} <= set(data)
+    assert not {"node", "replay", "generation", "training"} & set(data)
+    assert [p.name for p in out.parent.iterdir()] == ["bench.json"]  # no temporary file left
+
+    machine = data["machine"]
+    assert machine["cpu"] and machine["cores"] >= 1 and machine["torch"] == torch.__version__
+    assert machine["torch_threads"] >= 1 and machine["device"] == "cpu"
+    assert data["model"]["source"] == str(checkpoint) and data["model"]["random_weights"] is False
+    assert data["model"]["config"]["image_size"] == [64, 48]
+
+    streaming = data["streaming"]
+    assert streaming["settings"] == bench.SETTINGS["streaming"]["quick"]
+    for key in ("single_frame_ms_median", "fused_streaming_ms_median", "fused_over_single"):
+        assert _positive(streaming[key]), key
+
+    flops = data["flops"]
+    assert flops["settings"] == bench.SETTINGS["flops"]["quick"]
+    for key in ("gflop_per_frame", "forward_ms_median", "model_gflops_per_s", "model_over_matmul"):
+        assert _positive(flops[key]), key
+    assert _positive(flops["matmul"]["gflops_per_s"]) and flops["matmul"]["size"] == 512
+    assert flops["image_size"] == [64, 48]
+
+    ratios = data["ratios"]
+    assert ratios["fused_over_single"] == streaming["fused_over_single"]
+    assert ratios["model_gflops_over_matmul_gflops"] == flops["model_over_matmul"]
+    assert ratios["node_overhead_fraction_p50"] is None and ratios["replay_over_model"] is None
+
+
+def test_flop_count_grows_with_the_image(checkpoint, tmp_path):
+    """The counted FLOPs are the model's: a 4x larger input costs more than 3x the FLOPs."""
+    small = bench.model_source(checkpoint, tmp_path)
+    cfg = ModelConfig.from_dict({**small.cfg.to_dict(), "image_size": [128, 96]})
+    big_ckpt = save_checkpoint(tmp_path / "big.pt", MOTPose(cfg), cfg)
+    settings = bench.SETTINGS["flops"]["quick"]
+    a = bench.bench_flops(small, "cpu", settings)["gflop_per_frame"]
+    b = bench.bench_flops(bench.model_source(big_ckpt, tmp_path), "cpu", settings)["gflop_per_frame"]
+    assert b > 3 * a > 0
+
+
+def test_random_lite_model_without_checkpoint(tmp_path, monkeypatch):
+    monkeypatch.setattr(bench, "shipped_checkpoint", lambda: tmp_path / "models" / "motpose_lite.pt")
+    src = bench.model_source(None, tmp_path)
+    assert src.random and src.checkpoint.is_file()
+    assert "randomly initialised" in src.description and "synpick_lite.yaml" in src.description
+    assert src.cfg.image_size == (320, 240) and src.cfg.pretrained is None
+
+
+def test_unknown_only_name_is_rejected(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert cli_main(["bench", "--only", "streaming", "warp", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown benchmark 'warp'" in err
+    assert "streaming, node, replay, generation, training, flops" in err
+    assert not out.exists()

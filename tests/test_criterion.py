@@ -1,0 +1,242 @@
+"""The MOTPose loss terms on hand-checkable cases."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from motpose_core import geometry
+from motpose_core.catalog import load_catalog
+from motpose_core.model.criterion import (
+    LossWeights,
+    SetCriterion,
+    cross_ratio_loss,
+    ploss,
+    sloss,
+    temporal_consistency_loss,
+)
+from motpose_core.model.matcher import HungarianMatcher
+
+
+def _rot_z(angle: float) -> torch.Tensor:
+    c, s = math.cos(angle), math.sin(angle)
+    return torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _rot_x(angle: float) -> torch.Tensor:
+    c, s = math.cos(angle), math.sin(angle)
+    return torch.tensor([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+@pytest.fixture(scope="module")
+def catalog():
+    return load_catalog()
+
+
+def _projected_ibb(size_m, R, t, K, wh):
+    pts = geometry.project_model(geometry.ibb_keypoints(size_m), R, t, K)
+    return torch.tensor(pts / np.asarray(wh, dtype=np.float64), dtype=torch.float32)
+
+
+def test_shapematch_zero_for_symmetric_rotation_ploss_not(catalog):
+    bowl = catalog.resolve("024_bowl")  # symmetric in the catalogue: a cylinder proxy, z the axis
+    assert catalog[bowl].symmetric
+    points = torch.as_tensor(catalog.model_points(bowl, 400), dtype=torch.float32)[None]
+    R_gt = _rot_x(0.3)[None]
+    R_pred = R_gt @ _rot_z(math.pi / 2)[None]  # rotate about the symmetry axis
+    s = sloss(R_pred, R_gt, points)
+    p = ploss(R_pred, R_gt, points)
+    assert p.item() > 1e-3
+    # a sampled surface is symmetric only up to the sampling density: compare to the point spacing
+    assert s.item() < 0.02 * p.item()
+    # and a rotation that is not a symmetry is penalised by both
+    R_bad = R_gt @ _rot_x(math.pi / 2)[None]
+    assert sloss(R_bad, R_gt, points).item() > 10 * s.item()
+
+
+def test_ploss_hand_value():
+    points = torch.tensor([[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]])
+    R_pred = _rot_z(math.pi)[None]  # x -> -x, y -> -y: each point moves by 2
+    assert ploss(R_pred, torch.eye(3)[None], points).item() == pytest.approx(0.5 * 4.0)
+    assert ploss(torch.eye(3)[None], torch.eye(3)[None], points).item() == 0.0
+
+
+def test_sloss_is_min_over_points():
+    points = torch.tensor([[[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]])
+    # rotating by pi about z swaps the two points: zero for SLoss, 0.5 * 4 for PLoss
+    R_pred = _rot_z(math.pi)[None]
+    assert sloss(R_pred, torch.eye(3)[None], points).item() == pytest.approx(0.0, abs=1e-6)
+    assert ploss(R_pred, torch.eye(3)[None], points).item() == pytest.approx(2.0)
+
+
+def test_cross_ratio_zero_for_projected_ibb(catalog):
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    size = catalog[2].size_m
+    R = (_rot_x(0.7) @ _rot_z(0.4)).numpy().astype(np.float64)
+    kp = _projected_ibb(size, R, np.array([0.05, -0.02, 0.6]), K, (640, 480))
+    loss = cross_ratio_loss(kp[None], min_edge=0.0)
+    assert loss.item() == pytest.approx(0.0, abs=1e-6)
+    # moving the one-third points off their place breaks the cross ratio
+    bad = kp.clone()
+    bad[8:20] = 0.5 * (bad[8:20] + bad[20:32])
+    assert cross_ratio_loss(bad[None], min_edge=0.0).item() > 1e-2
+
+
+def test_cross_ratio_skips_short_edges():
+    kp = torch.rand(1, 32, 2) * 0.01  # every edge shorter than min_edge
+    assert cross_ratio_loss(kp, min_edge=0.1).item() == 0.0
+    assert cross_ratio_loss(kp, min_edge=0.0).item() > 0.0
+
+
+def test_temporal_consistency_hand_value():
+    emb = torch.zeros(1, 3, 2, 4)
+    emb[:, 1] = 1.0  # steps 0 -> 1 and 1 -> 2 each differ by 1 everywhere
+    assert temporal_consistency_loss(emb).item() == pytest.approx(1.0)
+    assert temporal_consistency_loss(torch.ones(2, 4, 3, 8)).item() == 0.0
+
+
+def _simple_criterion(num_classes=3, weights=None, eos=0.1):
+    points = torch.randn(num_classes, 50, 3) * 0.05
+    symmetric = torch.zeros(num_classes, dtype=torch.bool)
+    return SetCriterion(num_classes, HungarianMatcher(), points, symmetric, weights, eos_coef=eos)
+
+
+def _perfect_outputs(target, n, num_classes):
+    m = len(target["labels"])
+    logits = torch.full((1, n, num_classes + 1), -20.0)
+    logits[0, :, -1] = 20.0
+    logits[0, torch.arange(m), target["labels"]] = 20.0
+    logits[0, torch.arange(m), -1] = -20.0
+    pad = lambda x, fill: torch.cat([x, fill.expand(n - m, *x.shape[1:])])[None]  # noqa: E731
+    return {
+        "pred_logits": logits,
+        "pred_boxes": pad(target["boxes"], torch.tensor([0.5, 0.5, 0.1, 0.1])),
+        "pred_keypoints": pad(target["keypoints"], torch.full((32, 2), 0.5)),
+        "pred_R": pad(target["R"], torch.eye(3)),
+        "pred_t": pad(target["t"], torch.tensor([0.0, 0.0, 1.0])),
+    }
+
+
+def _target():
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    R0 = _rot_x(0.5).numpy().astype(np.float64)
+    R1 = _rot_z(1.0).numpy().astype(np.float64)
+    wh = (640, 480)
+    kp = torch.stack([_projected_ibb(np.array([0.1, 0.08, 0.12]), R0, np.array([0.0, 0.0, 0.7]), K, wh),
+                      _projected_ibb(np.array([0.06, 0.06, 0.1]), R1, np.array([0.1, 0.05, 0.8]), K, wh)])
+    boxes = torch.tensor([[0.5, 0.5, 0.2, 0.2], [0.7, 0.6, 0.1, 0.1]])
+    return {"labels": torch.tensor([2, 0]), "boxes": boxes,
+            "keypoints": kp, "R": torch.tensor(np.stack([R0, R1]), dtype=torch.float32),
+            "t": torch.tensor([[0.0, 0.0, 0.7], [0.1, 0.05, 0.8]])}
+
+
+def test_perfect_prediction_has_near_zero_losses():
+    crit = _simple_criterion()
+    tgt = _target()
+    losses = crit(_perfect_outputs(tgt, 5, 3), [tgt])
+    for key in ("loss_ce", "loss_bbox", "loss_giou", "loss_kp", "loss_cr", "loss_t", "loss_rot"):
+        assert losses[key].item() == pytest.approx(0.0, abs=1e-5), key
+
+
+def test_loss_terms_hand_values():
+    crit = _simple_criterion(eos=0.1)
+    tgt = _target()
+    out = _perfect_outputs(tgt, 4, 3)
+    out["pred_boxes"][0, 0] += torch.tensor([0.1, 0.0, 0.0, 0.0])  # L1 0.1 on one of 2 objects
+    out["pred_t"][0, 1] += torch.tensor([0.0, 0.3, 0.0])  # squared error 0.09 on one of 2 objects
+    out["pred_keypoints"][0, 0] += 0.02  # L1 (x + y) 0.04 per point on one of 2 objects
+    out["pred_logits"][0, 3] = 0.0  # an unmatched query with uniform logits
+    losses = crit(out, [tgt])
+    assert losses["loss_bbox"].item() == pytest.approx(0.1 / 2, abs=1e-6)
+    assert losses["loss_t"].item() == pytest.approx(0.09 / 2, abs=1e-6)
+    assert losses["loss_kp"].item() == pytest.approx(0.04 / 2, abs=1e-6)
+    # class NLL: weighted mean with no-object weight 0.1: only the uniform query costs log(4)
+    expected_ce = 0.1 * math.log(4) / (2 * 1.0 + 2 * 0.1)
+    assert losses["loss_ce"].item() == pytest.approx(expected_ce, rel=1e-3)
+    # giou of a box shifted by half its width: iou 1/3, hull = union
+    assert losses["loss_giou"].item() == pytest.approx((1 - 1 / 3) / 2, rel=1e-4)
+    w = LossWeights()
+    total = (w.cls * losses["loss_ce"] + w.bbox * losses["loss_bbox"] + w.giou * losses["loss_giou"]
+             + w.keypoints * losses["loss_kp"] + w.cross_ratio * losses["loss_cr"]
+             + w.pose * (losses["loss_t"] + losses["loss_rot"]))
+    assert losses["loss"].item() == pytest.approx(total.item(), rel=1e-5)
+
+
+def test_matching_is_permutation_invariant():
+    crit = _simple_criterion()
+    tgt = _target()
+    out = _perfect_outputs(tgt, 5, 3)
+    perm = torch.tensor([3, 0, 4, 1, 2])
+    shuffled = {k: v[:, perm] for k, v in out.items()}
+    a, b = crit(out, [tgt]), crit(shuffled, [tgt])
+    assert b["loss"].item() == pytest.approx(a["loss"].item(), abs=1e-6)
+
+
+def test_aux_and_temporal_terms_are_weighted():
+    crit = _simple_criterion()
+    tgt = _target()
+    out = _perfect_outputs(tgt, 4, 3)
+    aux = {k: v.clone() for k, v in out.items()}
+    aux["pred_boxes"][0, 0, 0] += 0.2
+    out["aux_outputs"] = [aux]
+    out["frame_embeddings"] = torch.zeros(1, 2, 4, 8)
+    out["frame_embeddings"][:, 1] = 0.5
+    losses = crit(out, [tgt])
+    assert losses["loss_bbox_0"].item() == pytest.approx(0.2 / 2, abs=1e-6)
+    assert losses["loss_temporal"].item() == pytest.approx(0.25)
+    weights = LossWeights()
+    expected = 0.1 * losses["loss_temporal"].item()
+    for key, value in losses.items():
+        if key in ("loss", "loss_temporal"):
+            continue
+        base = key.removesuffix("_0")
+        expected += weights.per_term()[base] * value.item()
+    assert losses["loss"].item() == pytest.approx(expected, abs=1e-6)
+    assert losses["loss"].item() > 5.0 * losses["loss_bbox_0"].item() + 0.1 * losses["loss_temporal"].item()
+
+
+def test_symmetric_class_uses_shapematch(catalog):
+    crit = SetCriterion.from_catalog(catalog, HungarianMatcher(), num_points=300)
+    bowl = catalog.resolve("024_bowl")
+    can = catalog.resolve("002_master_chef_can")  # a cylinder proxy too, but not symmetric in the catalogue
+    R_gt = torch.eye(3)
+    R_pred = _rot_z(math.pi / 2)
+    for obj_id, symmetric in ((bowl, True), (can, False)):
+        tgt = {"labels": torch.tensor([obj_id - 1]), "boxes": torch.tensor([[0.5, 0.5, 0.2, 0.2]]),
+               "R": R_gt[None], "t": torch.tensor([[0.0, 0.0, 1.0]])}
+        logits = torch.full((1, 2, 22), -10.0)
+        logits[0, 0, obj_id - 1] = 10.0
+        logits[0, 1, -1] = 10.0
+        boxes = torch.tensor([[[0.5, 0.5, 0.2, 0.2], [0.2, 0.2, 0.1, 0.1]]])
+        out = {"pred_logits": logits, "pred_boxes": boxes,
+               "pred_R": torch.stack([R_pred, R_gt])[None], "pred_t": torch.tensor([[[0.0, 0.0, 1.0]] * 2])}
+        rot = crit(out, [tgt])["loss_rot"].item()
+        assert (rot < 5e-5) == symmetric, (obj_id, rot)
+
+
+def test_losses_backpropagate():
+    crit = _simple_criterion()
+    tgt = _target()
+    out = _perfect_outputs(tgt, 4, 3)
+    params = {k: (v + 0.05 * torch.randn_like(v)).requires_grad_() for k, v in out.items()}
+    loss = crit(params, [tgt])["loss"]
+    loss.backward()
+    for k, v in params.items():
+        assert v.grad is not None and torch.isfinite(v.grad).all(), k
+    assert loss.item() > 0
+
+
+def test_all_frames_terms_are_the_mean_over_the_supervised_frames():
+    crit = _simple_criterion()
+    tgt = _target()
+    last = _perfect_outputs(tgt, 4, 3)
+    earlier = _perfect_outputs(tgt, 4, 3)
+    earlier["pred_boxes"][0, 0, 0] += 0.2  # L1 0.2 on one of 2 objects in the earlier frame only
+    last["frame_outputs"] = [earlier]
+    losses = crit(last, [tgt], [[tgt]])
+    assert losses["loss_bbox"].item() == pytest.approx((0.2 / 2 + 0.0) / 2, abs=1e-6)
+    with pytest.raises(ValueError, match="frame_targets"):
+        crit(last, [tgt])

@@ -1,0 +1,361 @@
+"""Tests of the MOTPose network: config, backbone, encodings, transformer, heads, fusion, geometry."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from motpose_core import geometry as npg
+from motpose_core.model import geometry as tg
+from motpose_core.model.backbone import Backbone, FrozenBatchNorm2d, ResNet
+from motpose_core.model.config import ModelConfig
+from motpose_core.model.heads import DetectionHeads, PoseHeads, decode_pose
+from motpose_core.model.motpose import MOTPose
+from motpose_core.model.position_encoding import PositionEmbeddingSine, relative_frame_encoding
+from motpose_core.model.temporal import TEFM, TOFM
+from motpose_core.model.transformer import Transformer
+
+W, H, T, N, D = 64, 48, 3, 5, 32
+
+
+def tiny_cfg(**overrides) -> ModelConfig:
+    values = dict(backbone="resnet18", d_model=D, nheads=2, enc_layers=1, dec_layers=2, dim_feedforward=64,
+                  num_queries=N, image_size=(W, H), window=T, dropout=0.0, f_train=60.0)
+    values.update(overrides)
+    return ModelConfig(**values)
+
+
+def camera(batch: int = 2, frames: int = T) -> torch.Tensor:
+    K = torch.tensor([[60.0, 0.0, 31.5], [0.0, 62.0, 23.5], [0.0, 0.0, 1.0]])
+    return K.expand(batch, frames, 3, 3).clone()
+
+
+def weighted_sum(tensors) -> torch.Tensor:
+    """A loss with random weights (plain sums vanish through LayerNorm and softmax)."""
+    gen = torch.Generator().manual_seed(1)
+    return sum((x * torch.randn(x.shape, generator=gen)).sum() for x in tensors)
+
+
+def output_tensors(out: dict):
+    for key, value in out.items():
+        if key == "aux_outputs":
+            for layer in value:
+                yield from output_tensors(layer)
+        else:
+            yield value
+
+
+def assert_all_grads(module: torch.nn.Module) -> None:
+    missing = [n for n, p in module.named_parameters()
+               if p.requires_grad and (p.grad is None or not torch.isfinite(p.grad).all()
+                                       or p.grad.abs().sum() == 0)]
+    assert not missing, f"no gradient for {missing}"
+
+
+def perturb_zero_init(model: torch.nn.Module) -> None:
+    """Move all-zero parameters off zero: they block some gradients on the very first step only.
+
+    Zero-initialised last layers (pose heads) block the layers before them, and the first decoder
+    layer's self-attention acts on DETR's all-zero target, so its weights see a gradient only
+    once the (zero-initialised) biases have moved.
+    """
+    with torch.no_grad():
+        for p in model.parameters():
+            if p.requires_grad and p.abs().sum() == 0:
+                p.normal_(0, 0.01)
+
+
+# ---- config --------------------------------------------------------------------------------------
+def test_config_defaults_are_the_papers():
+    cfg = ModelConfig()
+    assert (cfg.backbone, cfg.d_model, cfg.nheads) == ("resnet50", 256, 8)
+    assert (cfg.enc_layers, cfg.dec_layers) == (6, 6)
+    assert (cfg.dim_feedforward, cfg.num_queries, cfg.window, cfg.image_size) == (2048, 30, 8, (640, 480))
+    assert cfg.num_classes == 21 and cfg.temporal_fusion and cfg.pretrained is None
+
+
+def test_config_from_dict_round_trip_and_errors():
+    cfg = tiny_cfg()
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="'bogus'"):
+        ModelConfig.from_dict({"bogus": 1})
+    with pytest.raises(ValueError, match="'backbone'"):
+        ModelConfig.from_dict({"backbone": "vgg16"}, source="cfg.yaml")
+    with pytest.raises(ValueError, match=r"cfg\.yaml.*'image_size'"):
+        ModelConfig.from_dict({"image_size": [64]}, source="cfg.yaml")
+    with pytest.raises(ValueError, match="'nheads'"):
+        ModelConfig.from_dict({"d_model": 30, "nheads": 8})
+    with pytest.raises(ValueError, match="'dropout'"):
+        ModelConfig.from_dict({"dropout": 1.5})
+    with pytest.raises(ValueError, match="'window'"):
+        ModelConfig.from_dict({"window": 1})
+    assert ModelConfig.from_dict({"window": 1, "temporal_fusion": False}).window == 1
+
+
+# ---- backbone ------------------------------------------------------------------------------------
+def torchvision_resnet_keys(blocks: tuple[int, ...], bottleneck: bool) -> set[str]:
+    """The state-dict keys torchvision's resnet18/34/50 have, written out from its naming scheme."""
+    bn = ("weight", "bias", "running_mean", "running_var", "num_batches_tracked")
+    keys = {"conv1.weight", "fc.weight", "fc.bias"} | {f"bn1.{s}" for s in bn}
+    convs = 3 if bottleneck else 2
+    for stage, count in enumerate(blocks, start=1):
+        for b in range(count):
+            prefix = f"layer{stage}.{b}"
+            for c in range(1, convs + 1):
+                keys.add(f"{prefix}.conv{c}.weight")
+                keys |= {f"{prefix}.bn{c}.{s}" for s in bn}
+            if b == 0 and (stage > 1 or bottleneck):
+                keys.add(f"{prefix}.downsample.0.weight")
+                keys |= {f"{prefix}.downsample.1.{s}" for s in bn}
+    return keys
+
+
+@pytest.mark.parametrize(("name", "blocks", "bottleneck"), [
+    ("resnet18", (2, 2, 2, 2), False), ("resnet34", (3, 4, 6, 3), False), ("resnet50", (3, 4, 6, 3), True)])
+def test_resnet_has_torchvision_keys(name, blocks, bottleneck):
+    ours = set(ResNet(name).state_dict())
+    expected = {k for k in torchvision_resnet_keys(blocks, bottleneck)
+                if not k.startswith("fc.") and not k.endswith("num_batches_tracked")}
+    assert ours == expected
+
+
+def test_torchvision_state_dict_file_loads(tmp_path):
+    source = ResNet("resnet18")
+    state = dict(source.state_dict())
+    for key in torchvision_resnet_keys((2, 2, 2, 2), bottleneck=False):
+        if key.endswith("num_batches_tracked"):
+            state[key] = torch.tensor(7)
+    state["fc.weight"], state["fc.bias"] = torch.randn(1000, 512), torch.randn(1000)
+    state["layer3.1.bn2.running_mean"] = torch.randn(256)
+    path = tmp_path / "resnet18-imagenet.pth"
+    torch.save(state, path)
+    backbone = Backbone("resnet18", D, pretrained=path)
+    assert torch.equal(backbone.body.layer3[1].bn2.running_mean, state["layer3.1.bn2.running_mean"])
+    assert torch.equal(backbone.body.conv1.weight, state["conv1.weight"])
+    with pytest.raises(FileNotFoundError, match=r"missing\.pth"):
+        Backbone("resnet18", D, pretrained=tmp_path / "missing.pth")
+    torch.save({k: v for k, v in state.items() if k != "conv1.weight"}, tmp_path / "partial.pth")
+    with pytest.raises(ValueError, match=r"partial\.pth"):
+        Backbone("resnet18", D, pretrained=tmp_path / "partial.pth")
+
+
+def test_backbone_shapes_gradients_and_frozen_parts():
+    backbone = Backbone("resnet18", D)
+    frozen = [n for n, p in backbone.named_parameters() if not p.requires_grad]
+    assert frozen and all(n.startswith(("body.conv1.", "body.layer1.")) for n in frozen)
+    assert all(p.requires_grad for n, p in backbone.named_parameters() if n.startswith("body.layer2."))
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in backbone.modules())
+    assert not list(FrozenBatchNorm2d(4).parameters())
+    stats = {k: v.clone() for k, v in backbone.state_dict().items()}
+    backbone.train()
+    out = backbone(torch.randn(2, 3, H, W))
+    assert out.shape == (2, D, H // 32 + (H % 32 > 0), W // 32)
+    weighted_sum([out]).backward()
+    assert_all_grads(backbone)
+    assert all(p.grad is None for p in backbone.parameters() if not p.requires_grad)
+    assert all(torch.equal(v, backbone.state_dict()[k]) for k, v in stats.items())
+
+
+# ---- position encodings ------------------------------------------------------------------------
+def test_sine_position_encoding():
+    pos = PositionEmbeddingSine(D)(torch.zeros(2, D, 3, 4))
+    assert pos.shape == (2, D, 3, 4)
+    # feature 0 is sin of the y position normalised to 2*pi; feature d/2 the same for x.
+    assert torch.allclose(pos[0, 0, :, 0], torch.sin(torch.arange(1, 4) / 3 * 2 * math.pi), atol=1e-5)
+    assert torch.allclose(pos[0, D // 2, 0, :], torch.sin(torch.arange(1, 5) / 4 * 2 * math.pi), atol=1e-5)
+    flat = pos[0].flatten(1).T  # (12, d)
+    assert torch.cdist(flat, flat).add(torch.eye(12)).min() > 1e-3
+
+
+def test_relative_frame_encoding():
+    rfe = relative_frame_encoding(torch.arange(T + 2), D)
+    assert rfe.shape == (T + 2, D)
+    assert torch.allclose(rfe[0], torch.tensor([0.0, 1.0] * (D // 2)))
+    assert torch.cdist(rfe, rfe).add(torch.eye(T + 2)).min() > 1e-2
+
+
+# ---- transformer and heads ----------------------------------------------------------------------
+def test_transformer_returns_every_decoder_layer():
+    tr = Transformer(D, 2, 1, 3, 64, 0.0)
+    perturb_zero_init(tr)
+    feats, pos = torch.randn(2, D, 2, 2, requires_grad=True), torch.randn(2, D, 2, 2)
+    queries = torch.randn(N, D, requires_grad=True)
+    hs = tr(feats, pos, queries)
+    assert hs.shape == (3, 2, N, D)
+    weighted_sum([hs]).backward()
+    assert_all_grads(tr)
+    assert feats.grad.abs().sum() > 0 and queries.grad.abs().sum() > 0
+
+
+def test_heads_shapes_priors_and_initial_pose():
+    heads, pose_heads = DetectionHeads(D, 21), PoseHeads(D, depth_prior=0.8)
+    out = heads(torch.randn(2, N, D))
+    assert out["pred_logits"].shape == (2, N, 22) and out["pred_boxes"].shape == (2, N, 4)
+    assert out["pred_keypoints"].shape == (2, N, 32, 2)
+    assert ((out["pred_boxes"] > 0) & (out["pred_boxes"] < 1)).all()
+    prior = heads.class_embed.bias.softmax(-1)
+    assert torch.allclose(prior[:-1], torch.full((21,), 0.01)) and abs(prior[-1] - 0.79) < 1e-5
+    pose = pose_heads(out["pred_keypoints"])
+    assert pose.shape == (2, N, 9)
+    K = camera()[:, 0]
+    dec = decode_pose(pose, K, (W, H), f_train=60.0)
+    assert torch.allclose(dec["pred_R"], torch.eye(3).expand(2, N, 3, 3), atol=1e-6)
+    centroid = out["pred_keypoints"].mean(-2) * torch.tensor([W, H]) - 0.5  # pixel centres
+    assert torch.allclose(dec["pred_uvz"][..., :2], centroid, atol=1e-5)
+    assert torch.allclose(dec["pred_uvz"][..., 2], torch.full((2, N), 0.8 * 61.0 / 60.0))
+    perturb_zero_init(pose_heads)
+    weighted_sum([*out.values(), pose_heads(out["pred_keypoints"])]).backward()
+    assert_all_grads(heads)
+    assert_all_grads(pose_heads)
+
+
+def test_decode_pose_backprojects_with_the_frames_camera():
+    pose = torch.randn(1, 4, 9)
+    K = torch.tensor([[[100.0, 0, 30], [0, 120.0, 20], [0, 0, 1]]])
+    out = decode_pose(pose, K, (W, H), f_train=55.0)
+    uv = tg.project(out["pred_t"][:, :, None], K[:, None])[:, :, 0]
+    assert torch.allclose(uv, pose[..., 6:8] * torch.tensor([W, H]) - 0.5, atol=1e-4)  # n = (u + 0.5) / W
+    assert torch.allclose(out["pred_t"][..., 2], pose[..., 8].exp() * 110.0 / 55.0)
+    # A camera with twice the focal length sees the same image at twice the depth.
+    K2 = K.clone()
+    K2[:, 0, 0] *= 2
+    K2[:, 1, 1] *= 2
+    assert torch.allclose(decode_pose(pose, K2, (W, H), 55.0)["pred_t"][..., 2], 2 * out["pred_t"][..., 2])
+
+
+# ---- temporal fusion ----------------------------------------------------------------------------
+def test_tefm_and_tofm_shapes_gradients_and_empty_past():
+    tefm, tofm = TEFM(D, 2, 0.0), TOFM(9, D, 2, 0.0)
+    cur, past = torch.randn(2, N, D), torch.randn(2, T - 1, N, D)
+    offsets = torch.arange(T - 1, 0, -1)
+    fused = tefm(cur, past, offsets)
+    cur_p, past_p = torch.randn(2, N, 9), torch.randn(2, T - 1, N, 9)
+    fused_p = tofm(cur_p, past_p, offsets)
+    assert fused.shape == (2, N, D) and fused_p.shape == (2, N, 9)
+    assert not torch.allclose(fused, cur) and not torch.allclose(fused_p, cur_p)
+    weighted_sum([fused, fused_p]).backward()
+    assert_all_grads(tefm)
+    assert_all_grads(tofm)
+    assert torch.equal(tefm(cur, past[:, :0], offsets[:0]), cur)
+    assert torch.equal(tofm(cur_p, past_p[:, :0], offsets[:0]), cur_p)
+    # Offsets matter: the same past at other distances fuses differently.
+    assert not torch.allclose(tefm(cur, past, offsets + 1), fused)
+
+
+# ---- full model ---------------------------------------------------------------------------------
+def test_model_outputs_and_every_parameter_trains():
+    model = MOTPose(tiny_cfg()).train()
+    perturb_zero_init(model)
+    images = torch.rand(2, T, 3, H, W)
+    out = model(images, camera())
+    shapes = {"pred_logits": (2, N, 22), "pred_boxes": (2, N, 4), "pred_keypoints": (2, N, 32, 2),
+              "pred_rot6d": (2, N, 6), "pred_R": (2, N, 3, 3), "pred_t": (2, N, 3), "pred_uvz": (2, N, 3),
+              "embeddings": (2, N, D), "frame_embeddings": (2, T, N, D)}
+    for key, shape in shapes.items():
+        assert out[key].shape == shape, key
+    assert len(out["aux_outputs"]) == 1
+    assert {k: v.shape for k, v in out["aux_outputs"][0].items()} == {
+        k: v.shape for k, v in out.items() if k not in ("aux_outputs", "frame_embeddings")}
+    R = out["pred_R"]
+    assert torch.allclose(R @ R.transpose(-1, -2), torch.eye(3).expand_as(R), atol=1e-5)
+    weighted_sum(output_tensors(out)).backward()
+    assert_all_grads(model)
+
+
+def test_fused_keypoints_feed_the_pose_heads():
+    model = MOTPose(tiny_cfg(tofm_pose=False)).eval()
+    perturb_zero_init(model)
+    out = model(torch.rand(1, T, 3, H, W), camera(1))
+    pose = model.pose_heads(out["pred_keypoints"])
+    assert torch.allclose(out["pred_rot6d"], pose[..., :6], atol=1e-6)
+    # frame_embeddings are single-frame; TEFM changed the current frame's embeddings.
+    assert not torch.allclose(out["embeddings"], out["frame_embeddings"][:, -1])
+
+
+def test_fusion_switches_change_the_parameter_set():
+    def names(**kw):
+        return {n.split(".")[0] for n, _ in MOTPose(tiny_cfg(**kw)).named_parameters()}
+
+    full = names()
+    assert {"tefm", "tofm_keypoints", "tofm_pose"} <= full
+    assert full - names(tefm=False) == {"tefm"}
+    assert full - names(tofm_keypoints=False) == {"tofm_keypoints"}
+    assert full - names(tofm_pose=False) == {"tofm_pose"}
+    assert full - names(temporal_fusion=False) == {"tefm", "tofm_keypoints", "tofm_pose"}
+
+
+def test_single_frame_model_and_short_windows():
+    torch.manual_seed(0)
+    model = MOTPose(tiny_cfg(temporal_fusion=False)).eval()
+    images = torch.rand(1, T, 3, H, W)
+    with torch.no_grad():
+        windowed = model(images, camera(1))
+        single = model(images[:, -1:], camera(1, 1))
+    assert torch.allclose(windowed["pred_t"], single["pred_t"], atol=1e-5)
+    fused = MOTPose(tiny_cfg()).eval()
+    with torch.no_grad():
+        assert fused(images[:, :2], camera(1, 2))["pred_logits"].shape == (1, N, 22)
+        with pytest.raises(ValueError, match="window"):
+            fused(torch.rand(1, T + 1, 3, H, W), camera(1, T + 1))
+        with pytest.raises(ValueError, match="image_size"):
+            fused(torch.rand(1, T, 3, 32, 32), camera(1))
+
+
+# ---- geometry -----------------------------------------------------------------------------------
+def random_rotations(n: int, gen: torch.Generator) -> torch.Tensor:
+    q = torch.nn.functional.normalize(torch.randn(n, 4, generator=gen, dtype=torch.float64), dim=-1)
+    w, x, y, z = q.unbind(-1)
+    return torch.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], dim=-1).reshape(n, 3, 3)
+
+
+def test_rot6d_round_trip_and_orthonormality():
+    gen = torch.Generator().manual_seed(0)
+    R = random_rotations(50, gen)
+    assert torch.allclose(tg.rot6d_to_matrix(tg.matrix_to_rot6d(R)), R, atol=1e-10)
+    M = tg.rot6d_to_matrix(torch.randn(50, 6, generator=gen, dtype=torch.float64))
+    eye = torch.eye(3, dtype=torch.float64).expand(50, 3, 3)
+    assert torch.allclose(M @ M.transpose(-1, -2), eye, atol=1e-10)
+    assert torch.allclose(torch.linalg.det(M), torch.ones(50, dtype=torch.float64))
+    assert torch.equal(tg.rot6d_to_matrix(torch.tensor(tg.IDENTITY_6D)), torch.eye(3))
+
+
+def test_ibb_projection_matches_numpy_and_cross_ratio_is_four_thirds():
+    gen = torch.Generator().manual_seed(3)
+    size = np.array([0.08, 0.12, 0.2])
+    K = np.array([[600.0, 0, 320], [0, 610.0, 240], [0, 0, 1]])
+    Rs = random_rotations(20, gen)
+    ts = torch.cat([torch.rand(20, 2, generator=gen, dtype=torch.float64) * 0.2 - 0.1,
+                    0.3 + torch.rand(20, 1, generator=gen, dtype=torch.float64)], dim=-1)
+    pts = tg.ibb_keypoints(torch.tensor(size))
+    assert np.allclose(pts.numpy(), npg.ibb_keypoints(size))
+    proj = tg.project_model(pts, Rs, ts, torch.tensor(K))  # (20, 32, 2)
+    for i in range(20):
+        ref = npg.project_model(npg.ibb_keypoints(size), Rs[i].numpy(), ts[i].numpy(), K)
+        assert np.allclose(proj[i].numpy(), ref, atol=1e-9)
+    expected = torch.full((20, 12), tg.CROSS_RATIO_SQ, dtype=torch.float64)
+    assert torch.allclose(tg.cross_ratio_sq(proj), expected, rtol=1e-6)
+    assert abs(tg.CROSS_RATIO_SQ ** 0.5 - 4 / 3) < 1e-12
+    uvz = tg.backproject(torch.tensor([[100.0, 50.0]]), torch.tensor([2.0]), torch.tensor(K))
+    assert np.allclose(uvz[0].numpy(), npg.backproject(100.0, 50.0, 2.0, K))
+
+
+def test_all_frames_outputs_equal_the_causal_windows():
+    torch.manual_seed(3)
+    model = MOTPose(tiny_cfg()).eval()
+    images, K = torch.rand(2, T, 3, H, W), camera()
+    with torch.no_grad():
+        out = model(images, K, all_frames=True)
+        assert len(out["frame_outputs"]) == T - 1
+        for k, frame_out in enumerate(out["frame_outputs"]):
+            causal = model(images[:, :k + 1], K[:, :k + 1])
+            for key in ("pred_logits", "pred_boxes", "pred_keypoints", "pred_t"):
+                assert torch.allclose(frame_out[key], causal[key], atol=1e-5), (k, key)
+            assert len(frame_out["aux_outputs"]) == len(causal["aux_outputs"])
+        last = model(images, K)
+    assert torch.allclose(out["pred_t"], last["pred_t"], atol=1e-6)

@@ -1,0 +1,341 @@
+"""`motpose replay`: direct mode on a committed sample bag (result bag, CSV, metrics), the real node
+(`--through-node`, over DDS in lossless mode) gives the same outputs as direct mode, any rosbag2 bag
+works (sqlite3 storage, other topic names, bgr8, no ground truth), and every bad input gives a clear
+message and leaves no partial output."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from ros_helpers import isolate_ros_env, message_to_dict, ros_domain_id
+from rosbags.rosbag2 import StoragePlugin, Writer
+
+from motpose_core.checkpoint import save_checkpoint
+from motpose_core.model.config import ModelConfig
+from motpose_core.model.motpose import MOTPose
+from motpose_ros.bag.reader import GROUND_TRUTH_TOPIC, BagReader
+from motpose_ros.bag.typestore import typestore
+from motpose_ros.cli import main as cli_main
+from motpose_ros.replay import PER_FRAME_OUTPUTS, ReplaySettings, output_topic, replay
+
+isolate_ros_env()
+
+REPO = Path(__file__).resolve().parent.parent
+SAMPLE = REPO / "bags" / "pick_targeted"
+SAMPLES = ("pick_targeted", "pick_untargeted", "move")
+IMAGE = "/camera/color/image_raw/compressed"
+INFO = "/camera/color/camera_info"
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    """A tiny randomly initialised model (ResNet-18, 64x48 input, window 3) saved as a checkpoint."""
+    cfg = ModelConfig(
+        backbone="resnet18",
+        d_model=32,
+        nheads=2,
+        enc_layers=1,
+        dec_layers=1,
+        dim_feedforward=64,
+        num_queries=5,
+        image_size=(64, 48),
+        window=3,
+        f_train=100.0,
+    )
+    torch.manual_seed(0)
+    model = MOTPose(cfg)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.02)
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, cfg)
+
+
+def _settings(checkpoint: Path, **kw) -> ReplaySettings:
+    return ReplaySettings(checkpoint, score_threshold=0.0, **kw)
+
+
+def _read(bag: Path) -> dict[str, list]:
+    """topic -> [(log time, rosbags message)] of a bag."""
+    out: dict[str, list] = {}
+    with BagReader(bag) as reader:
+        for m in reader.messages():
+            out.setdefault(m.topic, []).append((m.timestamp, reader.deserialize(m)))
+    return out
+
+
+def _csv_rows(path: Path) -> list[list[str]]:
+    with path.open() as f:
+        return list(csv.reader(f))
+
+
+def test_sample_bags_are_small_and_complete():
+    total = 0
+    for name in SAMPLES:
+        bag = REPO / "bags" / name
+        total += sum(p.stat().st_size for p in bag.iterdir())
+        with BagReader(bag) as reader:
+            assert reader.topics[IMAGE].count >= 24
+            assert reader.topics[INFO].count == reader.topics[IMAGE].count
+            assert reader.topics[GROUND_TRUTH_TOPIC].count == reader.topics[IMAGE].count
+    assert total < 8 * 2**20
+
+
+def test_replay_direct_on_sample_bag(tmp_path, checkpoint, capsys):
+    out = tmp_path / "result"
+    code = cli_main(
+        [
+            "replay",
+            str(SAMPLE),
+            "--checkpoint",
+            str(checkpoint),
+            "--out",
+            str(out),
+            "--score-threshold",
+            "0.0",
+            "--no-progress",
+        ]
+    )
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "Table I" in text and "frames replayed (0 skipped)" in text
+    result, source = _read(out), _read(SAMPLE)
+    frames = len(source[IMAGE])
+    for topic, msgs in source.items():  # every input topic is copied unchanged
+        assert [t for t, _ in result[topic]] == [t for t, _ in msgs]
+    for name in PER_FRAME_OUTPUTS:
+        logged = result[output_topic(name)]
+        assert [t for t, _ in logged] == [t for t, _ in source[IMAGE]]
+    assert len(result[output_topic("label_info")]) == 1
+    dets = result[output_topic("detections")]
+    for (_, det), (_, image) in zip(dets, source[IMAGE], strict=True):
+        assert det.header.stamp == image.header.stamp and det.header.frame_id == image.header.frame_id
+    rows = _csv_rows(tmp_path / "result.csv")
+    assert rows[0] == ["scene_id", "im_id", "obj_id", "score", "R", "t", "time"]
+    assert len(rows) - 1 == sum(len(d.detections) for _, d in dets) > 0
+    assert {int(r[1]) for r in rows[1:]} <= set(range(frames))
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_through_node_equals_direct(tmp_path, checkpoint):
+    direct = replay(
+        SAMPLE, _settings(checkpoint), out=tmp_path / "direct", progress=False, log=lambda _: None
+    )
+    node = replay(
+        SAMPLE,
+        _settings(checkpoint),
+        out=tmp_path / "node",
+        through_node=True,
+        progress=False,
+        domain_id=ros_domain_id(),
+        log=lambda _: None,
+    )
+    assert direct.frames == node.frames > 0
+    assert direct.detections == node.detections > 0
+    a, b = _read(direct.out), _read(node.out)
+    assert sorted(a) == sorted(b)
+    from rclpy.serialization import deserialize_message
+
+    from motpose_ros.replay import _rclpy_type
+
+    for name, msgtype in PER_FRAME_OUTPUTS.items():
+        topic = output_topic(name)
+        assert [t for t, _ in a[topic]] == [t for t, _ in b[topic]]
+        cls = _rclpy_type(msgtype)
+        with BagReader(direct.out) as ra, BagReader(node.out) as rb:
+            ma = [deserialize_message(m.data, cls) for m in ra.messages([topic])]
+            mb = [deserialize_message(m.data, cls) for m in rb.messages([topic])]
+        for x, y in zip(ma, mb, strict=True):
+            _assert_close(message_to_dict(x), message_to_dict(y))
+    ra, rb = _csv_rows(direct.csv), _csv_rows(node.csv)
+    assert len(ra) == len(rb)
+    for x, y in zip(ra[1:], rb[1:], strict=True):
+        assert x[:3] == y[:3]
+        np.testing.assert_allclose(
+            [float(v) for v in " ".join(x[3:6]).replace(",", " ").split()],
+            [float(v) for v in " ".join(y[3:6]).replace(",", " ").split()],
+            atol=1e-5,
+        )
+    assert direct.metrics is not None and node.metrics is not None
+    assert direct.metrics["pose"]["mean"] == pytest.approx(node.metrics["pose"]["mean"], abs=1e-6)
+
+
+def _assert_close(x, y, path: str = "") -> None:
+    if isinstance(x, dict):
+        assert x.keys() == y.keys(), path
+        for k in x:
+            _assert_close(x[k], y[k], f"{path}.{k}")
+    elif isinstance(x, list):
+        assert len(x) == len(y), path
+        for i, (u, v) in enumerate(zip(x, y, strict=True)):
+            _assert_close(u, v, f"{path}[{i}]")
+    elif isinstance(x, float):
+        assert x == pytest.approx(y, abs=1e-5), path
+    else:
+        assert x == y, path
+
+
+# ---- any bag ----
+
+
+def _foreign_bag(path: Path, encoding: str = "bgr8", with_info: bool = True, frames: int = 4) -> Path:
+    """A sqlite3 rosbag2 bag with other topic names, raw images and no ground truth."""
+    ts = typestore()
+    T = ts.types
+    rng = np.random.default_rng(1)
+    with Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+        img_c = w.add_connection("/cam/image", "sensor_msgs/msg/Image", typestore=ts)
+        info_c = (
+            w.add_connection("/cam/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
+            if with_info
+            else None
+        )
+        for i in range(frames):
+            stamp = T["builtin_interfaces/msg/Time"](sec=100, nanosec=i * 66_666_667)
+            header = T["std_msgs/msg/Header"](stamp=stamp, frame_id="cam_optical")
+            pixels = rng.integers(0, 256, (40, 56, 3), dtype=np.uint8)
+            msg = T["sensor_msgs/msg/Image"](
+                header=header,
+                height=40,
+                width=56,
+                encoding=encoding,
+                is_bigendian=0,
+                step=56 * 3,
+                data=pixels.reshape(-1),
+            )
+            t = 100 * 10**9 + i * 66_666_667
+            w.write(img_c, t, ts.serialize_cdr(msg, "sensor_msgs/msg/Image"))
+            if info_c is not None:
+                roi = T["sensor_msgs/msg/RegionOfInterest"](
+                    x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+                )
+                info = T["sensor_msgs/msg/CameraInfo"](
+                    header=header,
+                    height=40,
+                    width=56,
+                    distortion_model="plumb_bob",
+                    d=np.zeros(5),
+                    k=np.array([70.0, 0, 27.5, 0, 70.0, 19.5, 0, 0, 1]),
+                    r=np.eye(3).reshape(9),
+                    p=np.array([70.0, 0, 27.5, 0, 0, 70.0, 19.5, 0, 0, 0, 1, 0]),
+                    binning_x=0,
+                    binning_y=0,
+                    roi=roi,
+                )
+                w.write(info_c, t, ts.serialize_cdr(info, "sensor_msgs/msg/CameraInfo"))
+    return path
+
+
+def test_replay_any_bag_sqlite3(tmp_path, checkpoint, capsys):
+    bag = _foreign_bag(tmp_path / "foreign")
+    res = replay(bag, _settings(checkpoint), progress=False)
+    assert res.frames == 4 and res.metrics is None and not res.warnings
+    assert res.out == tmp_path / "foreign_replay" and res.csv == tmp_path / "foreign_replay.csv"
+    result = _read(res.out)
+    assert len(result["/cam/image"]) == 4 and len(result[output_topic("detections")]) == 4
+    assert {int(r[1]) for r in _csv_rows(res.csv)[1:]} <= {0, 1, 2, 3}
+
+
+def test_no_camera_info_warns_and_uses_default_camera(tmp_path, checkpoint):
+    bag = _foreign_bag(tmp_path / "noinfo", with_info=False)
+    notes: list[str] = []
+    res = replay(bag, _settings(checkpoint), progress=False, log=notes.append)
+    assert res.frames == 4
+    assert any("no camera_info" in n and "training camera" in n for n in notes)
+
+
+def test_unreadable_encoding(tmp_path, checkpoint, capsys):
+    bag = _foreign_bag(tmp_path / "yuv", encoding="yuv444")
+    code = cli_main(["replay", str(bag), "--checkpoint", str(checkpoint), "--no-progress"])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert "cannot read the images on /cam/image" in err and "yuv444" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["yuv"]
+
+
+def test_ambiguous_image_topic_needs_topic(tmp_path, checkpoint, capsys):
+    ts = typestore()
+    bag = tmp_path / "two"
+    src = _foreign_bag(tmp_path / "src", frames=2)
+    with BagReader(src) as r, Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {
+            n: w.add_connection(n, "sensor_msgs/msg/Image", typestore=ts) for n in ("/a/image", "/b/image")
+        }
+        for m in r.messages(["/cam/image"]):
+            for c in conns.values():
+                w.write(c, m.timestamp, m.data)
+    assert cli_main(["replay", str(bag), "--checkpoint", str(checkpoint), "--no-progress"]) == 1
+    assert "--topic" in capsys.readouterr().err
+    assert (
+        cli_main(
+            ["replay", str(bag), "--checkpoint", str(checkpoint), "--no-progress", "--topic", "/b/image"]
+        )
+        == 0
+    )
+    assert capsys.readouterr().out.startswith("2 frames replayed")
+
+
+@pytest.mark.parametrize("case", ["missing", "truncated", "corrupt", "no_image"])
+def test_bad_bags_give_clear_errors_and_no_output(tmp_path, checkpoint, capsys, case):
+    bag = tmp_path / "in"
+    if case != "missing":
+        import shutil
+
+        shutil.copytree(SAMPLE, bag)
+        mcap = next(bag.glob("*.mcap"))
+        data = bytearray(mcap.read_bytes())
+        if case == "truncated":
+            mcap.write_bytes(bytes(data[: len(data) * 2 // 3]))
+        elif case == "corrupt":
+            for i in range(len(data) // 3, len(data) * 2 // 3, 101):
+                data[i] ^= 0xA5
+            mcap.write_bytes(bytes(data))
+        else:
+            shutil.rmtree(bag)
+            with BagReader(SAMPLE) as r, Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+                topic = r.topics[GROUND_TRUTH_TOPIC]
+                c = w.add_connection(topic.name, topic.msgtype, msgdef=topic.msgdef, rihs01=topic.digest)
+                for m in r.messages([topic.name]):
+                    w.write(c, m.timestamp, m.data)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    out = tmp_path / "out"
+    code = cli_main(["replay", str(bag), "--checkpoint", str(checkpoint), "--out", str(out), "--no-progress"])
+    assert code == 1
+    err = capsys.readouterr().err
+    expected = {
+        "missing": "no such bag",
+        "truncated": "truncated or corrupt",
+        "corrupt": "truncated or corrupt",
+        "no_image": "no image topic",
+    }[case]
+    assert expected in err and str(bag) in err
+    assert "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_existing_results_are_kept(tmp_path, checkpoint, capsys):
+    bag = _foreign_bag(tmp_path / "b", frames=2)
+    (tmp_path / "b_replay.csv").write_text("precious\n")
+    assert cli_main(["replay", str(bag), "--checkpoint", str(checkpoint), "--no-progress"]) == 1
+    assert "exists already" in capsys.readouterr().err
+    assert (tmp_path / "b_replay.csv").read_text() == "precious\n"
+    assert not (tmp_path / "b_replay").exists()
+    assert (
+        cli_main(["replay", str(bag), "--checkpoint", str(checkpoint), "--no-progress", "--overwrite"]) == 0
+    )
+    assert _csv_rows(tmp_path / "b_replay.csv")[0][0] == "scene_id"
+
+
+def test_replay_a_bare_mcap_file(tmp_path, checkpoint):
+    """A single .mcap file (no metadata.yaml, so no type digests) replays like its bag folder."""
+    mcap_file = next(SAMPLE.glob("*.mcap"))
+    res = replay(mcap_file, _settings(checkpoint), out=tmp_path / "result", progress=False)
+    result, source = _read(res.out), _read(SAMPLE)
+    assert res.frames == len(source[IMAGE])
+    assert len(result[output_topic("detections")]) == len(source[IMAGE])
+    assert [t for t, _ in result[IMAGE]] == [t for t, _ in source[IMAGE]]

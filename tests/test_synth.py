@@ -1,0 +1,301 @@
+"""The SynPick-style generator: files, physical sanity, pose/mask consistency, determinism, actions."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from motpose_core.catalog import load_catalog
+from motpose_core.geometry import box_corners, project_model
+from motpose_core.synth import SPLITS, GeneratorConfig, generate, generate_sequence
+from motpose_core.synth.config import DEPTH_SCALE, GeneratorConfigError, parse_resolution
+from motpose_core.synth.generate import GRIPPER_KEY, _world_pose
+from motpose_core.synth.gripper import GRIPPER_SHAPE, Gripper
+from motpose_core.synth.render import Camera, Renderer
+from motpose_core.synth.scene import SETTLE_SPEED, SETTLE_SPIN, PhysicsScene, Tote, choose_objects
+from motpose_core.synth.textures import class_texture
+
+TINY = GeneratorConfig(resolution=(160, 120), frames=6, objects=4, seed=3)
+CATALOG = load_catalog()
+
+
+def _json(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("synth")
+    generate(TINY, out, ["train_pick3"], sequences=1, progress=False)
+    return out / "train_pick3" / "000000"
+
+
+def _mask(seq: Path, key: str, k: int) -> np.ndarray:
+    return cv2.imread(str(seq / "mask_visib" / f"{int(key):06d}_{k:06d}.png"), cv2.IMREAD_GRAYSCALE)
+
+
+def _world_positions(seq: Path, im_id: int) -> list[np.ndarray]:
+    cam = _json(seq / "scene_camera.json")[str(im_id)]
+    R_w2c = np.array(cam["cam_R_w2c"]).reshape(3, 3)
+    t_w2c = np.array(cam["cam_t_w2c"]) / 1000.0
+    entries = _json(seq / "scene_gt.json")[str(im_id)]
+    return [R_w2c.T @ (np.array(e["cam_t_m2c"]) / 1000.0 - t_w2c) for e in entries]
+
+
+def test_sequence_layout_and_formats(tiny: Path) -> None:
+    gt, cam, info = (_json(tiny / f"{n}.json") for n in ("scene_gt", "scene_camera", "scene_gt_info"))
+    assert list(gt) == [str(i) for i in range(TINY.frames)]  # unpadded decimal keys
+    assert list(cam) == list(gt) == list(info)
+    for key, entries in gt.items():
+        assert entries[-1]["obj_id"] == 22 and all(1 <= e["obj_id"] <= 21 for e in entries[:-1])
+        assert len(info[key]) == len(entries)
+        for k in range(len(entries)):
+            assert (tiny / "mask_visib" / f"{int(key):06d}_{k:06d}.png").is_file()
+    assert len(gt["0"]) == TINY.objects + 1
+    assert sorted(p.name for p in (tiny / "rgb").iterdir()) == [f"{i:06d}.jpg" for i in range(TINY.frames)]
+    rgb = cv2.imread(str(tiny / "rgb" / "000000.jpg"))
+    assert rgb.shape == (120, 160, 3)
+    depth = cv2.imread(str(tiny / "depth" / "000000.png"), cv2.IMREAD_UNCHANGED)
+    assert depth.dtype == np.uint16 and depth.shape == (120, 160)
+    assert cam["0"]["depth_scale"] == DEPTH_SCALE
+    K = np.array(cam["0"]["cam_K"]).reshape(3, 3)
+    assert K[0, 0] == pytest.approx(80 / np.tan(np.deg2rad(TINY.fov_deg / 2)))
+    assert K[0, 2] == pytest.approx(79.5) and K[1, 2] == pytest.approx(59.5)
+    # Depth: the tote floor lies camera_height below the camera, depth_mm = value * depth_scale.
+    assert depth[60, 80] * DEPTH_SCALE / 1000.0 <= TINY.camera_height_m + 1e-3
+    assert np.median(depth[depth > 0]) * DEPTH_SCALE / 1000.0 == pytest.approx(TINY.camera_height_m, abs=0.25)
+    log = (tiny / "log.txt").read_text().splitlines()
+    assert log[0].startswith("000000: split=train_pick3 action=pick_targeted")
+    assert all(line[:6].isdigit() and line[6:8] == ": " for line in log)
+
+
+def test_pile_inside_tote_and_at_rest(tiny: Path) -> None:
+    tote = Tote()
+    first, second = _world_positions(tiny, 0)[:-1], _world_positions(tiny, 1)[:-1]
+    for pos in first:
+        assert tote.contains(pos), pos
+    for a, b in zip(first, second, strict=True):  # the gripper is still far above: nothing moves
+        assert np.linalg.norm(a - b) < 1e-3
+    gt = _json(tiny / "scene_gt.json")
+    for a, b in zip(gt["0"][:-1], gt["1"][:-1], strict=True):
+        Ra, Rb = np.array(a["cam_R_m2c"]).reshape(3, 3), np.array(b["cam_R_m2c"]).reshape(3, 3)
+        assert np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1))) < 0.5
+
+
+def test_settled_pile_velocities(tmp_path: Path) -> None:
+    scene = PhysicsScene(CATALOG, tmp_path)
+    try:
+        rng = np.random.default_rng(5)
+        lin, ang = scene.build_pile(choose_objects(CATALOG, rng, 6, 7.0, unique=True), rng)
+        assert lin < SETTLE_SPEED and ang < SETTLE_SPIN
+        assert scene.max_speeds() == (lin, ang)
+        assert len(scene.objects) >= 5  # at most a rare escapee is dropped
+        assert all(scene.tote.contains(scene.pose(o.body)[0]) for o in scene.objects)
+    finally:
+        scene.close()
+
+
+def test_poses_consistent_with_masks(tiny: Path) -> None:
+    gt, cam, info = (_json(tiny / f"{n}.json") for n in ("scene_gt", "scene_camera", "scene_gt_info"))
+    checked = 0
+    for key in gt:
+        K = np.array(cam[key]["cam_K"]).reshape(3, 3)
+        for k, (e, i) in enumerate(zip(gt[key][:-1], info[key][:-1], strict=True)):
+            R, t = np.array(e["cam_R_m2c"]).reshape(3, 3), np.array(e["cam_t_m2c"]) / 1000.0
+            u, v = project_model(np.zeros((1, 3)), R, t, K)[0]
+            x, y, w, h = i["bbox_obj"]
+            assert x <= u <= x + w and y <= v <= y + h
+            if i["visib_fract"] < 0.999:  # fully visible: every model point lies on the mask
+                continue
+            x, y, w, h = i["bbox_visib"]
+            assert x <= u <= x + w and y <= v <= y + h
+            mask = _mask(tiny, key, k) > 0
+            off = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+            uv = np.rint(project_model(CATALOG.model_points(e["obj_id"], 300), R, t, K)).astype(int)
+            assert off[uv[:, 1].clip(0, 119), uv[:, 0].clip(0, 159)].max() <= 1.5  # model points on the mask
+            depth = cv2.imread(str(tiny / "depth" / f"{int(key):06d}.png"), cv2.IMREAD_UNCHANGED)
+            z = depth[mask] * DEPTH_SCALE / 1000.0
+            corners_z = (box_corners(CATALOG[e["obj_id"]].size_m) @ R.T + t)[:, 2]
+            assert corners_z.min() - 2e-3 <= z.min() and z.max() <= corners_z.max() + 2e-3
+            checked += 1
+    assert checked > 0
+
+
+def test_visibility_matches_mask_counts(tiny: Path) -> None:
+    info = _json(tiny / "scene_gt_info.json")
+    for key, entries in info.items():
+        for k, e in enumerate(entries):
+            mask = _mask(tiny, key, k)
+            assert set(np.unique(mask)) <= {0, 255}
+            count = int((mask > 0).sum())
+            assert e["px_count_visib"] == count
+            assert 0.0 <= e["visib_fract"] <= 1.0
+            assert e["px_count_all"] >= count and e["px_count_valid"] == e["px_count_all"]
+            if e["px_count_all"]:
+                assert e["visib_fract"] == pytest.approx(count / e["px_count_all"])
+            if count:
+                ys, xs = np.nonzero(mask)
+                assert e["bbox_visib"] == [xs.min(), ys.min(), np.ptp(xs) + 1, np.ptp(ys) + 1]
+            else:
+                assert e["bbox_visib"] == [-1, -1, -1, -1]
+
+
+def test_silhouettes_equal_full_renders_alone(tmp_path: Path) -> None:
+    """The cheap silhouettes equal each body rendered alone over the whole image."""
+    rng = np.random.default_rng(11)
+    scene = PhysicsScene(CATALOG, tmp_path)
+    try:
+        scene.build_pile(choose_objects(CATALOG, rng, 8, 7.0, unique=False), rng)
+        gripper = Gripper(scene, np.array([0.0, 0.0, scene.tote.floor_z + 0.12]))  # inside, occluding
+        camera = Camera.above_tote(120, 90, scene.tote, 1.6, 30.0, tilt_deg=25.0)  # walls occlude
+        renderer = Renderer(camera, scene.tote, np.array([0.0, 0.0, 1.0]))
+        shapes = {o.key: (o.shape, o.body) for o in scene.objects}
+        shapes[GRIPPER_KEY] = (GRIPPER_SHAPE, gripper.body)
+        bodies = {k: (s, *_world_pose(scene.client, b)[:2]) for k, (s, b) in shapes.items()}
+        renderer.sync(bodies)
+        frame = renderer.render()
+        silhouettes = renderer.silhouettes(frame)
+        assert len(frame.behind_background) > 0  # the tilted view hides something behind a wall
+        for key in bodies:
+            alone = Renderer(camera, scene.tote, np.array([0.0, 0.0, 1.0]))
+            alone.sync({key: bodies[key]})
+            expected = alone._render(camera.projection_matrix(), camera.width, camera.height)[2] >= 0
+            alone.close()
+            got = np.zeros_like(expected)
+            silhouettes[key].window(got)[:] = silhouettes[key].mask
+            assert np.array_equal(got, expected), key
+            if expected.any():
+                ys, xs = np.nonzero(expected)
+                assert silhouettes[key].bbox == (xs.min(), ys.min(), np.ptp(xs) + 1, np.ptp(ys) + 1)
+        renderer.close()
+    finally:
+        scene.close()
+
+
+def test_deterministic_for_a_seed(tiny: Path, tmp_path: Path) -> None:
+    again = generate_sequence(TINY, "train_pick3", 0, tmp_path)
+    for name in ("scene_gt.json", "scene_camera.json", "scene_gt_info.json", "log.txt"):
+        assert (again.path / name).read_bytes() == (tiny / name).read_bytes()
+    for sub in ("rgb/000005.jpg", "depth/000005.png", "mask_visib/000005_000001.png"):
+        assert (again.path / sub).read_bytes() == (tiny / sub).read_bytes()
+    cfg = GeneratorConfig(resolution=(160, 120), frames=1, objects=4, seed=4)
+    other = generate_sequence(cfg, "train_pick3", 0, tmp_path / "other")
+    assert _json(other.path / "scene_gt.json")["0"] != _json(tiny / "scene_gt.json")["0"]
+
+
+@pytest.mark.slow
+def test_workers_give_the_same_output(tmp_path: Path) -> None:
+    cfg = GeneratorConfig(resolution=(64, 48), frames=2, objects=3, seed=1)
+    serial = generate(cfg, tmp_path / "a", ["test_move3"], sequences=2, workers=1, progress=False)
+    parallel = generate(cfg, tmp_path / "b", ["test_move3"], sequences=2, workers=2, progress=False)
+    assert [r.index for r in parallel] == [0, 1]
+    for a, b in zip(serial, parallel, strict=True):
+        assert (a.path / "scene_gt.json").read_bytes() == (b.path / "scene_gt.json").read_bytes()
+        assert (a.path / "rgb" / "000001.jpg").read_bytes() == (b.path / "rgb" / "000001.jpg").read_bytes()
+    assert (serial[0].path / "scene_gt.json").read_bytes() != (serial[1].path / "scene_gt.json").read_bytes()
+
+
+def test_targeted_pick_removes_the_object(tmp_path: Path) -> None:
+    cfg = GeneratorConfig(resolution=(64, 48), frames=60, objects=3, seed=0)
+    seq = generate_sequence(cfg, "test_pick3", 0, tmp_path).path
+    log = (seq / "log.txt").read_text()
+    assert "pick_targeted target" in log and "grasp obj_id=" in log and ": removed" in log
+    gt = _json(seq / "scene_gt.json")
+    counts = [len(gt[str(i)]) - 1 for i in range(cfg.frames)]
+    assert counts[0] == 3 and counts[-1] == 2 and counts == sorted(counts, reverse=True)
+    assert all(entries[-1]["obj_id"] == 22 for entries in gt.values())
+    picked = next(line for line in log.splitlines() if ": removed" in line)
+    frame = int(picked[:6])
+    lifted = _world_positions(seq, frame - 1)
+    assert lifted[-1][2] > Tote().rim_z  # the gripper lifted it out of the tote
+
+
+def test_untargeted_pick_and_move_actions(tmp_path: Path) -> None:
+    cfg = GeneratorConfig(resolution=(64, 48), frames=45, objects=4, seed=2)
+    seq = generate_sequence(cfg, "train_pick_bad", 0, tmp_path).path
+    log = (seq / "log.txt").read_text()
+    assert "pick_untargeted at" in log and ("grasp obj_id=" in log or "grasp failed" in log)
+    seq = generate_sequence(cfg, "train_move3", 0, tmp_path).path
+    assert "move through" in (seq / "log.txt").read_text()
+    tips = [_world_positions(seq, i)[-1] for i in range(cfg.frames)]
+    assert min(t[2] for t in tips) < Tote().rim_z  # the gripper goes down into the tote
+    start, end = _world_positions(seq, 0)[:-1], _world_positions(seq, cfg.frames - 1)[:-1]
+    assert max(np.linalg.norm(a - b) for a, b in zip(start, end, strict=True)) > 0.005  # it pushes
+
+
+def test_textures_distinct_and_repeatable() -> None:
+    textures = [class_texture(o.obj_id, o.proxy_color) for o in CATALOG.objects]
+    assert np.array_equal(textures[4], class_texture(5, CATALOG[5].proxy_color))
+    for i in range(len(textures)):
+        for j in range(i):
+            assert not np.array_equal(textures[i], textures[j])
+    # Same colour, different class: the pattern still differs.
+    assert not np.array_equal(class_texture(1, (200, 0, 0)) > 100, class_texture(2, (200, 0, 0)) > 100)
+
+
+def test_config_validation_and_splits() -> None:
+    assert set(SPLITS) == {"train_pick3", "train_move3", "train_pick_bad", "test_pick3", "test_move3",
+                           "test_pick_bad"}
+    assert parse_resolution("640x480") == (640, 480)
+    with pytest.raises(GeneratorConfigError, match="resolution"):
+        parse_resolution("640")
+    with pytest.raises(GeneratorConfigError, match="frames"):
+        GeneratorConfig(frames=0)
+    with pytest.raises(ValueError, match="unknown split"):
+        generate(TINY, "/nonexistent", ["train_bogus"], sequences=1, progress=False)
+
+
+def test_command_line(tmp_path: Path, capsys) -> None:
+    from motpose_ros.cli import main
+
+    rc = main(["generate", "--out", str(tmp_path), "--split", "test_move3", "--sequences", "1",
+               "--frames", "2", "--resolution", "64x48", "--objects", "2", "--no-progress"])
+    assert rc == 0
+    assert (tmp_path / "test_move3" / "000000" / "rgb" / "000001.jpg").is_file()
+    assert main(["generate", "--out", str(tmp_path), "--resolution", "big"]) == 2
+    assert "resolution" in capsys.readouterr().err
+    assert main(["generate", "--out", str(tmp_path), "--split", "test_pick3", "--objects", "30"]) == 2
+    assert "unique objects, at most 21" in capsys.readouterr().err
+    assert main(["generate", "--out", str(tmp_path), "--models-dir", str(tmp_path / "none")]) == 2
+    assert "models_info.json" in capsys.readouterr().err
+
+
+def test_bench_measure() -> None:
+    from motpose_core.synth.bench import measure
+
+    result = measure(resolution=(64, 48), frames=2, sequences=1, workers=1, objects=2)
+    assert result["frames"] == 2 and result["frames_per_s"] > 0 and result["resolution"] == "64x48"
+
+
+def test_bop_meshes_replace_proxies(tmp_path: Path) -> None:
+    import trimesh
+
+    models = tmp_path / "models"
+    models.mkdir()
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=50.0)  # a 100 mm ball for object 4, in mm
+    mesh.export(models / "obj_000004.ply")
+    (models / "models_info.json").write_text(json.dumps(
+        {"4": {"diameter": 100.0, "size_x": 100.0, "size_y": 100.0, "size_z": 100.0}}))
+    catalog = load_catalog(models_dir=models)
+    scene = PhysicsScene(catalog, tmp_path)
+    try:
+        ball = scene.add_object(4, (0.0, 0.0, scene.tote.floor_z + 0.2), (0, 0, 0, 1))
+        assert ball.shape.kind == "mesh" and ball.shape.mesh_file.suffix == ".obj"
+        scene.settle()
+        resting_z = scene.pose(ball.body)[0][2] - scene.tote.floor_z
+        assert resting_z == pytest.approx(0.05, abs=0.005)  # its convex hull collides: it rests on the floor
+        camera = Camera.above_tote(80, 60, scene.tote, 2.0, 20.0)
+        renderer = Renderer(camera, scene.tote, np.array([0.0, 0.0, 1.0]))
+        renderer.sync({ball.key: (ball.shape, *_world_pose(scene.client, ball.body)[:2])})
+        frame = renderer.render()
+        disk = frame.labels == ball.key
+        radius_px = camera.K[0, 0] * 0.05 / (2.0 - resting_z)
+        assert disk.sum() == pytest.approx(np.pi * radius_px**2, rel=0.15)
+        assert renderer.silhouettes(frame)[ball.key].px_count == disk.sum()
+        renderer.close()
+    finally:
+        scene.close()

@@ -1,0 +1,319 @@
+"""Training: config validation, schedule, checkpoint / resume, overfitting a few frames, 2-process DDP."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+import torch.multiprocessing as mp
+import yaml
+from torch.utils.data import Dataset
+
+from motpose_core import geometry
+from motpose_core.catalog import load_catalog
+from motpose_core.checkpoint import load_checkpoint
+from motpose_core.data.dataset import normalise_points
+from motpose_core.model.matcher import HungarianMatcher
+from motpose_core.train import command
+from motpose_core.train.bench import measure_training
+from motpose_core.train.config import ConfigError, load_train_config, train_config_from_dict
+from motpose_core.train.engine import Trainer, build_optimizer, lr_factor, read_training_state, train
+
+W, H, F = 96, 72, 90.0
+K_TOY = np.array([[F, 0.0, (W - 1) / 2], [0.0, F, (H - 1) / 2], [0.0, 0.0, 1.0]])
+
+
+def _rotation(rng: np.random.Generator) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+class ToyWindows(Dataset):
+    """Windows of T frames showing 1-2 catalogue objects drawn as flat-coloured projected boxes."""
+
+    def __init__(self, count: int, window: int, seed: int = 0, repeat: int = 1, max_objects: int = 2) -> None:
+        catalog = load_catalog()
+        self.repeat = repeat
+        rng = np.random.default_rng(seed)
+        self.items = []
+        for _ in range(count):
+            objs = [(int(rng.integers(1, catalog.num_classes + 1)), _rotation(rng),
+                     np.array([rng.uniform(-0.08, 0.08), rng.uniform(-0.05, 0.05), rng.uniform(0.5, 0.7)]))
+                    for _ in range(int(rng.integers(1, max_objects + 1)))]
+            frames = []
+            for step in range(window):
+                image = np.full((H, W, 3), 40, np.uint8)
+                target = {k: [] for k in ("labels", "boxes", "keypoints", "R", "t")}
+                for obj_id, R, t in objs:
+                    t = t + np.array([0.004 * step, 0.0, 0.0])
+                    kp = geometry.project_model(geometry.ibb_keypoints(catalog[obj_id].size_m), R, t, K_TOY)
+                    hull = cv2.convexHull(kp.astype(np.float32)).astype(np.int32)
+                    color = [int(c) for c in catalog[obj_id].proxy_color]
+                    cv2.fillConvexPoly(image, hull, color)
+                    cv2.polylines(image, [kp[:8].astype(np.int32).reshape(-1, 1, 2)], False, (255, 255, 255))
+                    norm = normalise_points(kp, (W, H))
+                    lo, hi = norm.min(0).clip(0, 1), norm.max(0).clip(0, 1)
+                    target["labels"].append(obj_id - 1)
+                    target["boxes"].append(np.concatenate([(lo + hi) / 2, hi - lo]))
+                    target["keypoints"].append(norm)
+                    target["R"].append(R)
+                    target["t"].append(t)
+                frame = {k: torch.tensor(np.array(v), dtype=torch.int64 if k == "labels" else torch.float32)
+                         for k, v in target.items()}
+                frame["K"] = torch.tensor(K_TOY, dtype=torch.float32)
+                frames.append((torch.from_numpy(image).permute(2, 0, 1).float() / 255.0, frame))
+            self.items.append((torch.stack([f[0] for f in frames]), [f[1] for f in frames]))
+
+    def __len__(self) -> int:
+        return len(self.items) * self.repeat
+
+    def __getitem__(self, i: int):
+        return self.items[i % len(self.items)]
+
+
+def collate_toy(batch):
+    return torch.stack([b[0] for b in batch]), [b[1] for b in batch]
+
+
+def tiny_config(tmp_path: Path, **sections) -> dict:
+    cfg = {
+        "model": {"backbone": "resnet18", "d_model": 32, "nheads": 4, "enc_layers": 1, "dec_layers": 1,
+                  "dim_feedforward": 64, "dropout": 0.0, "num_queries": 6, "image_size": [W, H], "window": 2,
+                  "f_train": F, "depth_prior": 0.6},
+        "optim": {"lr": 1e-3, "lr_backbone": 0.0, "epochs": 2, "batch_size": 2, "schedule": "none",
+                  "patience": 0, "amp": "off"},
+        "loss": {"model_points": 100},
+        "data": {"root": str(tmp_path / "none")},
+        "device": "cpu", "workers": 0, "seed": 3, "out_dir": str(tmp_path / "run"), "log_every": 0,
+    }
+    for name, values in sections.items():
+        if isinstance(values, dict):
+            cfg[name] = {**cfg.get(name, {}), **values}
+        else:
+            cfg[name] = values
+    return cfg
+
+
+# ---- configuration -------------------------------------------------------------------------------
+
+def test_shipped_configs(repo_root):
+    paper = load_train_config(repo_root / "config" / "synpick_paper.yaml")
+    assert (paper.model.backbone, paper.model.d_model, paper.model.enc_layers, paper.model.dec_layers) == \
+        ("resnet50", 256, 6, 6)
+    assert (paper.model.num_queries, paper.window, paper.image_size) == (30, 8, (640, 480))
+    assert (paper.optim.batch_size, paper.optim.lr, paper.optim.epochs) == (4, 1e-4, 150)
+    w = paper.loss.weights
+    weights = (w.cls, w.bbox, w.giou, w.keypoints, w.cross_ratio, w.pose, w.temporal)
+    assert weights == (1, 5, 2, 10, 1, 0.05, 0.1)
+    assert paper.loss.eos_coef == 0.1
+    ycbv = load_train_config(repo_root / "config" / "ycbv_paper.yaml")
+    assert ycbv.model.num_queries == 20
+    lite = load_train_config(repo_root / "config" / "synpick_lite.yaml")
+    assert lite.model.backbone == "resnet18" and lite.image_size == (320, 240)
+
+
+@pytest.mark.parametrize(("section", "values", "field"), [
+    ("optim", {"lr": -1.0}, "optim.lr"),
+    ("optim", {"lrate": 1.0}, "optim.lrate"),
+    ("optim", {"schedule": "linear"}, "optim.schedule"),
+    ("loss", {"weights": {"pose": "heavy"}}, "loss.weights.pose"),
+    ("data", {"window": 5}, "data.window"),
+    ("data", {"min_visib": 2.0}, "data.min_visib"),
+    ("model", {"d_model": 33}, "d_model"),
+    ("device", "tpu", "device"),
+])
+def test_config_errors_name_file_and_field(tmp_path, section, values, field):
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(tiny_config(tmp_path, **{section: values})))
+    with pytest.raises(ConfigError) as err:
+        load_train_config(path)
+    assert str(path) in str(err.value) and field in str(err.value)
+
+
+def test_config_not_yaml(tmp_path):
+    path = tmp_path / "broken.yaml"
+    path.write_text("model: [unclosed\n")
+    with pytest.raises(ConfigError, match=r"broken\.yaml: not valid YAML"):
+        load_train_config(path)
+
+
+def test_command_reports_bad_config(tmp_path, capsys):
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(tiny_config(tmp_path, optim={"epochs": 0})))
+    parser = __import__("argparse").ArgumentParser()
+    command.add_arguments(parser)
+    assert command.run(parser.parse_args(["--config", str(path)])) == 2
+    assert "optim.epochs" in capsys.readouterr().err
+
+
+def test_lr_schedules(tmp_path):
+    step = train_config_from_dict(tiny_config(tmp_path, optim={"schedule": "step", "lr_drop": 2,
+                                                               "epochs": 6}))
+    assert [lr_factor(s, 10, step) for s in (0, 19, 20, 39, 40)] == pytest.approx([1, 1, 0.1, 0.1, 0.01])
+    cos = train_config_from_dict(tiny_config(tmp_path, optim={"schedule": "cosine", "epochs": 2}))
+    assert lr_factor(0, 10, cos) == pytest.approx(1.0)
+    assert lr_factor(10, 10, cos) == pytest.approx(0.5)
+    assert lr_factor(20, 10, cos) == pytest.approx(0.0, abs=1e-9)
+    warm = train_config_from_dict(tiny_config(tmp_path, optim={"warmup_steps": 4}))
+    assert [lr_factor(s, 10, warm) for s in range(5)] == pytest.approx([0.25, 0.5, 0.75, 1, 1])
+
+
+def test_backbone_gets_its_own_lr(tmp_path):
+    from motpose_core.model.motpose import MOTPose
+
+    cfg = train_config_from_dict(tiny_config(tmp_path, optim={"lr": 1e-3, "lr_backbone": 1e-5}))
+    model = MOTPose(cfg.model)
+    opt = build_optimizer(model, cfg)
+    lrs = sorted(g["lr"] for g in opt.param_groups)
+    assert lrs == [1e-5, 1e-3]
+    trunk = {id(p) for n, p in model.named_parameters() if n.startswith("backbone.body.") and p.requires_grad}
+    small = next(g for g in opt.param_groups if g["lr"] == 1e-5)
+    assert {id(p) for p in small["params"]} == trunk
+    assert any(n.startswith("backbone.input_proj") for n, _ in model.named_parameters())
+
+
+# ---- checkpoints and resume ----------------------------------------------------------------------
+
+def _params(model) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+
+def test_checkpoint_resume_continues(tmp_path):
+    data = (ToyWindows(4, 2, seed=1), ToyWindows(2, 2, seed=2))
+    straight = train_config_from_dict(tiny_config(tmp_path, optim={"epochs": 3}, out_dir=str(tmp_path / "a")))
+    full = train(straight, datasets=data, collate_fn=collate_toy, progress=False)
+    first = train_config_from_dict(tiny_config(tmp_path, optim={"epochs": 2}, out_dir=str(tmp_path / "b")))
+    part = train(first, datasets=data, collate_fn=collate_toy, progress=False)
+    assert [r["epoch"] for r in part.history] == [0, 1]
+    last = tmp_path / "b" / "last.pt"
+    payload = torch.load(last, map_location="cpu", weights_only=True)  # plain tensors and types only
+    assert payload["training"]["epoch"] == 1 and (tmp_path / "b" / "best.pt").is_file()
+    model, _, extra = load_checkpoint(tmp_path / "b" / "best.pt")
+    assert extra["epoch"] in (0, 1) and not model.training
+
+    more = train_config_from_dict(tiny_config(tmp_path, optim={"epochs": 3}, out_dir=str(tmp_path / "b")))
+    trainer = Trainer(more, data, progress=False, collate_fn=collate_toy)
+    trainer.resume(last)
+    assert trainer.start_epoch == 2
+    saved = read_training_state(last)[2]["optimizer"]
+    now = trainer.optimizer.state_dict()
+    assert now["param_groups"] == saved["param_groups"]
+    for key, state in saved["state"].items():
+        assert torch.equal(now["state"][key]["exp_avg"], state["exp_avg"])
+        assert int(now["state"][key]["step"]) == int(state["step"]) == 2 * 2  # 2 epochs x 2 steps
+    resumed = trainer.fit()
+    assert [r["epoch"] for r in resumed.history] == [2]
+    lines = [json.loads(x) for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in lines if r["type"] == "epoch"] == [0, 1, 2]
+    # 2 epochs + resume + 1 epoch gives the same weights as 3 epochs in one go
+    a, b = _params(full.model), _params(resumed.model)
+    for k in a:
+        assert torch.allclose(a[k], b[k], atol=1e-5), k
+
+
+def test_early_stopping_validate_hook_and_step_log(tmp_path):
+    cfg = train_config_from_dict(tiny_config(tmp_path, optim={"epochs": 20, "patience": 2, "monitor": "score",
+                                                              "monitor_mode": "max"}, log_every=1))
+    calls = []
+
+    def validate(model, cfg, epoch):  # a metric that never improves after the first epoch
+        calls.append(epoch)
+        return {"score": 1.0}
+
+    result = train(cfg, datasets=(ToyWindows(2, 2), None), collate_fn=collate_toy, progress=False,
+                   validate_fn=validate)
+    assert result.stopped_early and result.epochs_run == 3 and calls == [0, 1, 2]
+    assert result.best_epoch == 0 and result.best_metric == 1.0
+    records = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    steps = [r for r in records if r["type"] == "step"]
+    assert len(steps) == 3 and {"loss", "loss_ce", "lr"} <= set(steps[0])
+    assert [r["val"]["score"] for r in records if r["type"] == "epoch"] == [1.0, 1.0, 1.0]
+
+
+def test_bench_measures_frames_per_second(tmp_path):
+    cfg = train_config_from_dict(tiny_config(tmp_path))
+    result = measure_training(cfg, steps=1, warmup=0, objects=2)
+    assert result["frames_per_s"] > 0 and result["batch_windows"] * result["window"] == 4
+
+
+# ---- learning ------------------------------------------------------------------------------------
+
+def _pose_errors(model, data: ToyWindows) -> tuple[float, float, float]:
+    """Mean translation error (m), mean rotation error (deg, non-symmetric objects), class accuracy."""
+    symmetric = {i - 1 for i in load_catalog().symmetric_ids()}
+    images, targets = collate_toy(data.items)
+    K = torch.stack([torch.stack([f["K"] for f in w]) for w in targets])
+    model.eval()
+    with torch.no_grad():
+        out = model(images, K, aux=False)
+    last = [w[-1] for w in targets]
+    t_err, r_err, correct, total = [], [], 0, 0
+    matches = HungarianMatcher()({k: out[k] for k in ("pred_logits", "pred_boxes")}, last)
+    for b, (rows, cols) in enumerate(matches):
+        for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+            t_err.append(float((out["pred_t"][b, r] - last[b]["t"][c]).norm()))
+            rel = out["pred_R"][b, r].T @ last[b]["R"][c]
+            if int(last[b]["labels"][c]) not in symmetric:
+                r_err.append(math.degrees(math.acos(float(((rel.trace() - 1) / 2).clamp(-1, 1)))))
+            correct += int(out["pred_logits"][b, r].argmax()) == int(last[b]["labels"][c])
+            total += 1
+    return float(np.mean(t_err)), float(np.mean(r_err)) if r_err else math.nan, correct / total
+
+
+@pytest.mark.slow
+def test_tiny_model_overfits_a_few_frames(tmp_path):
+    data = ToyWindows(2, 2, seed=5, repeat=100, max_objects=1)  # 4 frames; an epoch = 100 steps
+    cfg = train_config_from_dict(tiny_config(tmp_path, optim={"epochs": 3, "batch_size": 2, "lr": 2e-3,
+                                                              "clip": 1.0}, log_every=1))
+    result = train(cfg, datasets=(data, None), collate_fn=collate_toy, progress=False)
+    steps = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    losses = [r["loss"] for r in steps if r["type"] == "step"]
+    assert len(losses) == 300
+    assert np.mean(losses[-10:]) < 0.05 * losses[0]
+    t_err, r_err, acc = _pose_errors(result.model, data)
+    assert acc == 1.0
+    assert t_err < 0.02  # metres, objects at 0.5-0.7 m
+    assert math.isnan(r_err) or r_err < 15.0  # degrees (NaN: only symmetric objects)
+
+
+# ---- data parallel -------------------------------------------------------------------------------
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ddp_worker(rank: int, world: int, port: int, cfg_dict: dict, out: str) -> None:
+    os.environ.update({"RANK": str(rank), "WORLD_SIZE": str(world), "LOCAL_RANK": str(rank),
+                       "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)})
+    torch.set_num_threads(1)
+    from motpose_core.train import distributed
+
+    cfg = train_config_from_dict(cfg_dict)
+    result = train(cfg, datasets=(ToyWindows(4, 2, seed=7), None), collate_fn=collate_toy, progress=False)
+    torch.save({k: v.detach() for k, v in result.model.state_dict().items()}, Path(out) / f"rank{rank}.pt")
+    distributed.cleanup_distributed()
+
+
+@pytest.mark.slow
+def test_two_process_gloo_ddp_step(tmp_path):
+    cfg = tiny_config(tmp_path, optim={"epochs": 1, "batch_size": 1, "steps_per_epoch": 2})
+    mp.spawn(_ddp_worker, args=(2, _free_port(), cfg, str(tmp_path)), nprocs=2, join=True)
+    a = torch.load(tmp_path / "rank0.pt", weights_only=True)
+    b = torch.load(tmp_path / "rank1.pt", weights_only=True)
+    start = Trainer(train_config_from_dict(cfg), (ToyWindows(4, 2, seed=7), None), collate_fn=collate_toy,
+                    progress=False).model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)  # the ranks stay in sync
+    assert any(not torch.equal(a[k], start[k]) for k in a)  # and they trained
+    records = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
+    assert len(records) == 1  # only rank 0 logs
+    assert (tmp_path / "run" / "last.pt").is_file()
