@@ -30,8 +30,12 @@ class CheckpointError(ValueError):
 
 
 def save_checkpoint(path: str | Path, model: MOTPose, cfg: ModelConfig, extra: dict[str, Any] | None = None,
-                    half: bool = False) -> Path:
-    """Write `model`'s weights with `cfg` and the JSON-serialisable `extra` to `path`."""
+                    half: bool = False, training: dict[str, Any] | None = None) -> Path:
+    """Write `model`'s weights with `cfg` and the JSON-serialisable `extra` to `path`.
+
+    `training` (optimiser / scheduler / RNG state of a resumable run: tensors and plain types only,
+    so `weights_only` loading still works) is stored under its own key when given.
+    """
     path = Path(path)
     state = {}
     for name, tensor in model.state_dict().items():
@@ -43,6 +47,8 @@ def save_checkpoint(path: str | Path, model: MOTPose, cfg: ModelConfig, extra: d
         raise CheckpointError(f"{path}: 'extra' must be JSON-serialisable ({exc})") from exc
     payload = {"format": FORMAT, "version": VERSION, "state_dict": state,
                "config": json.dumps(cfg.to_dict()), "extra": extra_json, "half": bool(half)}
+    if training is not None:
+        payload["training"] = training
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     torch.save(payload, tmp)

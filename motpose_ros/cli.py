@@ -14,6 +14,8 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "generate": ("motpose_core.synth.command", "generate SynPick-style bin-picking sequences"),
     "train": ("motpose_core.train.command", "train a MOTPose model from a YAML config"),
+    "export": ("motpose_core.export", "make a shippable fp16 checkpoint from a training checkpoint"),
+    "plot-training": ("motpose_core.train.curves", "draw training curves from metrics.jsonl logs"),
     "evaluate": ("motpose_core.eval.command", "evaluate a checkpoint or a BOP results CSV"),
     "ablation": ("motpose_core.eval.ablation", "evaluate a set of checkpoints as the paper's Table VI"),
     "bag": ("motpose_ros.bag.command", "bag tools: convert sequences into rosbag2 (MCAP) bags"),

@@ -91,3 +91,24 @@ def test_clear_errors(tmp_path):
         load_checkpoint(tmp_path / "badcfg.pt")
     with pytest.raises(CheckpointError, match="JSON"):
         save_checkpoint(tmp_path / "x.pt", MOTPose(cfg), cfg, {"bad": object()})
+
+
+def test_export_drops_training_state_and_halves_the_weights(tmp_path, capsys):
+    from motpose_ros.cli import main as cli_main
+
+    cfg = tiny_cfg()
+    model = trained_like(cfg)
+    training = {"epoch": 4, "optimizer": {"state": {0: {"exp_avg": torch.randn(20000)}}}}
+    src = save_checkpoint(tmp_path / "last.pt", model, cfg, {"epoch": 4}, training=training)
+    out = tmp_path / "models" / "ship.pt"
+    assert cli_main(["export", str(src), str(out)]) == 0
+    raw = torch.load(out, weights_only=True)
+    assert "training" not in raw and raw["half"] is True
+    assert out.stat().st_size < 0.5 * src.stat().st_size
+    loaded, cfg2, extra = load_checkpoint(out)
+    assert cfg2 == cfg and extra == {"epoch": 4, "exported_from": str(src)}
+    images, K = inputs()
+    with torch.no_grad():
+        assert torch.allclose(model(images, K)["pred_t"], loaded(images, K)["pred_t"], atol=2e-2)
+    assert cli_main(["export", str(tmp_path / "missing.pt"), str(out)]) == 2
+    assert "checkpoint not found" in capsys.readouterr().out

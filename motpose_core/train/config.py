@@ -47,6 +47,9 @@ class DataConfig:
     augment: bool = False  # photometric jitter of training windows (the paper names no augmentation)
     max_train_windows: int | None = None  # use at most this many training windows (evenly spread)
     max_val_windows: int | None = None
+    # Each epoch, also stream the validation sequences through the model and report ADD-S / ADD(-S)
+    # AUC, cardinality error, false negatives and box AP (motpose_core.train.validation).
+    val_pose_metrics: bool = True
 
 
 @dataclass

@@ -212,16 +212,24 @@ def read_splits(cfg: TrainConfig, splits: list[str], catalog) -> list:
     return sequences
 
 
-def build_datasets(cfg: TrainConfig, catalog) -> tuple[Dataset, Dataset | None]:
-    """Training and validation WindowDatasets: the split folders, minus `val_holdout` of the sequences."""
-    from motpose_core.data.dataset import WindowDataset
-
+def split_sequences(cfg: TrainConfig, catalog) -> tuple[list, list]:
+    """(training, validation) sequences: the split folders, minus `val_holdout` of the training ones."""
     d = cfg.data
     train_seqs = read_splits(cfg, d.train_splits, catalog)
     val_seqs = read_splits(cfg, d.val_splits, catalog) if d.val_splits else []
     held = round(len(train_seqs) * d.val_holdout)
     if held and held < len(train_seqs):
         train_seqs, val_seqs = train_seqs[:-held], val_seqs + train_seqs[-held:]
+    return train_seqs, val_seqs
+
+
+def build_datasets(cfg: TrainConfig, catalog, sequences: tuple[list, list] | None = None
+                   ) -> tuple[Dataset, Dataset | None]:
+    """Training and validation WindowDatasets of `split_sequences` (read here unless given)."""
+    from motpose_core.data.dataset import WindowDataset
+
+    d = cfg.data
+    train_seqs, val_seqs = sequences if sequences is not None else split_sequences(cfg, catalog)
 
     def windows(sequences: list, stride: int, limit: int | None, what: str, augment: bool) -> Dataset:
         try:
@@ -275,14 +283,7 @@ def set_rng_state(state: dict[str, Any]) -> None:
 def save_training_checkpoint(path: Path, model: nn.Module, cfg: TrainConfig, extra: dict[str, Any],
                              training: dict[str, Any] | None) -> None:
     """A motpose_core.checkpoint file (+ a `training` entry with optimiser / scheduler / RNG state)."""
-    save_checkpoint(path, model, cfg.model, extra)
-    if training is None:
-        return
-    payload = torch.load(path, map_location="cpu", weights_only=True)
-    payload["training"] = training
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)
+    save_checkpoint(path, model, cfg.model, extra, training=training)
 
 
 def read_training_state(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any], dict[str, Any]]:
@@ -382,7 +383,15 @@ class Trainer:
         self.device = distributed.process_device(device, self.info)
         seed_everything(cfg.seed + self.info.rank)
         catalog = load_catalog(cfg.data.catalog, cfg.data.models_dir)
-        train_ds, val_ds = datasets if datasets is not None else build_datasets(cfg, catalog)
+        val_seqs: list = []
+        if datasets is None:
+            train_seqs, val_seqs = split_sequences(cfg, catalog)
+            datasets = build_datasets(cfg, catalog, (train_seqs, val_seqs))
+        train_ds, val_ds = datasets
+        if validate_fn is None and cfg.data.val_pose_metrics and val_seqs:
+            from motpose_core.train.validation import pose_validator
+
+            validate_fn = pose_validator(val_seqs, catalog)
         self.train_loader = build_loader(train_ds, cfg, self.info, True, self.device, collate_fn)
         self.val_loader = None
         if val_ds is not None:

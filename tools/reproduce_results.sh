@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Reproduces the shipped models and the README's results on our SynPick-style benchmark:
+# generate the benchmark split set (fixed seeds), train the lite model with and without temporal
+# fusion under the same budget, evaluate both on the test splits, draw the training curves.
+# About 1.5 h on 2 CPU cores (the two trainings run side by side, one core each).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+M=.venv/bin/motpose
+DATA=data/synpick_lite
+TEST="$DATA/test_pick3 $DATA/test_move3 $DATA/test_pick_bad"
+
+$M generate --out $DATA --split train_pick3 train_move3 train_pick_bad --sequences 16 --frames 45 \
+    --resolution 320x240 --objects 6 --seed 1 --workers 2
+$M generate --out $DATA --split test_pick3 test_move3 test_pick_bad --sequences 5 --frames 45 \
+    --resolution 320x240 --objects 6 --seed 2 --workers 2
+
+OMP_NUM_THREADS=1 $M train --config config/synpick_lite.yaml --no-progress &
+OMP_NUM_THREADS=1 $M train --config config/synpick_lite_single.yaml --no-progress &
+wait
+
+$M export runs/synpick_lite/best.pt models/motpose_lite.pt
+$M export runs/synpick_lite_single/best.pt models/motpose_lite_single.pt
+
+mkdir -p results
+$M evaluate --checkpoint models/motpose_lite.pt --data $TEST --informed --out results/fused.json \
+    --no-progress | tee results/fused.txt
+$M evaluate --checkpoint models/motpose_lite_single.pt --data $TEST --informed --out results/single.json \
+    --no-progress | tee results/single.txt
+$M ablation --checkpoint fused=models/motpose_lite.pt --checkpoint single-frame=models/motpose_lite_single.pt \
+    --data $TEST --out results/comparison.json --no-progress | tee results/comparison.txt
+cp runs/synpick_lite/metrics.jsonl results/train_fused.jsonl
+cp runs/synpick_lite_single/metrics.jsonl results/train_single.jsonl
+$M plot-training fused=results/train_fused.jsonl single-frame=results/train_single.jsonl \
+    --out results/training_curves.png
