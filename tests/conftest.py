@@ -27,3 +27,12 @@ def _torch_threads():
     torch.set_num_threads(1)
     torch.manual_seed(0)
     yield
+
+
+@pytest.fixture(scope="session")
+def fitted_toy(tmp_path_factory):
+    """A tiny MOTPose overfitted to a few toy frames (tests/fitting.py), fitted once per session."""
+    pytest.importorskip("torch")
+    from fitting import fit_tiny_model
+
+    return fit_tiny_model(tmp_path_factory.mktemp("fitted_toy"))

@@ -2,11 +2,12 @@
 (`python -m motpose_ros.node --ros-args ...`), images are published from this process and the
 outputs received here.
 
-The checkpoint is a tiny randomly initialised model with score_threshold 0, so every query gives a
+Most tests use a tiny randomly initialised model with score_threshold 0, so every query gives a
 detection; the node's outputs are compared with the same model run in this process
 (`reference_detections`), which checks image conversion, K handling, temporal buffer and pose
-conversion at once. A "poses close to the truth" check with a trained checkpoint only needs a
-frame source with ground truth and `NodeHarness.send_and_wait` + `match_detection` below.
+conversion at once. `test_fitted_model_poses_close_to_the_truth` runs a tiny model fitted in the
+test session to a few toy frames with ground truth (tests/fitting.py) and checks the published
+poses against that truth.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import array
 import time
 from contextlib import contextmanager
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -23,6 +25,9 @@ pytest.importorskip("rclpy")
 pytest.importorskip("vision_msgs.msg")
 pytest.importorskip("torch")
 
+from fitting import K_TOY, rotation_error_deg
+from fitting import H as TOY_H
+from fitting import W as TOY_W
 from ros_helpers import (
     REPO,
     TINY_K,
@@ -45,6 +50,7 @@ from sensor_msgs.msg import CompressedImage
 from visualization_msgs.msg import Marker
 
 from motpose_core.catalog import load_catalog
+from motpose_core.checkpoint import save_checkpoint
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -74,8 +80,9 @@ def ros():
 
 
 @contextmanager
-def running_node(ros, log_path, params, ready: bool = True, compressed: bool = False, **harness_kwargs):
-    proc = NodeProcess(params, log_path=log_path, params_file=REPO / "config" / "node.yaml")
+def running_node(ros, log_path, params, ready: bool = True, compressed: bool = False,
+                 remaps: dict[str, str] | None = None, **harness_kwargs):
+    proc = NodeProcess(params, log_path=log_path, params_file=REPO / "config" / "node.yaml", remaps=remaps)
     harness = NodeHarness(ros, **harness_kwargs)
     try:
         if ready:
@@ -149,14 +156,15 @@ def _wait_camera_info(proc, harness, frame_id: str) -> None:
 
 
 def _diagnostic_values(harness, predicate, timeout: float = 5.0) -> dict[str, str] | None:
-    """Key/values of the first motpose diagnostics status for which `predicate(values)` holds."""
+    """Key/values of the first diagnostics status of the harness's node for which `predicate(values)`
+    holds."""
     found: dict[str, str] = {}
 
     def check() -> bool:
         for msg in harness.diagnostics.messages:
             for status in msg.status:
                 values = {kv.key: kv.value for kv in status.values}
-                if "motpose_node" in status.name and predicate(values):
+                if status.name.startswith(f"{harness.name}:") and predicate(values):
                     found.update(values)
                     return True
         return False
@@ -325,7 +333,9 @@ def test_live_mode_drops_frames_when_flooded(ros, checkpoint, tmp_path):
     arrive while it is busy (DDS drops none), so the drops are the node's own and counted."""
     params = {"checkpoint": str(checkpoint), "score_threshold": 0.0, "max_gap_s": 1.0,
               "qos_reliability": "reliable", "qos_depth": 100}
-    with running_node(ros, tmp_path / "node.log", params, reliable_input=True, input_depth=100) as (_, h):
+    remaps = {"__node": "motpose_flood", "image": "flood/image"}  # apart from the module's live node
+    with running_node(ros, tmp_path / "node.log", params, remaps=remaps, node_name="motpose_flood",
+                      image_topic="flood/image", reliable_input=True, input_depth=100) as (_, h):
         _flood(h)
 
 
@@ -339,6 +349,51 @@ def _flood(h) -> None:
     assert 1 <= len(got) < n
     assert got == sorted(got)
     assert _diagnostic_values(h, lambda v: int(v.get("dropped_frames", 0)) > 0, timeout=5.0) is not None
+
+
+# ---- a fitted model ----------------------------------------------------------------------------
+
+
+def _truth(target) -> list[SimpleNamespace]:
+    """The objects of a ToyWindows frame target as candidates for `match_detection`."""
+    return [SimpleNamespace(obj_id=int(label) + 1, t=t.numpy(), R=R.numpy())
+            for label, t, R in zip(target["labels"], target["t"], target["R"], strict=True)]
+
+
+def test_fitted_model_poses_close_to_the_truth(ros, fitted_toy, tmp_path):
+    """The toy windows the model was fitted to, sent as image sequences (one frame_id each): every
+    frame gives one detection per true object, of its class, at its pose; the window fills up
+    (1 frame, then 2) and restarts with the next sequence."""
+    checkpoint = save_checkpoint(tmp_path / "fitted.pt", fitted_toy.model, fitted_toy.cfg.model,
+                                 {"camera_K": K_TOY.tolist(), "image_size": [TOY_W, TOY_H]})
+    symmetric = set(CATALOG.symmetric_ids())
+    # own node name and image topic: the module's live node (random weights) is still running
+    remaps = {"__node": "motpose_fit", "image": "fit/image"}
+    with running_node(ros, tmp_path / "node.log", {"checkpoint": str(checkpoint)}, remaps=remaps,
+                      node_name="motpose_fit", image_topic="fit/image") as (proc, h):
+        for s, (_, targets) in enumerate(fitted_toy.data.items):
+            frame_id = f"cam_toy_{s}"
+            for k, (rgb, target) in enumerate(zip(fitted_toy.data.rgb_frames(s), targets, strict=True)):
+                stamp = 30.0 + s + 0.1 * k
+                h.diagnostics.clear()
+                out = h.send_and_wait(rgb, stamp, frame_id, K=K_TOY, timeout=OUTPUT_S)
+                assert out is not None, f"no output for stamp {stamp}:\n{proc.log()}"
+                for name in ("poses", "detections", "detections_2d"):
+                    _assert_header(out[name].header, stamp, frame_id)
+                truth = _truth(target)
+                dets = out["detections"].detections
+                assert len(dets) == len(out["poses"].poses) == len(truth)
+                matched = [match_detection(d, truth, tol=0.02) for d in dets]  # metres, objects at 0.5-0.7 m
+                assert all(m is not None for m in matched), [d.bbox.center.position for d in dets]
+                assert len({id(m) for m in matched}) == len(truth)  # one detection per true object
+                for det, pose, obj in zip(dets, out["poses"].poses, matched, strict=True):
+                    _assert_header(det.header, stamp, frame_id)
+                    assert pose == det.bbox.center
+                    if obj.obj_id not in symmetric:
+                        assert rotation_error_deg(_quat_R(pose), obj.R) < 15.0  # degrees
+                in_window = _diagnostic_values(h, lambda v, n=k + 1: v.get("frames_in_window") == str(n))
+                assert in_window is not None, f"frames_in_window never {k + 1}"
+    assert "frame_id changed from 'cam_toy_0' to 'cam_toy_1'" in proc.log()
 
 
 # ---- lifecycle, lossless, compressed -------------------------------------------------------------

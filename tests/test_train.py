@@ -8,99 +8,20 @@ import os
 import socket
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 import torch
 import torch.multiprocessing as mp
 import yaml
-from torch.utils.data import Dataset
+from fitting import ToyWindows, collate_toy, rotation_error_deg, tiny_config
 
-from motpose_core import geometry
 from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import load_checkpoint
-from motpose_core.data.dataset import normalise_points
 from motpose_core.model.matcher import HungarianMatcher
 from motpose_core.train import command
 from motpose_core.train.bench import measure_training
 from motpose_core.train.config import ConfigError, load_train_config, train_config_from_dict
 from motpose_core.train.engine import Trainer, build_optimizer, lr_factor, read_training_state, train
-
-W, H, F = 96, 72, 90.0
-K_TOY = np.array([[F, 0.0, (W - 1) / 2], [0.0, F, (H - 1) / 2], [0.0, 0.0, 1.0]])
-
-
-def _rotation(rng: np.random.Generator) -> np.ndarray:
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    return q if np.linalg.det(q) > 0 else -q
-
-
-class ToyWindows(Dataset):
-    """Windows of T frames showing 1-2 catalogue objects drawn as flat-coloured projected boxes."""
-
-    def __init__(self, count: int, window: int, seed: int = 0, repeat: int = 1, max_objects: int = 2) -> None:
-        catalog = load_catalog()
-        self.repeat = repeat
-        rng = np.random.default_rng(seed)
-        self.items = []
-        for _ in range(count):
-            objs = [(int(rng.integers(1, catalog.num_classes + 1)), _rotation(rng),
-                     np.array([rng.uniform(-0.08, 0.08), rng.uniform(-0.05, 0.05), rng.uniform(0.5, 0.7)]))
-                    for _ in range(int(rng.integers(1, max_objects + 1)))]
-            frames = []
-            for step in range(window):
-                image = np.full((H, W, 3), 40, np.uint8)
-                target = {k: [] for k in ("labels", "boxes", "keypoints", "R", "t")}
-                for obj_id, R, t in objs:
-                    t = t + np.array([0.004 * step, 0.0, 0.0])
-                    kp = geometry.project_model(geometry.ibb_keypoints(catalog[obj_id].size_m), R, t, K_TOY)
-                    hull = cv2.convexHull(kp.astype(np.float32)).astype(np.int32)
-                    color = [int(c) for c in catalog[obj_id].proxy_color]
-                    cv2.fillConvexPoly(image, hull, color)
-                    cv2.polylines(image, [kp[:8].astype(np.int32).reshape(-1, 1, 2)], False, (255, 255, 255))
-                    norm = normalise_points(kp, (W, H))
-                    lo, hi = norm.min(0).clip(0, 1), norm.max(0).clip(0, 1)
-                    target["labels"].append(obj_id - 1)
-                    target["boxes"].append(np.concatenate([(lo + hi) / 2, hi - lo]))
-                    target["keypoints"].append(norm)
-                    target["R"].append(R)
-                    target["t"].append(t)
-                frame = {k: torch.tensor(np.array(v), dtype=torch.int64 if k == "labels" else torch.float32)
-                         for k, v in target.items()}
-                frame["K"] = torch.tensor(K_TOY, dtype=torch.float32)
-                frames.append((torch.from_numpy(image).permute(2, 0, 1).float() / 255.0, frame))
-            self.items.append((torch.stack([f[0] for f in frames]), [f[1] for f in frames]))
-
-    def __len__(self) -> int:
-        return len(self.items) * self.repeat
-
-    def __getitem__(self, i: int):
-        return self.items[i % len(self.items)]
-
-
-def collate_toy(batch):
-    return torch.stack([b[0] for b in batch]), [b[1] for b in batch]
-
-
-def tiny_config(tmp_path: Path, **sections) -> dict:
-    cfg = {
-        "model": {"backbone": "resnet18", "d_model": 32, "nheads": 4, "enc_layers": 1, "dec_layers": 1,
-                  "dim_feedforward": 64, "dropout": 0.0, "num_queries": 6, "image_size": [W, H], "window": 2,
-                  "f_train": F, "depth_prior": 0.6},
-        "optim": {"lr": 1e-3, "lr_backbone": 0.0, "epochs": 2, "batch_size": 2, "schedule": "none",
-                  "patience": 0, "amp": "off"},
-        "loss": {"model_points": 100},
-        "data": {"root": str(tmp_path / "none")},
-        "device": "cpu", "workers": 0, "seed": 3, "out_dir": str(tmp_path / "run"), "log_every": 0,
-    }
-    for name, values in sections.items():
-        if isinstance(values, dict):
-            cfg[name] = {**cfg.get(name, {}), **values}
-        else:
-            cfg[name] = values
-    return cfg
-
 
 # ---- configuration -------------------------------------------------------------------------------
 
@@ -247,38 +168,35 @@ def test_bench_measures_frames_per_second(tmp_path):
 # ---- learning ------------------------------------------------------------------------------------
 
 def _pose_errors(model, data: ToyWindows) -> tuple[float, float, float]:
-    """Mean translation error (m), mean rotation error (deg, non-symmetric objects), class accuracy."""
+    """Mean translation error (m), mean rotation error (deg, non-symmetric objects), class accuracy
+    over every frame of the windows (frame k fused with the k earlier ones, as streaming does)."""
     symmetric = {i - 1 for i in load_catalog().symmetric_ids()}
     images, targets = collate_toy(data.items)
     K = torch.stack([torch.stack([f["K"] for f in w]) for w in targets])
     model.eval()
     with torch.no_grad():
-        out = model(images, K, aux=False)
-    last = [w[-1] for w in targets]
+        out = model(images, K, aux=False, all_frames=True)
     t_err, r_err, correct, total = [], [], 0, 0
-    matches = HungarianMatcher()({k: out[k] for k in ("pred_logits", "pred_boxes")}, last)
-    for b, (rows, cols) in enumerate(matches):
-        for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
-            t_err.append(float((out["pred_t"][b, r] - last[b]["t"][c]).norm()))
-            rel = out["pred_R"][b, r].T @ last[b]["R"][c]
-            if int(last[b]["labels"][c]) not in symmetric:
-                r_err.append(math.degrees(math.acos(float(((rel.trace() - 1) / 2).clamp(-1, 1)))))
-            correct += int(out["pred_logits"][b, r].argmax()) == int(last[b]["labels"][c])
-            total += 1
+    for k, frame_out in enumerate([*out["frame_outputs"], out]):
+        truth = [w[k] for w in targets]
+        matches = HungarianMatcher()({key: frame_out[key] for key in ("pred_logits", "pred_boxes")}, truth)
+        for b, (rows, cols) in enumerate(matches):
+            for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+                t_err.append(float((frame_out["pred_t"][b, r] - truth[b]["t"][c]).norm()))
+                if int(truth[b]["labels"][c]) not in symmetric:
+                    r_err.append(rotation_error_deg(frame_out["pred_R"][b, r], truth[b]["R"][c]))
+                correct += int(frame_out["pred_logits"][b, r].argmax()) == int(truth[b]["labels"][c])
+                total += 1
     return float(np.mean(t_err)), float(np.mean(r_err)) if r_err else math.nan, correct / total
 
 
 @pytest.mark.slow
-def test_tiny_model_overfits_a_few_frames(tmp_path):
-    data = ToyWindows(2, 2, seed=5, repeat=100, max_objects=1)  # 4 frames; an epoch = 100 steps
-    cfg = train_config_from_dict(tiny_config(tmp_path, optim={"epochs": 3, "batch_size": 2, "lr": 2e-3,
-                                                              "clip": 1.0}, log_every=1))
-    result = train(cfg, datasets=(data, None), collate_fn=collate_toy, progress=False)
-    steps = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+def test_tiny_model_overfits_a_few_frames(fitted_toy):
+    steps = [json.loads(x) for x in (fitted_toy.run_dir / "metrics.jsonl").read_text().splitlines()]
     losses = [r["loss"] for r in steps if r["type"] == "step"]
     assert len(losses) == 300
     assert np.mean(losses[-10:]) < 0.05 * losses[0]
-    t_err, r_err, acc = _pose_errors(result.model, data)
+    t_err, r_err, acc = _pose_errors(fitted_toy.model, fitted_toy.data)
     assert acc == 1.0
     assert t_err < 0.02  # metres, objects at 0.5-0.7 m
     assert math.isnan(r_err) or r_err < 15.0  # degrees (NaN: only symmetric objects)
