@@ -15,8 +15,9 @@ test: setup
 	$(PY) -m ruff check .
 	$(PY) -m pytest -q
 
+# 0.1: the shipped model's score threshold, chosen on its validation sequences (results/threshold_fused_best.json)
 demo: setup
-	$(VENV)/bin/motpose demo
+	$(VENV)/bin/motpose demo --score-threshold 0.1
 
 bench: setup
 	$(VENV)/bin/motpose bench --out benchmarks/bench.json

@@ -18,16 +18,24 @@ OMP_NUM_THREADS=1 $M train --config config/synpick_lite.yaml --no-progress &
 OMP_NUM_THREADS=1 $M train --config config/synpick_lite_single.yaml --no-progress &
 wait
 
-$M export runs/synpick_lite/best.pt models/motpose_lite.pt
-$M export runs/synpick_lite_single/best.pt models/motpose_lite_single.pt
-
+# Checkpoint (best.pt by validation loss, or last.pt) and score threshold are chosen on the
+# held-out validation sequences by ADD(-S) AUC, never on the test split.
 mkdir -p results
-$M evaluate --checkpoint models/motpose_lite.pt --data $TEST --informed --out results/fused.json \
-    --no-progress | tee results/fused.txt
-$M evaluate --checkpoint models/motpose_lite_single.pt --data $TEST --informed --out results/single.json \
-    --no-progress | tee results/single.txt
-$M ablation --checkpoint fused=models/motpose_lite.pt --checkpoint single-frame=models/motpose_lite_single.pt \
-    --data $TEST --out results/comparison.json --no-progress | tee results/comparison.txt
+for pair in fused:synpick_lite single:synpick_lite_single; do
+  name=${pair%%:*} run=${pair#*:}
+  for c in best last; do
+    .venv/bin/python tools/select_threshold.py config/$run.yaml runs/$run/$c.pt \
+        --out results/threshold_${name}_$c.json
+  done
+done
+$M export runs/synpick_lite/best.pt models/motpose_lite.pt               # best.pt won on validation
+$M export runs/synpick_lite_single/last.pt models/motpose_lite_single.pt # last.pt won on validation
+
+THR=0.1  # the best validation threshold of both models
+$M evaluate --checkpoint models/motpose_lite.pt --data $TEST --informed --score-threshold $THR \
+    --out results/fused.json --no-progress | tee results/fused.txt
+$M evaluate --checkpoint models/motpose_lite_single.pt --data $TEST --informed --score-threshold $THR \
+    --skip-first 3 --out results/single.json --no-progress | tee results/single.txt  # the fused T-1
 cp runs/synpick_lite/metrics.jsonl results/train_fused.jsonl
 cp runs/synpick_lite_single/metrics.jsonl results/train_single.jsonl
 $M plot-training fused=results/train_fused.jsonl single-frame=results/train_single.jsonl \

@@ -1,0 +1,55 @@
+"""Choose the detection score threshold of a checkpoint on its validation sequences (the ones
+`motpose train` held out), never on the test split: the model runs once, then every candidate
+threshold is scored; prints and saves the table and the threshold with the best ADD(-S) AUC.
+
+    .venv/bin/python tools/select_threshold.py CONFIG CHECKPOINT --out results/threshold.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from motpose_core.catalog import load_catalog
+from motpose_core.checkpoint import load_checkpoint
+from motpose_core.eval.command import run_model
+from motpose_core.eval.evaluator import evaluate_predictions
+from motpose_core.model.streaming import StreamingPredictor
+from motpose_core.train.config import load_train_config
+from motpose_core.train.engine import split_sequences
+
+CANDIDATES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("config", help="the training config (says which sequences were held out)")
+    parser.add_argument("checkpoint")
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    cfg = load_train_config(args.config)
+    catalog = load_catalog(cfg.data.catalog, cfg.data.models_dir)
+    _, val_seqs = split_sequences(cfg, catalog)
+    model, _, _ = load_checkpoint(args.checkpoint)
+    predictor = StreamingPredictor(model, catalog, score_threshold=min(CANDIDATES))
+    predictions = run_model(predictor, val_seqs, informed=False, progress=False)
+    rows = []
+    for threshold in CANDIDATES:
+        result = evaluate_predictions(val_seqs, predictions, catalog, skip_first=predictor.window - 1,
+                                      score_threshold=threshold)
+        mean, sets = result["pose"]["mean"], result["cardinality"]["all"]
+        rows.append({"threshold": threshold, "add_s": mean["add_s"], "adds": mean["adds"],
+                     "ce": sets["ce"], "fn": sets["fn"]})
+        print(f"threshold {threshold:.1f}: ADD(-S) {mean['add_s']:.2f}  ADD-S {mean['adds']:.2f}  "
+              f"CE {sets['ce']:.3f}  FN {sets['fn']:.3f}")
+    best = max(rows, key=lambda r: r["add_s"])
+    print(f"best threshold on the validation sequences: {best['threshold']}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"checkpoint": args.checkpoint, "config": args.config,
+                                    "validation_sequences": [str(s.path) for s in val_seqs],
+                                    "rows": rows, "best": best}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
