@@ -9,14 +9,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-import torch
 from ros_helpers import isolate_ros_env
 
 from motpose_core.catalog import load_catalog
-from motpose_core.checkpoint import save_checkpoint
 from motpose_core.geometry import BOX_EDGES, box_corners, project_model
-from motpose_core.model.config import ModelConfig
-from motpose_core.model.motpose import MOTPose
 from motpose_ros import demo
 from motpose_ros.bag.reader import BagReader
 from motpose_ros.cli import main as cli_main
@@ -29,16 +25,8 @@ SAMPLE = REPO / "bags" / "pick_targeted"
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory) -> Path:
-    """A tiny randomly initialised model (as tests/test_replay.py) saved as a checkpoint."""
-    cfg = ModelConfig(backbone="resnet18", d_model=32, nheads=2, enc_layers=1, dec_layers=1,
-                      dim_feedforward=64, num_queries=5, image_size=(64, 48), window=3, f_train=100.0)
-    torch.manual_seed(0)
-    model = MOTPose(cfg)
-    with torch.no_grad():
-        for p in model.parameters():
-            p.add_(torch.randn_like(p) * 0.02)
-    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, cfg)
+def checkpoint(random_tiny_checkpoint) -> Path:
+    return random_tiny_checkpoint
 
 
 def test_demo_direct_on_one_bag(tmp_path, checkpoint, capsys):

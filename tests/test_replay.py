@@ -10,13 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 from ros_helpers import isolate_ros_env, message_to_dict, ros_domain_id
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from motpose_core.checkpoint import save_checkpoint
-from motpose_core.model.config import ModelConfig
-from motpose_core.model.motpose import MOTPose
 from motpose_ros.bag.reader import GROUND_TRUTH_TOPIC, BagReader
 from motpose_ros.bag.typestore import typestore
 from motpose_ros.cli import main as cli_main
@@ -32,26 +28,8 @@ INFO = "/camera/color/camera_info"
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory) -> Path:
-    """A tiny randomly initialised model (ResNet-18, 64x48 input, window 3) saved as a checkpoint."""
-    cfg = ModelConfig(
-        backbone="resnet18",
-        d_model=32,
-        nheads=2,
-        enc_layers=1,
-        dec_layers=1,
-        dim_feedforward=64,
-        num_queries=5,
-        image_size=(64, 48),
-        window=3,
-        f_train=100.0,
-    )
-    torch.manual_seed(0)
-    model = MOTPose(cfg)
-    with torch.no_grad():
-        for p in model.parameters():
-            p.add_(torch.randn_like(p) * 0.02)
-    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, cfg)
+def checkpoint(random_tiny_checkpoint) -> Path:
+    return random_tiny_checkpoint
 
 
 def _settings(checkpoint: Path, **kw) -> ReplaySettings:
