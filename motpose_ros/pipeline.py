@@ -104,11 +104,11 @@ class FramePipeline:
         from motpose_core.model.streaming import StreamingPredictor
         from motpose_core.tracking import Tracker
 
-        checkpoint = params.checkpoint or shipped_checkpoint()
+        self.checkpoint = Path(params.checkpoint) if params.checkpoint else shipped_checkpoint()
         self.catalog = catalog
         self.max_gap_s = params.max_gap_s
         self.device = resolve_device(params.device)
-        model, self.model_cfg, extra = load_checkpoint(checkpoint, self.device)
+        model, self.model_cfg, extra = load_checkpoint(self.checkpoint, self.device)
         window = (params.window or None) if params.temporal_fusion else 1
         known = resolve_known_objects(params.known_objects, catalog)
         self.predictor = StreamingPredictor(model, catalog, self.device, params.score_threshold,
