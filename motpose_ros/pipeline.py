@@ -79,7 +79,7 @@ def shipped_checkpoint() -> Path:
         return SHIPPED_CHECKPOINT
     try:
         installed = Path(get_package_share_directory("motpose")) / "models" / SHIPPED_CHECKPOINT.name
-    except PackageNotFoundError:
+    except (PackageNotFoundError, OSError):  # not installed, or no ament prefix (AMENT_PREFIX_PATH unset)
         installed = None
     if installed is None or not installed.is_file():
         raise ValueError(f"parameter 'checkpoint' is empty and the shipped model {SHIPPED_CHECKPOINT} is "

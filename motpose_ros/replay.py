@@ -854,7 +854,8 @@ def measure_replay(bag: str | Path, checkpoint: str | Path, device: str = "cpu",
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bag", type=Path, help="a rosbag2 bag (folder or .mcap / .db3 file)")
-    parser.add_argument("--checkpoint", type=Path, required=True, help="MOTPose checkpoint (.pt)")
+    parser.add_argument("--checkpoint", type=Path,
+                        help="MOTPose checkpoint (.pt; default: the shipped models/motpose_lite.pt)")
     parser.add_argument("--out", type=Path, help="result bag (default <bag>_replay next to the bag)")
     parser.add_argument("--csv", type=Path, help="BOP results CSV (default <result bag>.csv)")
     parser.add_argument(
@@ -886,7 +887,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from motpose_core.checkpoint import CheckpointError
     from motpose_ros.params import ParamError
+    from motpose_ros.pipeline import shipped_checkpoint
 
+    try:
+        args.checkpoint = args.checkpoint or shipped_checkpoint()
+    except ValueError as exc:
+        print(f"motpose replay: error: {exc}", file=sys.stderr)
+        return 1
     try:
         if args.measure is not None:
             from motpose_core.eval.report import write_json

@@ -317,3 +317,15 @@ def test_replay_a_bare_mcap_file(tmp_path, checkpoint):
     assert res.frames == len(source[IMAGE])
     assert len(result[output_topic("detections")]) == len(source[IMAGE])
     assert [t for t, _ in result[IMAGE]] == [t for t, _ in source[IMAGE]]
+
+
+def test_replay_defaults_to_the_shipped_checkpoint(tmp_path, checkpoint, monkeypatch, capsys):
+    import motpose_core.checkpoint as ckpt
+
+    monkeypatch.setattr(ckpt, "SHIPPED_CHECKPOINT", checkpoint)
+    out = tmp_path / "result"
+    assert cli_main(["replay", str(SAMPLE), "--out", str(out), "--no-progress"]) == 0
+    assert len(_read(out)[output_topic("detections")]) == len(_read(SAMPLE)[IMAGE])
+    monkeypatch.setattr(ckpt, "SHIPPED_CHECKPOINT", tmp_path / "models" / "missing.pt")
+    assert cli_main(["replay", str(SAMPLE), "--out", str(tmp_path / "r2"), "--no-progress"]) == 1
+    assert "shipped model" in capsys.readouterr().err
