@@ -11,6 +11,7 @@ import pytest
 
 from motpose_core.catalog import load_catalog
 from motpose_core.eval import command as eval_command
+from motpose_core.eval.inference import run_model
 from motpose_core.eval.prediction import Prediction
 from motpose_core.eval.results_csv import read_results_csv, write_results_csv
 from motpose_core.geometry import project_model
@@ -168,11 +169,11 @@ class _RecordingPredictor:
 def test_run_model_resets_per_sequence_and_passes_the_true_object_list(split_dir):
     sequences = eval_command.load_sequences([split_dir], CATALOG)
     predictor = _RecordingPredictor()
-    preds = eval_command.run_model(predictor, sequences, informed=True, progress=False)
+    preds = run_model(predictor, sequences, informed=True, progress=False)
     assert predictor.calls[:2] == [("reset", None), ("known", [2, 5, 13])]  # gripper excluded
     assert [c for c, _ in predictor.calls].count("step") == FRAMES
     assert len(preds) == FRAMES
-    eval_command.run_model(predictor, sequences, informed=False, progress=False)
+    run_model(predictor, sequences, informed=False, progress=False)
     assert ("known", None) in predictor.calls
 
 

@@ -9,8 +9,8 @@ import pytest
 
 from motpose_core.catalog import load_catalog
 from motpose_core.data.reader import find_sequences, read_sequence
-from motpose_core.eval.command import run_model
 from motpose_core.eval.evaluator import evaluate_predictions
+from motpose_core.eval.inference import run_model
 from motpose_core.model.streaming import StreamingPredictor
 from motpose_core.synth import GeneratorConfig, generate
 from motpose_core.train.config import train_config_from_dict

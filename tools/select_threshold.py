@@ -13,11 +13,12 @@ from pathlib import Path
 
 from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import load_checkpoint
-from motpose_core.eval.command import run_model
 from motpose_core.eval.evaluator import evaluate_predictions
+from motpose_core.eval.inference import run_model
 from motpose_core.model.streaming import StreamingPredictor
 from motpose_core.train.config import load_train_config
 from motpose_core.train.engine import split_sequences
+from motpose_core.train.validation import pose_summary
 
 CANDIDATES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
 
@@ -38,11 +39,12 @@ def main() -> None:
     for threshold in CANDIDATES:
         result = evaluate_predictions(val_seqs, predictions, catalog, skip_first=predictor.window - 1,
                                       score_threshold=threshold)
-        mean, sets = result["pose"]["mean"], result["cardinality"]["all"]
-        rows.append({"threshold": threshold, "add_s": mean["add_s"], "adds": mean["adds"],
-                     "ce": sets["ce"], "fn": sets["fn"]})
-        print(f"threshold {threshold:.1f}: ADD(-S) {mean['add_s']:.2f}  ADD-S {mean['adds']:.2f}  "
-              f"CE {sets['ce']:.3f}  FN {sets['fn']:.3f}")
+        summary = pose_summary(result)
+        row = {"threshold": threshold, "add_s": summary["val_add_s_auc"], "adds": summary["val_adds_auc"],
+               "ce": summary["val_ce"], "fn": summary["val_fn"]}
+        rows.append(row)
+        print(f"threshold {threshold:.1f}: ADD(-S) {row['add_s']:.2f}  ADD-S {row['adds']:.2f}  "
+              f"CE {row['ce']:.3f}  FN {row['fn']:.3f}")
     best = max(rows, key=lambda r: r["add_s"])
     print(f"best threshold on the validation sequences: {best['threshold']}")
     args.out.parent.mkdir(parents=True, exist_ok=True)

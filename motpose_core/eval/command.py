@@ -10,18 +10,16 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from collections.abc import Sequence as Seq
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
 from motpose_core.catalog import ObjectCatalog, load_catalog
 from motpose_core.checkpoint import SHIPPED_CHECKPOINT
-from motpose_core.data.reader import find_sequences, load_image, read_sequence
+from motpose_core.data.reader import find_sequences, read_sequence
 from motpose_core.data.types import Sequence
 from motpose_core.eval.evaluator import FrameKey, evaluate_predictions, frame_key
+from motpose_core.eval.inference import run_model
 from motpose_core.eval.informed import filter_known, known_objects
 from motpose_core.eval.prediction import Prediction
 from motpose_core.eval.report import format_report, plot_accuracy_curves, write_json
@@ -124,26 +122,6 @@ def informed_predictions(sequences: Seq[Sequence], predictions: dict[FrameKey, l
         for frame in seq.frames:
             key = frame_key(seq, frame)
             out[key] = filter_known(predictions.get(key, []), known)
-    return out
-
-
-def run_model(predictor: Any, sequences: Seq[Sequence], informed: bool,
-              progress: bool) -> dict[FrameKey, list[Prediction]]:
-    """Stream every sequence through the predictor (reset per sequence) and collect its detections."""
-    out: dict[FrameKey, list[Prediction]] = {}
-    total = sum(len(s.frames) for s in sequences)
-    label = "model (informed)" if informed else "model"
-    with tqdm(total=total, desc=label, unit="frame", disable=not progress) as bar:
-        for seq in sequences:
-            predictor.reset()
-            predictor.set_known_objects(sorted(known_objects(seq).elements()) if informed else None)
-            for frame in seq.frames:
-                image = load_image(frame)
-                start = time.perf_counter()
-                detections = predictor.step(image, frame.K)
-                elapsed = time.perf_counter() - start
-                out[frame_key(seq, frame)] = [Prediction.from_detection(d, time=elapsed) for d in detections]
-                bar.update(1)
     return out
 
 

@@ -14,8 +14,8 @@ import torch
 
 from motpose_core.catalog import ObjectCatalog
 from motpose_core.data.types import Sequence as DataSequence
-from motpose_core.eval.command import run_model
 from motpose_core.eval.evaluator import evaluate_predictions
+from motpose_core.eval.inference import run_model
 from motpose_core.model.motpose import MOTPose
 from motpose_core.model.streaming import StreamingPredictor
 
@@ -25,6 +25,14 @@ DETECT_THRESHOLD = 0.05  # COCO AP sees low-score detections; pose and set metri
 
 def _value(x: float | None) -> float:
     return float("nan") if x is None else float(x)
+
+
+def pose_summary(result: dict) -> dict[str, float]:
+    """The POSE_METRICS of an `evaluate_predictions` result (NaN where undefined)."""
+    mean, sets = result["pose"]["mean"], result["cardinality"]["all"]
+    return {"val_add_s_auc": _value(mean["add_s"]), "val_adds_auc": _value(mean["adds"]),
+            "val_ce": _value(sets["ce"]), "val_fn": _value(sets["fn"]),
+            "val_ap": _value(result["coco"]["AP"])}
 
 
 def pose_validator(sequences: Sequence[DataSequence], catalog: ObjectCatalog,
@@ -41,9 +49,6 @@ def pose_validator(sequences: Sequence[DataSequence], catalog: ObjectCatalog,
         result = evaluate_predictions(sequences, predictions, catalog, skip_first=predictor.window - 1,
                                       score_threshold=score_threshold)
         model.train()
-        mean, sets = result["pose"]["mean"], result["cardinality"]["all"]
-        return {"val_add_s_auc": _value(mean["add_s"]), "val_adds_auc": _value(mean["adds"]),
-                "val_ce": _value(sets["ce"]), "val_fn": _value(sets["fn"]),
-                "val_ap": _value(result["coco"]["AP"])}
+        return pose_summary(result)
 
     return validate
