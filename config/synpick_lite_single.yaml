@@ -7,12 +7,15 @@
 # deviation from the paper's setting is marked "DEVIATION" below.
 # Data (320x240, as here):
 #   motpose generate --out data/synpick_lite --split train_pick3 train_move3 train_pick_bad \
-#     --sequences 16 --frames 45 --resolution 320x240 --objects 6 --seed 1 --workers 2
+#     --sequences 48 --frames 24 --resolution 320x240 --objects 6 --seed 1 --workers 2
 # Train:
 #   motpose train --config config/synpick_lite.yaml
 model:
   backbone: resnet18        # DEVIATION: ResNet-50 in the paper
   pretrained: null          # a torchvision ImageNet resnet18 state-dict file helps a lot if you have one
+  backbone_norm: group      # DEVIATION: frozen BatchNorm (DETR) is the identity without ImageNet
+                            # statistics; trainable GroupNorm normalises a backbone trained from scratch
+  freeze_stem: true         # as DETR (stem + layer1 fixed: random filters here, ~40 % cheaper steps)
   d_model: 128              # DEVIATION: 256
   nheads: 8
   enc_layers: 3             # DEVIATION: 6
@@ -34,7 +37,7 @@ data:
   root: data/synpick_lite
   train_splits: [train_pick3, train_move3, train_pick_bad]
   val_splits: []
-  val_holdout: 0.125        # 3 of the 24 generated sequences validate
+  val_holdout: 0.0625       # the last 3 of the 48 sequences of each split validate
   catalog: null
   models_dir: null
   stride: 1                 # every frame, as the fused model's windows cover

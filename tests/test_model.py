@@ -15,7 +15,7 @@ from motpose_core.model.config import ModelConfig
 from motpose_core.model.heads import DetectionHeads, PoseHeads, decode_pose
 from motpose_core.model.motpose import MOTPose
 from motpose_core.model.position_encoding import PositionEmbeddingSine, relative_frame_encoding
-from motpose_core.model.temporal import TEFM, TOFM
+from motpose_core.model.temporal import TEFM, TOFM, cross_attention
 from motpose_core.model.transformer import Transformer
 
 W, H, T, N, D = 64, 48, 3, 5, 32
@@ -159,6 +159,36 @@ def test_backbone_shapes_gradients_and_frozen_parts():
     assert all(torch.equal(v, backbone.state_dict()[k]) for k, v in stats.items())
 
 
+def test_group_norm_backbone_trains_everything_from_scratch(tmp_path):
+    backbone = Backbone("resnet18", D, norm="group", freeze_stem=False)
+    norms = [m for m in backbone.body.modules() if isinstance(m, torch.nn.GroupNorm)]
+    assert len(norms) == 20 and not any(isinstance(m, FrozenBatchNorm2d) for m in backbone.modules())
+    assert torch.count_nonzero(backbone.body.layer2[1].bn2.weight) == 0  # zero-init residual branch
+    assert torch.count_nonzero(backbone.body.layer2[1].bn1.weight) == 128
+    assert all(p.requires_grad for p in backbone.parameters())
+    images = torch.randn(2, 3, H, W)
+    # At initialisation every residual block is the identity on its shortcut, so activations stay
+    # normalised through the depth (frozen BatchNorm at its initial values normalises nothing).
+    assert 0.05 < backbone.body(images).std().item() < 5.0
+    perturb_zero_init(backbone)
+    weighted_sum([backbone(images)]).backward()
+    assert_all_grads(backbone)
+    with pytest.raises(ValueError, match="frozen_bn"):
+        Backbone("resnet18", D, pretrained=tmp_path / "x.pth", norm="group")
+    with pytest.raises(ValueError, match="'backbone_norm'"):
+        ModelConfig.from_dict({"backbone_norm": "batch"})
+    with pytest.raises(ValueError, match="'backbone_norm'"):
+        ModelConfig.from_dict({"backbone_norm": "group", "pretrained": "resnet18.pth"})
+    with pytest.raises(ValueError, match="'freeze_stem'"):
+        ModelConfig.from_dict({"freeze_stem": "no"})
+    model = MOTPose(tiny_cfg(backbone_norm="group", freeze_stem=False))
+    assert all(p.requires_grad for p in model.backbone.parameters())
+    # A frozen random stem keeps its layer1 branches (zero-initialised they would stay zero).
+    frozen_stem = Backbone("resnet18", D, norm="group")
+    assert torch.count_nonzero(frozen_stem.body.layer1[0].bn2.weight) == 64
+    assert torch.count_nonzero(frozen_stem.body.layer2[0].bn2.weight) == 0
+    assert not frozen_stem.body.layer1[0].bn2.weight.requires_grad
+
 # ---- position encodings ------------------------------------------------------------------------
 def test_sine_position_encoding():
     pos = PositionEmbeddingSine(D)(torch.zeros(2, D, 3, 4))
@@ -231,18 +261,26 @@ def test_tefm_and_tofm_shapes_gradients_and_empty_past():
     tefm, tofm = TEFM(D, 2, 0.0), TOFM(9, D, 2, 0.0)
     cur, past = torch.randn(2, N, D), torch.randn(2, T - 1, N, D)
     offsets = torch.arange(T - 1, 0, -1)
-    fused = tefm(cur, past, offsets)
+    rfe = relative_frame_encoding(offsets, D)
+    fused = tefm(cur, past, rfe)
     cur_p, past_p = torch.randn(2, N, 9), torch.randn(2, T - 1, N, 9)
-    fused_p = tofm(cur_p, past_p, offsets)
+    fused_p = tofm(cur_p, past_p, rfe)
     assert fused.shape == (2, N, D) and fused_p.shape == (2, N, 9)
     assert not torch.allclose(fused, cur) and not torch.allclose(fused_p, cur_p)
     weighted_sum([fused, fused_p]).backward()
     assert_all_grads(tefm)
     assert_all_grads(tofm)
-    assert torch.equal(tefm(cur, past[:, :0], offsets[:0]), cur)
-    assert torch.equal(tofm(cur_p, past_p[:, :0], offsets[:0]), cur_p)
+    assert torch.equal(tefm(cur, past[:, :0], rfe[:0]), cur)
+    assert torch.equal(tofm(cur_p, past_p[:, :0], rfe[:0]), cur_p)
     # Offsets matter: the same past at other distances fuses differently.
-    assert not torch.allclose(tefm(cur, past, offsets + 1), fused)
+    assert not torch.allclose(tefm(cur, past, relative_frame_encoding(offsets + 1, D)), fused)
+
+
+def test_cross_attention_equals_multihead_attention():
+    attn = torch.nn.MultiheadAttention(D, 4, batch_first=True).eval()
+    query, kv = torch.randn(2, N, D), torch.randn(2, 3 * N, D)
+    expected = attn(query, kv, kv, need_weights=False)[0]
+    assert torch.allclose(cross_attention(attn, query, kv), expected, atol=1e-6)
 
 
 # ---- full model ---------------------------------------------------------------------------------

@@ -70,3 +70,16 @@ def test_validator_agrees_with_the_evaluation(dataset, tmp_path):
     assert metrics["val_ce"] == pytest.approx(expected["cardinality"]["all"]["ce"])
     with pytest.raises(ValueError, match="at least one validation sequence"):
         pose_validator([], catalog)
+
+
+def test_holdout_takes_the_last_sequences_of_every_split(tmp_path):
+    from motpose_core.train.engine import split_sequences
+
+    generate(GeneratorConfig(resolution=(W, H), frames=2, objects=2, seed=7), tmp_path,
+             ["train_pick3", "train_move3"], sequences=2, progress=False)
+    cfg = _config(tmp_path, tmp_path / "run")
+    cfg.data.train_splits = ["train_pick3", "train_move3"]
+    train_seqs, val_seqs = split_sequences(cfg, load_catalog())
+    names = [[(s.split, s.path.name) for s in seqs] for seqs in (train_seqs, val_seqs)]
+    assert names[0] == [("train_pick3", "000000"), ("train_move3", "000000")]
+    assert names[1] == [("train_pick3", "000001"), ("train_move3", "000001")]

@@ -5,6 +5,13 @@ downsample.0 / downsample.1), so an ImageNet state-dict file saved from torchvis
 key matching (its classifier `fc.*` is dropped, `num_batches_tracked` is ignored). BatchNorm is
 frozen (`FrozenBatchNorm2d`: fixed statistics and affine terms, DETR) and the stem and layer1 do not
 train. The output is the last stage (stride 32) projected to d by a 1x1 convolution.
+
+Frozen BatchNorm only makes sense with ImageNet weights: frozen at its initial values it is the
+identity, so a backbone trained from scratch would have no normalisation at all. For training from
+scratch `norm="group"` uses trainable GroupNorm (32 groups, Wu & He 2018; He et al. 2019 train
+detectors from scratch with it) with the last norm of every trainable residual block initialised to
+zero (torchvision's `zero_init_residual`). `freeze_stem=False` also trains the stem and layer1
+(about 40 % more backbone time per training step on CPU; frozen, they stay random filters).
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ ARCHITECTURES = {
 }
 FROZEN_PREFIXES = ("conv1.", "bn1.", "layer1.")
 CLASSIFIER_KEYS = ("fc.weight", "fc.bias")
+GN_GROUPS = 32
 
 
 class FrozenBatchNorm2d(nn.Module):
@@ -47,6 +55,15 @@ class FrozenBatchNorm2d(nn.Module):
         return x * scale[None, :, None, None] + shift[None, :, None, None]
 
 
+def make_norm(kind: str, channels: int) -> nn.Module:
+    """The backbone's normalisation layer: FrozenBatchNorm2d ("frozen_bn") or GroupNorm ("group")."""
+    if kind == "frozen_bn":
+        return FrozenBatchNorm2d(channels)
+    if kind == "group":
+        return nn.GroupNorm(GN_GROUPS, channels)
+    raise ValueError(f"unknown backbone norm {kind!r}; choose frozen_bn or group")
+
+
 def _conv3x3(cin: int, cout: int, stride: int = 1) -> nn.Conv2d:
     return nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False)
 
@@ -58,12 +75,13 @@ def _conv1x1(cin: int, cout: int, stride: int = 1) -> nn.Conv2d:
 class BasicBlock(nn.Module):
     expansion = 1
 
-    def __init__(self, cin: int, width: int, stride: int = 1, downsample: nn.Module | None = None) -> None:
+    def __init__(self, cin: int, width: int, stride: int = 1, downsample: nn.Module | None = None,
+                 norm: str = "frozen_bn") -> None:
         super().__init__()
         self.conv1 = _conv3x3(cin, width, stride)
-        self.bn1 = FrozenBatchNorm2d(width)
+        self.bn1 = make_norm(norm, width)
         self.conv2 = _conv3x3(width, width)
-        self.bn2 = FrozenBatchNorm2d(width)
+        self.bn2 = make_norm(norm, width)
         self.relu = nn.ReLU(inplace=True)
         self.downsample = downsample
 
@@ -79,14 +97,15 @@ class Bottleneck(nn.Module):
 
     expansion = 4
 
-    def __init__(self, cin: int, width: int, stride: int = 1, downsample: nn.Module | None = None) -> None:
+    def __init__(self, cin: int, width: int, stride: int = 1, downsample: nn.Module | None = None,
+                 norm: str = "frozen_bn") -> None:
         super().__init__()
         self.conv1 = _conv1x1(cin, width)
-        self.bn1 = FrozenBatchNorm2d(width)
+        self.bn1 = make_norm(norm, width)
         self.conv2 = _conv3x3(width, width, stride)
-        self.bn2 = FrozenBatchNorm2d(width)
+        self.bn2 = make_norm(norm, width)
         self.conv3 = _conv1x1(width, width * self.expansion)
-        self.bn3 = FrozenBatchNorm2d(width * self.expansion)
+        self.bn3 = make_norm(norm, width * self.expansion)
         self.relu = nn.ReLU(inplace=True)
         self.downsample = downsample
 
@@ -101,14 +120,15 @@ class Bottleneck(nn.Module):
 class ResNet(nn.Module):
     """torchvision-named ResNet trunk without the classifier: image (B, 3, H, W) -> (B, C, H/32, W/32)."""
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, name: str, norm: str = "frozen_bn") -> None:
         super().__init__()
         if name not in ARCHITECTURES:
             raise ValueError(f"unknown backbone {name!r}; choose one of {', '.join(ARCHITECTURES)}")
         kind, blocks = ARCHITECTURES[name]
         block = BasicBlock if kind == "basic" else Bottleneck
+        self.norm = norm
         self.conv1 = nn.Conv2d(3, 64, 7, stride=2, padding=3, bias=False)
-        self.bn1 = FrozenBatchNorm2d(64)
+        self.bn1 = make_norm(norm, 64)
         self.relu = nn.ReLU(inplace=True)
         self.maxpool = nn.MaxPool2d(kernel_size=3, stride=2, padding=1)
         self.inplanes = 64
@@ -125,10 +145,10 @@ class ResNet(nn.Module):
         downsample = None
         if stride != 1 or self.inplanes != width * block.expansion:
             downsample = nn.Sequential(_conv1x1(self.inplanes, width * block.expansion, stride),
-                                       FrozenBatchNorm2d(width * block.expansion))
-        layers = [block(self.inplanes, width, stride, downsample)]
+                                       make_norm(self.norm, width * block.expansion))
+        layers = [block(self.inplanes, width, stride, downsample, self.norm)]
         self.inplanes = width * block.expansion
-        layers += [block(self.inplanes, width) for _ in range(1, count)]
+        layers += [block(self.inplanes, width, norm=self.norm) for _ in range(1, count)]
         return nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -159,15 +179,31 @@ def load_torchvision_weights(resnet: ResNet, path: str | Path) -> None:
 class Backbone(nn.Module):
     """ResNet trunk + 1x1 projection to d: (B, 3, H, W) normalised image -> (B, d, H/32, W/32)."""
 
-    def __init__(self, name: str, d_model: int, pretrained: str | Path | None = None) -> None:
+    def __init__(self, name: str, d_model: int, pretrained: str | Path | None = None,
+                 norm: str = "frozen_bn", freeze_stem: bool = True) -> None:
         super().__init__()
-        self.body = ResNet(name)
+        self.body = ResNet(name, norm)
         if pretrained is not None:
+            if norm != "frozen_bn":
+                raise ValueError(f"pretrained ImageNet weights need backbone norm 'frozen_bn', got {norm!r}")
             load_torchvision_weights(self.body, pretrained)
-        for pname, param in self.body.named_parameters():
-            if pname.startswith(FROZEN_PREFIXES):
-                param.requires_grad_(False)
+        elif norm == "group":
+            self._zero_init_residuals(skip_layer1=freeze_stem)
+        if freeze_stem:
+            for pname, param in self.body.named_parameters():
+                if pname.startswith(FROZEN_PREFIXES):
+                    param.requires_grad_(False)
         self.input_proj = nn.Conv2d(self.body.num_channels, d_model, kernel_size=1)
+
+    def _zero_init_residuals(self, skip_layer1: bool) -> None:
+        """Start every trainable residual block as the identity (its last norm's scale = 0); a frozen
+        block keeps its random branch, which would otherwise stay zero for good."""
+        layers = [self.body.layer2, self.body.layer3, self.body.layer4]
+        if not skip_layer1:
+            layers.insert(0, self.body.layer1)
+        for layer in layers:
+            for block in layer:
+                nn.init.zeros_(block.bn2.weight if isinstance(block, BasicBlock) else block.bn3.weight)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         return self.input_proj(self.body(images))

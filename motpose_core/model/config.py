@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 BACKBONES = ("resnet18", "resnet34", "resnet50")
+BACKBONE_NORMS = ("frozen_bn", "group")
 
 
 @dataclass
@@ -25,6 +26,8 @@ class ModelConfig:
 
     backbone: str = "resnet50"
     pretrained: str | None = None  # path to a torchvision ImageNet state-dict file, or None
+    backbone_norm: str = "frozen_bn"  # "group": trainable GroupNorm, for training from scratch
+    freeze_stem: bool = True  # stem + layer1 fixed (DETR); False trains them (from scratch)
     d_model: int = 256
     nheads: int = 8
     enc_layers: int = 6
@@ -67,6 +70,12 @@ class ModelConfig:
             _fail(where, "backbone", f"must be one of {', '.join(BACKBONES)}, got {self.backbone!r}")
         if self.pretrained is not None and not isinstance(self.pretrained, str):
             _fail(where, "pretrained", f"must be a file path or null, got {self.pretrained!r}")
+        if self.backbone_norm not in BACKBONE_NORMS:
+            _fail(where, "backbone_norm",
+                  f"must be one of {', '.join(BACKBONE_NORMS)}, got {self.backbone_norm!r}")
+        if self.pretrained is not None and self.backbone_norm != "frozen_bn":
+            _fail(where, "backbone_norm", "must be frozen_bn with pretrained ImageNet weights "
+                  f"(their BatchNorm statistics), got {self.backbone_norm!r}")
         for name in ("d_model", "nheads", "enc_layers", "dec_layers", "dim_feedforward",
                      "num_queries", "num_classes", "window"):
             value = getattr(self, name)
@@ -78,7 +87,7 @@ class ModelConfig:
             _fail(where, "d_model", f"must be even (sine encodings), got {self.d_model}")
         if not isinstance(self.dropout, int | float) or not 0.0 <= float(self.dropout) < 1.0:
             _fail(where, "dropout", f"must be in [0, 1), got {self.dropout!r}")
-        for name in ("temporal_fusion", "tefm", "tofm_keypoints", "tofm_pose"):
+        for name in ("freeze_stem", "temporal_fusion", "tefm", "tofm_keypoints", "tofm_pose"):
             if not isinstance(getattr(self, name), bool):
                 _fail(where, name, f"must be true or false, got {getattr(self, name)!r}")
         if self.temporal_fusion and self.window < 2:

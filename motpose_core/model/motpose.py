@@ -30,7 +30,7 @@ from torch import nn
 from motpose_core.model.backbone import Backbone
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.heads import POSE_DIM, DetectionHeads, PoseHeads, decode_pose
-from motpose_core.model.position_encoding import PositionEmbeddingSine
+from motpose_core.model.position_encoding import PositionEmbeddingSine, relative_frame_encoding
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.temporal import TEFM, TOFM
 from motpose_core.model.transformer import Transformer
@@ -45,7 +45,8 @@ class MOTPose(nn.Module):
         super().__init__()
         self.cfg = cfg
         d = cfg.d_model
-        self.backbone = Backbone(cfg.backbone, d, cfg.pretrained if load_pretrained else None)
+        self.backbone = Backbone(cfg.backbone, d, cfg.pretrained if load_pretrained else None,
+                                 cfg.backbone_norm, cfg.freeze_stem)
         self.position = PositionEmbeddingSine(d)
         self.transformer = Transformer(d, cfg.nheads, cfg.enc_layers, cfg.dec_layers,
                                        cfg.dim_feedforward, cfg.dropout)
@@ -55,6 +56,9 @@ class MOTPose(nn.Module):
         self.tefm = TEFM(d, cfg.nheads, cfg.dropout) if cfg.use_tefm else None
         self.tofm_keypoints = TOFM(64, d, cfg.nheads, cfg.dropout) if cfg.use_tofm_keypoints else None
         self.tofm_pose = TOFM(POSE_DIM, d, cfg.nheads, cfg.dropout) if cfg.use_tofm_pose else None
+        # RFE of the offsets T-1, ..., 1 (oldest past frame first); P past frames use the last P rows.
+        offsets = torch.arange(cfg.window - 1, 0, -1)
+        self.register_buffer("past_rfe", relative_frame_encoding(offsets, d), persistent=False)  # (T-1, d)
 
     # ---- single-frame path -------------------------------------------------------------------
     def encode_frames(self, images: torch.Tensor) -> torch.Tensor:
@@ -77,17 +81,17 @@ class MOTPose(nn.Module):
     def predict(self, emb: torch.Tensor, past: FrameState | None, K: torch.Tensor) -> dict[str, torch.Tensor]:
         """Current embeddings (B, N, d), past states (B, P, ...) or None, K (B, 3, 3) -> outputs."""
         p = 0 if past is None else past["embeddings"].shape[1]
-        offsets = torch.arange(p, 0, -1, device=emb.device)  # (P,) frames back, oldest first
+        rfe = self.past_rfe[self.past_rfe.shape[0] - p:]  # (P, d) offsets P..1, oldest first
         if self.tefm is not None and p:
-            emb = self.tefm(emb, past["embeddings"], offsets)
+            emb = self.tefm(emb, past["embeddings"], rfe)
         out = self.heads(emb)
         keypoints = out["pred_keypoints"]  # (B, N, 32, 2)
         if self.tofm_keypoints is not None and p:
-            flat = self.tofm_keypoints(keypoints.flatten(-2), past["keypoints"].flatten(-2), offsets)
+            flat = self.tofm_keypoints(keypoints.flatten(-2), past["keypoints"].flatten(-2), rfe)
             keypoints = flat.unflatten(-1, (32, 2))
         pose = self.pose_heads(keypoints)  # (B, N, 9)
         if self.tofm_pose is not None and p:
-            pose = self.tofm_pose(pose, past["pose"], offsets)
+            pose = self.tofm_pose(pose, past["pose"], rfe)
         out["pred_keypoints"] = keypoints
         out.update(decode_pose(pose, K, self.cfg.image_size, self.cfg.f_train))
         out["embeddings"] = emb

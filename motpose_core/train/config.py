@@ -36,7 +36,7 @@ class DataConfig:
     root: str = "data/synpick"  # dataset folder holding the split folders
     train_splits: list[str] = field(default_factory=lambda: ["train_pick3", "train_move3", "train_pick_bad"])
     val_splits: list[str] = field(default_factory=list)  # validation split folders (may be empty)
-    val_holdout: float = 0.05  # fraction of the training sequences held out for validation (the last ones)
+    val_holdout: float = 0.05  # fraction of each training split held out for validation (its last sequences)
     catalog: str | None = None  # object catalogue YAML; null = config/objects/ycbv.yaml
     models_dir: str | None = None  # BOP models/ folder (models_info.json, meshes) or null
     image_size: tuple[int, int] | None = None  # (W, H); null = the model's image_size (must agree)

@@ -213,13 +213,17 @@ def read_splits(cfg: TrainConfig, splits: list[str], catalog) -> list:
 
 
 def split_sequences(cfg: TrainConfig, catalog) -> tuple[list, list]:
-    """(training, validation) sequences: the split folders, minus `val_holdout` of the training ones."""
+    """(training, validation) sequences: the split folders, minus the last `val_holdout` of the
+    sequences of every training split (so validation covers every action)."""
     d = cfg.data
-    train_seqs = read_splits(cfg, d.train_splits, catalog)
     val_seqs = read_splits(cfg, d.val_splits, catalog) if d.val_splits else []
-    held = round(len(train_seqs) * d.val_holdout)
-    if held and held < len(train_seqs):
-        train_seqs, val_seqs = train_seqs[:-held], val_seqs + train_seqs[-held:]
+    train_seqs = []
+    for split in d.train_splits:
+        seqs = read_splits(cfg, [split], catalog)
+        held = round(len(seqs) * d.val_holdout)
+        if held and held < len(seqs):
+            seqs, val_seqs = seqs[:-held], val_seqs + seqs[-held:]
+        train_seqs += seqs
     return train_seqs, val_seqs
 
 
