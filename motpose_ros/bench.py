@@ -46,7 +46,7 @@ ENTRIES = ("streaming", "node", "replay", "generation", "training", "flops")
 
 # Per entry: settings of the full run and of --quick (tests, smoke runs).
 SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
-    "streaming": {"full": {"frames": 40}, "quick": {"frames": 3}},
+    "streaming": {"full": {"frames": 120}, "quick": {"frames": 3}},
     "node": {"full": {"frames": 100, "overload_s": 15.0, "image_size": [640, 480]},
              "quick": {"frames": 10, "overload_s": 2.0, "image_size": [320, 240]}},
     "replay": {"full": {"bag": str(REPLAY_BAG), "repeats": 2},

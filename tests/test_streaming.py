@@ -50,7 +50,8 @@ def frames(count: int) -> list[np.ndarray]:
     return [rng.integers(0, 256, (H, W, 3), dtype=np.uint8) for _ in range(count)]
 
 
-@pytest.mark.parametrize("overrides", [{}, {"tefm": False}, {"temporal_fusion": False}])
+@pytest.mark.parametrize("overrides", [{}, {"tefm": False}, {"tofm_keypoints": False}, {"tofm_pose": False},
+                                       {"temporal_fusion": False}])
 def test_streaming_equals_windowed_forward(catalog, overrides):
     model = random_model(tiny_cfg(**overrides))
     stream = StreamingPredictor(model, catalog)
@@ -73,6 +74,25 @@ def test_streaming_equals_windowed_forward(catalog, overrides):
     assert stream.frames_in_window == 0
     stream.step_raw(images[0], K_NP)
     assert stream.frames_in_window == 1
+
+
+@pytest.mark.parametrize("overrides", [{}, {"tefm": False}, {"tofm_keypoints": False}, {"tofm_pose": False}])
+def test_predict_with_state_equals_frame_state(overrides):
+    model = random_model(tiny_cfg(**overrides))
+    emb = torch.randn(2, T, N, 32)
+    K = torch.tensor(K_NP, dtype=torch.float32).expand(2, 3, 3)
+    past = model.frame_state(emb[:, :-1])
+    with torch.no_grad():
+        for p in (None, past):
+            out = model.predict(emb[:, -1], p, K, with_state=True)
+            expected = model.frame_state(emb[:, -1])
+            state = out["frame_state"]
+            assert state.keys() == expected.keys()
+            for key, value in expected.items():
+                assert torch.allclose(state[key], value, atol=1e-6), key
+            plain = model.predict(emb[:, -1], p, K)
+            for key in COMPARED:
+                assert torch.allclose(out[key], plain[key], atol=1e-6), key
 
 
 def test_step_returns_detections_in_the_callers_pixels(catalog):

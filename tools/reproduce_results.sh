@@ -9,7 +9,7 @@ M=.venv/bin/motpose
 DATA=data/synpick_lite
 TEST="$DATA/test_pick3 $DATA/test_move3 $DATA/test_pick_bad"
 
-$M generate --out $DATA --split train_pick3 train_move3 train_pick_bad --sequences 16 --frames 45 \
+$M generate --out $DATA --split train_pick3 train_move3 train_pick_bad --sequences 48 --frames 24 \
     --resolution 320x240 --objects 6 --seed 1 --workers 2
 $M generate --out $DATA --split test_pick3 test_move3 test_pick_bad --sequences 5 --frames 45 \
     --resolution 320x240 --objects 6 --seed 2 --workers 2

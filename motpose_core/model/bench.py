@@ -123,7 +123,7 @@ def load_model_config(path: str | Path | None) -> ModelConfig:
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", help="YAML file with a 'model' section (default: the lite fallback)")
-    parser.add_argument("--frames", type=int, default=40)
+    parser.add_argument("--frames", type=int, default=120)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--out", help="write the result JSON here")
     args = parser.parse_args(argv)

@@ -78,23 +78,37 @@ class MOTPose(nn.Module):
         return state
 
     # ---- fusion and outputs for the current frame ----------------------------------------------
-    def predict(self, emb: torch.Tensor, past: FrameState | None, K: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Current embeddings (B, N, d), past states (B, P, ...) or None, K (B, 3, 3) -> outputs."""
+    def predict(self, emb: torch.Tensor, past: FrameState | None, K: torch.Tensor,
+                with_state: bool = False) -> dict[str, torch.Tensor]:
+        """Current embeddings (B, N, d), past states (B, P, ...) or None, K (B, 3, 3) -> outputs.
+
+        `with_state` also returns "frame_state", the current frame's own `frame_state(emb)` for a
+        streaming cache, computed in the same head passes as the fused outputs (one batched call
+        per head instead of two).
+        """
         p = 0 if past is None else past["embeddings"].shape[1]
         rfe = self.past_rfe[self.past_rfe.shape[0] - p:]  # (P, d) offsets P..1, oldest first
-        if self.tefm is not None and p:
-            emb = self.tefm(emb, past["embeddings"], rfe)
-        out = self.heads(emb)
+        state_kp = with_state and (self.tofm_keypoints is not None or self.tofm_pose is not None)
+        fused = self.tefm(emb, past["embeddings"], rfe) if self.tefm is not None and p else emb
+        out, own = _paired(self.heads, fused, emb if state_kp else None)
         keypoints = out["pred_keypoints"]  # (B, N, 32, 2)
         if self.tofm_keypoints is not None and p:
             flat = self.tofm_keypoints(keypoints.flatten(-2), past["keypoints"].flatten(-2), rfe)
             keypoints = flat.unflatten(-1, (32, 2))
-        pose = self.pose_heads(keypoints)  # (B, N, 9)
+        own_kp = own["pred_keypoints"] if own is not None else None
+        pose, own_pose = _paired(self.pose_heads, keypoints, own_kp if self.tofm_pose is not None else None)
         if self.tofm_pose is not None and p:
             pose = self.tofm_pose(pose, past["pose"], rfe)
         out["pred_keypoints"] = keypoints
         out.update(decode_pose(pose, K, self.cfg.image_size, self.cfg.f_train))
-        out["embeddings"] = emb
+        out["embeddings"] = fused
+        if with_state:
+            state = {"embeddings": emb}
+            if own_kp is not None:
+                state["keypoints"] = own_kp
+            if own_pose is not None:
+                state["pose"] = own_pose
+            out["frame_state"] = state
         return out
 
     def forward(self, images: torch.Tensor, K: torch.Tensor, aux: bool = True,
@@ -138,3 +152,18 @@ class MOTPose(nn.Module):
         if tuple(K.shape) != (b, t, 3, 3):
             raise ValueError(f"K must be (B, T, 3, 3) = ({b}, {t}, 3, 3), got {tuple(K.shape)}")
         return b, t
+
+
+def _paired(fn, x: torch.Tensor, extra: torch.Tensor | None):
+    """(fn(x), fn(extra)) with one call on both stacked along the batch (None for a missing extra;
+    one call when they are the same tensor). fn returns a tensor or a dict of tensors."""
+    if extra is None:
+        return fn(x), None
+    if extra is x:
+        y = fn(x)
+        return y, y
+    b = x.shape[0]
+    y = fn(torch.cat([x, extra]))  # (2B, ...)
+    if isinstance(y, dict):
+        return {k: v[:b] for k, v in y.items()}, {k: v[b:] for k, v in y.items()}
+    return y[:b], y[b:]

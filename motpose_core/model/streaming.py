@@ -92,10 +92,10 @@ class StreamingPredictor:
         past = None
         if self._cache:
             past = {k: torch.stack([s[k] for s in self._cache], dim=1) for k in self._cache[0]}
-        out = self.model.predict(emb, past, K_t)
+        out = self.model.predict(emb, past, K_t, with_state=bool(self._cache.maxlen))
         self._frames_in_window = len(self._cache) + 1
         if self._cache.maxlen:
-            self._cache.append(self.model.frame_state(emb))
+            self._cache.append(out.pop("frame_state"))
         return out
 
     def step(self, image_rgb: np.ndarray, K: np.ndarray) -> list[Detection]:
