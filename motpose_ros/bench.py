@@ -2,7 +2,8 @@
 
 Entries (`--only` picks some; each records its settings):
 - `streaming`: single-frame vs fused streaming inference time (motpose_core.model.bench);
-- `node`: node end-to-end latency p50 / p99 vs the node's model time (motpose_ros.bench_node);
+- `node`: node end-to-end latency p50 / p99 vs the node's model time (motpose_ros.bench_node), with the
+  same-host large-data transport the README recommends and with Fast DDS's default transports;
 - `replay`: direct replay throughput of bags/pick_targeted vs the model's rate (motpose_ros.replay);
 - `generation`: `motpose generate` frames/s at 640x480 and 320x240 (motpose_core.synth.bench);
 - `training`: training frames/s, forward + loss + backward + step (motpose_core.train.bench);
@@ -113,10 +114,17 @@ def bench_streaming(src: ModelSource, device: str, s: dict) -> dict:
 
 
 def bench_node(src: ModelSource, device: str, s: dict) -> dict:
-    from motpose_ros.bench_node import measure_node_latency
+    """With the README's same-host large-data transport, then the live run with Fast DDS's defaults."""
+    from motpose_ros.bench_node import LARGE_DATA_TRANSPORT, measure_node_latency
 
-    return measure_node_latency(src.checkpoint, s["frames"], image_size=tuple(s["image_size"]), device=device,
-                                overload_s=s["overload_s"])
+    def run(transport: str | None) -> dict:
+        return measure_node_latency(src.checkpoint, s["frames"], image_size=tuple(s["image_size"]),
+                                    device=device, overload_s=s["overload_s"], transport=transport)
+
+    result = run(LARGE_DATA_TRANSPORT)
+    default = run(None)
+    result["default_transport"] = {key: default[key] for key in ("transport", "live", "goal")}
+    return result
 
 
 def bench_replay(src: ModelSource, device: str, s: dict) -> dict:
@@ -241,6 +249,8 @@ def ratios(entries: dict) -> dict:
     """The headline ratios of the entries that ran (None where an entry did not run or failed)."""
     return {"fused_over_single": _get(entries, "streaming", "fused_over_single"),
             "node_overhead_fraction_p50": _get(entries, "node", "live", "node_overhead_fraction_p50"),
+            "node_overhead_fraction_p50_default_transport": _get(entries, "node", "default_transport", "live",
+                                                                 "node_overhead_fraction_p50"),
             "replay_over_model": _get(entries, "replay", "ratio"),
             "model_gflops_over_matmul_gflops": _get(entries, "flops", "model_over_matmul")}
 
@@ -302,9 +312,11 @@ def summary_line(name: str, r: dict) -> str:
                 f"(x{r['fused_over_single']})")
     if name == "node":
         live = r["live"]
+        default = r["default_transport"]["live"]
         return (f"end-to-end p50 {live['latency_ms']['p50']} ms, p99 {live['latency_ms']['p99']} ms, "
                 f"node model p50 {live['node_model_ms_p50']} ms "
-                f"(overhead {live['node_overhead_fraction_p50']})")
+                f"(overhead {live['node_overhead_fraction_p50']}; "
+                f"{default['node_overhead_fraction_p50']} with Fast DDS's default transports)")
     if name == "replay":
         return (f"replay {r['replay_fps']:.2f} frames/s, model {r['model_fps']:.2f} frames/s "
                 f"(ratio {r['ratio']:.3f})")

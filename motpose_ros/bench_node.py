@@ -10,8 +10,14 @@ at p50 (overhead = end-to-end p50 - the node's own model time p50, from its /dia
 part spent inside the node, callback to published minus model, is reported separately, the rest
 is DDS transport of the image and the detections).
 
+`transport` sets Fast DDS's builtin transports (the FASTDDS_BUILTIN_TRANSPORTS environment variable)
+of both processes; None leaves Fast DDS's defaults (UDP + shared memory with 512 KB segments, which
+split a 640x480 rgb8 image into fragments: about 12 ms of transport on our machine).
+LARGE_DATA_TRANSPORT (shared memory for whole images on one host, TCP across hosts) is what the
+README recommends for a camera on the same machine.
+
     python -m motpose_ros.bench_node --out benchmarks/node_latency.json
-    python -m motpose_ros.bench_node --checkpoint model.pt --frames 200 --rate 10
+    python -m motpose_ros.bench_node --checkpoint model.pt --frames 200 --rate 10 --transport default
 """
 
 from __future__ import annotations
@@ -33,6 +39,8 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 OVERHEAD_GOAL = 0.10
+TRANSPORT_ENV = "FASTDDS_BUILTIN_TRANSPORTS"
+LARGE_DATA_TRANSPORT = "LARGE_DATA?max_msg_size=4MB"
 
 
 def _pct(values, q: float) -> float:
@@ -268,13 +276,34 @@ def _messages(images: list[np.ndarray], K: np.ndarray, count: int) -> list:
 def measure_node_latency(checkpoint: str | Path, frames: int = 100, rate_hz: float | None = None,
                          image_size: tuple[int, int] = (640, 480), device: str = "cpu",
                          score_threshold: float = 0.0, overload_factor: float = 3.0,
-                         overload_s: float = 15.0, reliable: bool = True, threads: int = 1) -> dict[str, Any]:
+                         overload_s: float = 15.0, reliable: bool = True, threads: int = 1,
+                         transport: str | None = LARGE_DATA_TRANSPORT) -> dict[str, Any]:
     """Model time here vs node end to end over DDS (live run at `rate_hz`, then an overload run).
 
     rate_hz None: half the model's own rate (the node is never the bottleneck in the live run).
     `reliable`: image QoS of node and publisher (Fast DDS best effort loses fragments of large
     images between processes). `threads`: torch threads, the same here and in the node.
+    `transport`: FASTDDS_BUILTIN_TRANSPORTS of both processes (None: Fast DDS's defaults).
     """
+    saved = os.environ.get(TRANSPORT_ENV)
+    if transport is None:
+        os.environ.pop(TRANSPORT_ENV, None)
+    else:
+        os.environ[TRANSPORT_ENV] = transport
+    try:
+        result = _measure(checkpoint, frames, rate_hz, image_size, device, score_threshold, overload_factor,
+                          overload_s, reliable, threads)
+    finally:
+        if saved is None:
+            os.environ.pop(TRANSPORT_ENV, None)
+        else:
+            os.environ[TRANSPORT_ENV] = saved
+    return {"transport": transport or "default", **result}
+
+
+def _measure(checkpoint: str | Path, frames: int, rate_hz: float | None, image_size: tuple[int, int],
+             device: str, score_threshold: float, overload_factor: float, overload_s: float, reliable: bool,
+             threads: int) -> dict[str, Any]:
     import torch
 
     torch.set_num_threads(threads)
@@ -365,6 +394,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--overload-s", type=float, default=15.0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (here and in the node)")
     parser.add_argument("--best-effort", action="store_true", help="best-effort image QoS (default reliable)")
+    parser.add_argument("--transport", default=LARGE_DATA_TRANSPORT,
+                        help=f"FASTDDS_BUILTIN_TRANSPORTS of both processes, 'default' for Fast DDS's "
+                             f"defaults (default: {LARGE_DATA_TRANSPORT})")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "node_latency.json")
     args = parser.parse_args(argv)
     load_start = os.getloadavg()
@@ -372,7 +404,8 @@ def main(argv: list[str] | None = None) -> int:
         checkpoint = args.checkpoint or bench_checkpoint(Path(tmp) / "bench_lite.pt")
         result = measure_node_latency(checkpoint, args.frames, args.rate, (args.width, args.height),
                                       args.device, args.score_threshold, overload_s=args.overload_s,
-                                      reliable=not args.best_effort, threads=args.threads)
+                                      reliable=not args.best_effort, threads=args.threads,
+                                      transport=None if args.transport == "default" else args.transport)
     result["checkpoint"] = str(args.checkpoint) if args.checkpoint else "random lite model (bench_checkpoint)"
     result["command"] = "python -m motpose_ros.bench_node " + " ".join(sys.argv[1:] if argv is None else argv)
     result["machine"] = {"platform": platform.platform(), "python": platform.python_version(),

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import pytest
@@ -92,3 +93,24 @@ def test_unknown_only_name_is_rejected(tmp_path, capsys):
     assert "unknown benchmark 'warp'" in err
     assert "streaming, node, replay, generation, training, flops" in err
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_node_entry_runs_both_transports(checkpoint, monkeypatch):
+    """The node entry over real DDS with a tiny model: the large-data and the default transports,
+    with the caller's FASTDDS_BUILTIN_TRANSPORTS restored afterwards."""
+    from motpose_ros.bench_node import LARGE_DATA_TRANSPORT, TRANSPORT_ENV
+
+    monkeypatch.setenv(TRANSPORT_ENV, "UDPv4")
+    src = bench.model_source(checkpoint, checkpoint.parent)
+    result = bench.bench_node(src, "cpu", bench.SETTINGS["node"]["quick"])
+    assert result["transport"] == LARGE_DATA_TRANSPORT
+    assert result["default_transport"]["transport"] == "default"
+    for live in (result["live"], result["default_transport"]["live"]):
+        assert live["frames_received"] == live["frames_sent"] == bench.SETTINGS["node"]["quick"]["frames"]
+        assert _positive(live["latency_ms"]["p50"]) and _positive(live["node_model_ms_p50"])
+        assert live["latency_ms"]["p50"] > live["node_model_ms_p50"]
+    assert result["overload"]["frames_received"] > 0
+    assert bench.ratios({"node": result})["node_overhead_fraction_p50_default_transport"] is not None
+    assert "default transports" in bench.summary_line("node", result)
+    assert os.environ[TRANSPORT_ENV] == "UDPv4"
