@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Pose, PoseArray, PoseWithCovariance, Quaternion, Vector3
+from scipy.spatial.transform import Rotation
 from std_msgs.msg import ColorRGBA, Header
 from vision_msgs.msg import (
     BoundingBox2D,
@@ -49,29 +50,8 @@ def copy_header(header: Header) -> Header:
 
 
 def quaternions(R: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) rotation matrices -> (n, 4) unit quaternions x, y, z, w with w >= 0 (numpy, batched).
-
-    Shepperd's method: each matrix uses the formula of its largest of trace, R00, R11, R22.
-    """
-    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
-    m = R.reshape(-1, 9)
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = m.T
-    trace = r00 + r11 + r22
-    case = np.argmax(np.stack([trace, r00, r11, r22], axis=1), axis=1)  # (n,)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        s0 = np.sqrt(np.maximum(trace + 1.0, 0.0)) * 2.0
-        s1 = np.sqrt(np.maximum(1.0 + r00 - r11 - r22, 0.0)) * 2.0
-        s2 = np.sqrt(np.maximum(1.0 + r11 - r00 - r22, 0.0)) * 2.0
-        s3 = np.sqrt(np.maximum(1.0 + r22 - r00 - r11, 0.0)) * 2.0
-        candidates = np.stack([
-            np.stack([(r21 - r12) / s0, (r02 - r20) / s0, (r10 - r01) / s0, s0 / 4.0], axis=1),
-            np.stack([s1 / 4.0, (r01 + r10) / s1, (r02 + r20) / s1, (r21 - r12) / s1], axis=1),
-            np.stack([(r01 + r10) / s2, s2 / 4.0, (r12 + r21) / s2, (r02 - r20) / s2], axis=1),
-            np.stack([(r02 + r20) / s3, (r12 + r21) / s3, s3 / 4.0, (r10 - r01) / s3], axis=1),
-        ], axis=1)  # (n, 4 cases, 4)
-    q = candidates[np.arange(R.shape[0]), case]
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    return np.where(q[:, 3:4] < 0, -q, q)
+    """(n, 3, 3) rotation matrices -> (n, 4) unit quaternions x, y, z, w with w >= 0 (batched)."""
+    return Rotation.from_matrix(np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)).as_quat(canonical=True)
 
 
 def pose_msg(R: np.ndarray, t: np.ndarray, quat: np.ndarray | None = None) -> Pose:
