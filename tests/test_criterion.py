@@ -139,6 +139,22 @@ def test_perfect_prediction_has_near_zero_losses():
     losses = crit(_perfect_outputs(tgt, 5, 3), [tgt])
     for key in ("loss_ce", "loss_bbox", "loss_giou", "loss_kp", "loss_cr", "loss_t", "loss_rot"):
         assert losses[key].item() == pytest.approx(0.0, abs=1e-5), key
+    assert losses["class_error"].item() == 0.0
+
+
+def test_class_error_counts_wrong_matched_classes_and_stays_out_of_the_total():
+    crit = _simple_criterion()
+    tgt = _target()
+    out = _perfect_outputs(tgt, 5, 3)
+    right = crit(out, [tgt])
+    out["pred_logits"][0, 0, 1] = 30.0  # query 0 (object of class 2) now says class 1
+    wrong = crit(out, [tgt])
+    assert wrong["class_error"].item() == pytest.approx(50.0)
+    assert "class_error_0" not in crit({**out, "aux_outputs": [dict(out)]}, [tgt])
+    w = LossWeights()
+    total = sum(w.per_term()[k] * v for k, v in wrong.items() if k not in ("loss", "class_error"))
+    assert wrong["loss"].item() == pytest.approx(total.item(), rel=1e-6)
+    assert wrong["loss"].item() > right["loss"].item()
 
 
 def test_loss_terms_hand_values():
@@ -190,7 +206,7 @@ def test_aux_and_temporal_terms_are_weighted():
     weights = LossWeights()
     expected = 0.1 * losses["loss_temporal"].item()
     for key, value in losses.items():
-        if key in ("loss", "loss_temporal"):
+        if key in ("loss", "loss_temporal", "class_error"):
             continue
         base = key.removesuffix("_0")
         expected += weights.per_term()[base] * value.item()

@@ -25,6 +25,8 @@ from motpose_core.geometry import ibb_edges
 from motpose_core.model.geometry import CROSS_RATIO_SQ, cross_ratio_sq
 from motpose_core.model.matcher import HungarianMatcher, box_cxcywh_to_xyxy, generalized_box_iou
 
+LOGGED_METRICS = ("class_error",)  # returned with the loss terms, not part of the total
+
 
 @dataclass(frozen=True)
 class LossWeights:
@@ -46,6 +48,15 @@ class LossWeights:
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
+
+
+@torch.no_grad()
+def class_error(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """DETR's class_error: 100 - top-1 accuracy (%) of the matched queries, logits (K, C+1), labels
+    (K,); 0 when nothing is matched. A logged metric, not a loss."""
+    if labels.numel() == 0:
+        return logits.new_zeros(())
+    return 100.0 - 100.0 * (logits.argmax(-1) == labels).float().mean()
 
 
 def cross_ratio_loss(keypoints: torch.Tensor, min_edge: float = 0.1) -> torch.Tensor:
@@ -136,9 +147,10 @@ class SetCriterion(nn.Module):
         return losses
 
     def layer_losses(self, outputs: dict, targets: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
-        """The terms of one frame's outputs: the last decoder layer and each auxiliary layer."""
+        """The terms of one frame's outputs: the last decoder layer (with `class_error`) and each
+        auxiliary layer."""
         num_boxes = num_targets_global(targets, outputs["pred_logits"].device)
-        losses = self.frame_losses(outputs, targets, num_boxes)
+        losses = self.frame_losses(outputs, targets, num_boxes, log=True)
         for i, aux in enumerate(outputs.get("aux_outputs", [])):
             losses.update({f"{k}_{i}": v for k, v in self.frame_losses(aux, targets, num_boxes).items()})
         return losses
@@ -147,13 +159,16 @@ class SetCriterion(nn.Module):
         per_term = self.weights.per_term()
         total = torch.zeros((), device=self.empty_weight.device)
         for key, value in losses.items():
+            if key in LOGGED_METRICS:
+                continue
             base = key if key in per_term else key.rsplit("_", 1)[0]
             total = total + per_term[base] * value
         return total
 
     def frame_losses(self, outputs: dict, targets: list[dict[str, torch.Tensor]],
-                     num_boxes: float) -> dict[str, torch.Tensor]:
-        """Losses of one decoder layer's outputs; keypoint / pose terms when the outputs carry them."""
+                     num_boxes: float, log: bool = False) -> dict[str, torch.Tensor]:
+        """Losses of one decoder layer's outputs; keypoint / pose terms when the outputs carry them;
+        with `log` also `class_error`."""
         indices = self.matcher(outputs, targets)
         batch_idx = torch.cat([torch.full_like(p, b) for b, (p, _) in enumerate(indices)])
         pred_idx = torch.cat([p for p, _ in indices])
@@ -165,6 +180,8 @@ class SetCriterion(nn.Module):
 
         labels = matched_target("labels").to(src[0].device)
         losses = {"loss_ce": self.class_loss(outputs["pred_logits"], src, labels)}
+        if log:
+            losses["class_error"] = class_error(outputs["pred_logits"][src], labels)
         losses.update(self.box_losses(outputs["pred_boxes"][src], matched_target("boxes"), num_boxes))
         if "pred_keypoints" in outputs:
             losses.update(self.keypoint_losses(outputs["pred_keypoints"][src], matched_target("keypoints"),
