@@ -139,6 +139,6 @@ def camera_info_to_K(msg) -> np.ndarray:
         raise ImageConversionError(
             f"camera_info K has non-positive focal lengths fx={K[0, 0]}, fy={K[1, 1]} "
             "(an all-zero K means uncalibrated)")
-    if K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] == 0:
+    if K[2, 0] != 0 or K[2, 1] != 0 or not K[2, 2] > 0:
         raise ImageConversionError(f"camera_info K last row must be [0, 0, 1], got {K[2].tolist()}")
     return K / K[2, 2]

@@ -57,6 +57,7 @@ from motpose_ros.pipeline import FRAME_OUTPUTS, FramePipeline
 
 NODE_NAME = "motpose_node"
 DIAGNOSTICS_PERIOD_S = 1.0
+WORKER_JOIN_S = 30.0  # deactivate waits this long for the frame being processed
 OUTPUT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 DEBUG_IMAGE_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -116,7 +117,7 @@ class Stats:
         self.totals = {"received": 0, "processed": 0, "dropped": 0, "bad": 0, "errors": 0, "resets": 0}
         self._latency_ms: list[float] = []
         self._model_ms: list[float] = []
-        self._period = {"received": 0, "processed": 0, "dropped": 0}
+        self._period = {"received": 0, "processed": 0, "dropped": 0, "errors": 0}
         self._since = time.monotonic()
 
     def count(self, key: str) -> None:
@@ -145,6 +146,7 @@ class Stats:
                 "latency_ms_max": float(lat.max()) if lat.size else 0.0,
                 "model_ms_p50": float(np.median(mod)) if mod.size else 0.0,
                 "dropped_in_period": self._period["dropped"],
+                "errors_in_period": self._period["errors"],
                 "frames_received": self.totals["received"],
                 "frames_processed": self.totals["processed"],
                 "dropped_frames": self.totals["dropped"],
@@ -193,6 +195,9 @@ class MotposeNode(LifecycleNode):
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         changes = {p.name: p.value for p in parameters}
         try:
+            configured = self._pipeline is not None
+            if configured and changes.get("catalog", self.params.catalog) != self.params.catalog:
+                raise ParamError("catalog: can only change while unconfigured (cleanup the node first)")
             new = apply_updates(self.params, changes, self._active)
             catalog = self._load_catalog(new.catalog) if new.catalog != self.params.catalog else self.catalog
             known_ids = resolve_known_objects(new.known_objects, catalog)
@@ -276,7 +281,8 @@ class MotposeNode(LifecycleNode):
         return ret
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._stop_processing()
+        if not self._stop_processing():
+            return TransitionCallbackReturn.ERROR
         if "markers" in self._pubs:
             self._pubs["markers"].publish(messages.delete_all_markers(self._last_header or Header()))
         self.get_logger().info("deactivated")
@@ -288,24 +294,30 @@ class MotposeNode(LifecycleNode):
         return super().on_cleanup(state)
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._stop_processing()
+        if not self._stop_processing():
+            return TransitionCallbackReturn.ERROR
         self._release()
         return super().on_shutdown(state)
 
-    def _stop_processing(self) -> None:
-        """Unsubscribe, stop the inference thread, free queued frames, temporal cache and tracks."""
+    def _stop_processing(self) -> bool:
+        """Unsubscribe, stop the inference thread, free queued frames, temporal cache and tracks.
+        False (logged) when the inference thread does not finish its frame within WORKER_JOIN_S."""
         self._active = False
         for sub in self._subs:
             self.destroy_subscription(sub)
         self._subs = []
         self._stop.set()
         if self._worker is not None:
-            self._worker.join(timeout=30.0)
+            self._worker.join(timeout=WORKER_JOIN_S)
+            if self._worker.is_alive():
+                self.get_logger().error(f"the inference thread did not stop within {WORKER_JOIN_S:.0f} s")
+                return False
             self._worker = None
         self._queue.clear()
         if self._pipeline is not None:
             self._pipeline.reset()
         self._free_device_memory()
+        return True
 
     def _release(self) -> None:
         """Free the model and the publishers (back to unconfigured)."""
@@ -381,7 +393,7 @@ class MotposeNode(LifecycleNode):
 
     def _on_reset(self, reason: str) -> None:
         self.stats.count("resets")
-        self.get_logger().info(f"temporal buffer reset: {reason}")
+        self.get_logger().info(f"temporal buffer reset: {reason}", throttle_duration_sec=5.0)
 
     def _apply_pending(self) -> None:
         with self._lock:
@@ -427,7 +439,7 @@ class MotposeNode(LifecycleNode):
         level, message = DiagnosticStatus.OK, "ok"
         if not self._active:
             message = "inactive"
-        elif values["inference_errors"]:
+        elif values["errors_in_period"]:
             level, message = DiagnosticStatus.ERROR, "inference errors"
         elif values["dropped_in_period"]:
             level, message = DiagnosticStatus.WARN, "dropping frames (inference slower than the input)"

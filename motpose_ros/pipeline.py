@@ -35,10 +35,14 @@ def fallback_camera(cfg, extra: dict) -> Camera:
     """The training camera of a checkpoint: (K, (W, H)) from extra["camera_K"] / ["image_size"],
     else a pinhole with the config's f_train centred in the model input size."""
     K_raw, size = extra.get("camera_K"), extra.get("image_size")
-    if K_raw is not None and size is not None:
-        K = np.asarray(K_raw, dtype=np.float64)
-        if K.shape == (3, 3) and np.all(np.isfinite(K)) and K[0, 0] > 0 and K[1, 1] > 0 and len(size) == 2:
-            return K, (int(size[0]), int(size[1]))
+    if isinstance(K_raw, list) and isinstance(size, list) and len(size) == 2 \
+            and all(isinstance(v, int) and v > 0 for v in size):
+        try:
+            K = np.asarray(K_raw, dtype=np.float64)
+        except (TypeError, ValueError):
+            K = np.zeros(0)
+        if K.shape == (3, 3) and np.all(np.isfinite(K)) and K[0, 0] > 0 and K[1, 1] > 0:
+            return K, (size[0], size[1])
     w, h = cfg.image_size
     f = float(cfg.f_train)
     return np.array([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]]), (int(w), int(h))

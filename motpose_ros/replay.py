@@ -257,6 +257,7 @@ class NodeRunner:
         self._received: dict[str, list[bytes]] = {name: [] for name in [*self.outputs, LABEL_INFO[0]]}
         self._recv_times: list[float] = []
         self.process = None
+        self._spin_error: Exception | None = None
 
     # node process
     def _command(self) -> list[str]:
@@ -320,9 +321,9 @@ class NodeRunner:
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
 
-        os.environ.update(
-            {k: v for k, v in self._env().items() if k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
-        )
+        keys = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOCALHOST_ONLY")
+        self._saved_env = {k: os.environ.get(k) for k in keys}  # restored by __exit__
+        os.environ.update({k: v for k, v in self._env().items() if k in keys[:2]})
         os.environ.pop("ROS_LOCALHOST_ONLY", None)
         self._log = self.log_path.open("w")
         self.process = subprocess.Popen(
@@ -347,7 +348,8 @@ class NodeRunner:
         while not self._stop.is_set() and self.context.ok():
             try:
                 self.executor.spin_once(timeout_sec=0.05)
-            except Exception:
+            except Exception as exc:  # reported by _wait instead of a bare timeout
+                self._spin_error = exc
                 return
 
     def _create_endpoints(self) -> None:
@@ -392,6 +394,9 @@ class NodeRunner:
     def _wait(self, predicate: Callable[[], bool], timeout: float, what: str) -> None:
         deadline = time.monotonic() + timeout
         while not predicate():
+            if self._spin_error is not None:
+                raise self._fail(f"receiving the node's outputs failed while {what}: "
+                                 f"{type(self._spin_error).__name__}: {self._spin_error}")
             if self.process.poll() is not None:
                 raise self._fail(f"the node exited (code {self.process.returncode}) while {what}")
             if time.monotonic() > deadline:
@@ -460,6 +465,11 @@ class NodeRunner:
                 self.process.kill()
                 self.process.wait(timeout=5.0)
         self._log.close()
+        for key, value in getattr(self, "_saved_env", {}).items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
 
 
 # ---- results -------------------------------------------------------------------------------------
@@ -732,7 +742,6 @@ def _run_through_node(bag, inp, settings, catalog, writer, outputs, progress, do
             written = i + 1
 
     frame_camera: list[tuple[np.ndarray, tuple[int, int]]] = []
-    t_start = time.perf_counter()
     try:
         with (
             NodeRunner(settings, inp, domain_id or private_domain_id(), log_path) as runner,

@@ -167,6 +167,7 @@ def test_camera_info_to_K():
     (np.where(np.eye(3, dtype=bool), np.nan, K), "non-finite"),
     (np.zeros((3, 3)), "non-positive focal"),
     (np.array([[600.0, 0, 320], [0, 600, 240], [1, 0, 1]]), "last row"),
+    (np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, -1]]), "last row"),  # would flip the focal signs
 ])
 def test_bad_camera_info(k, words):
     msg = camera_info_msg(K, 640, 480)

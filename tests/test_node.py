@@ -433,6 +433,9 @@ def test_lifecycle_lossless_compressed(ros, checkpoint, tmp_path):
         assert change_state(h.node, NODE, "deactivate")
         assert lifecycle_state(h.node, NODE) == "inactive"
         assert wait_until(lambda: h.compressed_pub.get_subscription_count() == 0, OUTPUT_S)
+        # configured (inactive): the loaded pipeline keeps its catalogue, so a new one is refused
+        [res] = set_parameters(h.node, NODE, {"catalog": "/tmp/other_catalog.yaml"})
+        assert not res.successful and "unconfigured" in res.reason, res.reason
         assert change_state(h.node, NODE, "activate")
         assert h.wait_ready(OUTPUT_S, compressed=True)
         key = h.send(msg=_compressed(imgs[0], 200.0, "cam_lossless"))
@@ -460,3 +463,17 @@ def test_invalid_parameters_stop_the_node_with_a_reason(params, code, words, che
         assert words in proc.log()
     finally:
         proc.stop()
+
+
+def test_diagnostics_counts_errors_per_period():
+    """An inference error raises the level for its own diagnostics period only, not for good."""
+    from motpose_ros.node import Stats
+
+    stats = Stats()
+    stats.count("errors")
+    first = stats.take_period()
+    assert first["errors_in_period"] == 1 and first["inference_errors"] == 1
+    stats.processed(10.0, 8.0)
+    second = stats.take_period()
+    assert second["errors_in_period"] == 0 and second["inference_errors"] == 1
+    assert second["latency_ms_p50"] == 10.0 and second["model_ms_p50"] == 8.0

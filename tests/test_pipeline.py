@@ -19,7 +19,7 @@ from motpose_core.checkpoint import load_checkpoint
 from motpose_core.geometry import scale_intrinsics
 from motpose_core.model.streaming import StreamingPredictor
 from motpose_ros.params import NodeParams
-from motpose_ros.pipeline import FRAME_OUTPUTS, FramePipeline
+from motpose_ros.pipeline import FRAME_OUTPUTS, FramePipeline, fallback_camera
 
 CATALOG = load_catalog()
 W, H = 64, 48
@@ -148,6 +148,17 @@ def test_camera_info_and_fallback(checkpoint):
     assert p.camera is not None and p.predictor.frames_in_window == 0
     carried = FramePipeline(NodeParams(checkpoint=str(checkpoint)), CATALOG, camera=p.camera)
     np.testing.assert_allclose(_step(carried, 1.0).K, K)
+
+
+@pytest.mark.parametrize("extra", [{}, {"camera_K": TINY_K, "image_size": 64},
+                                   {"camera_K": "K", "image_size": [W, H]},
+                                   {"camera_K": [[1.0, 2.0]], "image_size": [W, H]},
+                                   {"camera_K": TINY_K, "image_size": [W, -H]}])
+def test_malformed_checkpoint_camera_falls_back_to_f_train(checkpoint, extra):
+    _, cfg, _ = load_checkpoint(checkpoint)
+    K, size = fallback_camera(cfg, extra)
+    assert size == cfg.image_size
+    assert K[0, 0] == K[1, 1] == cfg.f_train
 
 
 @pytest.mark.parametrize(("params", "window"), [

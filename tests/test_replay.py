@@ -6,6 +6,7 @@ message and leaves no partial output."""
 from __future__ import annotations
 
 import csv
+import os
 from pathlib import Path
 
 import numpy as np
@@ -100,7 +101,9 @@ def test_replay_direct_on_sample_bag(tmp_path, checkpoint, capsys):
 
 @pytest.mark.ros
 @pytest.mark.slow
-def test_through_node_equals_direct(tmp_path, checkpoint):
+def test_through_node_equals_direct(tmp_path, checkpoint, monkeypatch):
+    monkeypatch.setenv("ROS_DOMAIN_ID", "199")
+    monkeypatch.setenv("ROS_LOCALHOST_ONLY", "1")
     direct = replay(
         SAMPLE, _settings(checkpoint), out=tmp_path / "direct", progress=False, log=lambda _: None
     )
@@ -115,6 +118,7 @@ def test_through_node_equals_direct(tmp_path, checkpoint):
     )
     assert direct.frames == node.frames > 0
     assert direct.detections == node.detections > 0
+    assert (os.environ["ROS_DOMAIN_ID"], os.environ["ROS_LOCALHOST_ONLY"]) == ("199", "1")  # restored
     a, b = _read(direct.out), _read(node.out)
     assert sorted(a) == sorted(b)
     from rclpy.serialization import deserialize_message
