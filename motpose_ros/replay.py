@@ -440,6 +440,12 @@ class NodeRunner:
         with self._lock:
             return self._received[name][index]
 
+    def pop(self, name: str, index: int) -> bytes:
+        """`take`, then forget the message's bytes (its place stays counted)."""
+        with self._lock:
+            data, self._received[name][index] = self._received[name][index], b""
+            return data
+
     def receive_time(self, index: int) -> float | None:
         with self._lock:
             return self._recv_times[index] if index < len(self._recv_times) else None
@@ -716,7 +722,7 @@ def _run_through_node(bag, inp, settings, catalog, writer, outputs, progress, do
     results = Results(inp, catalog)
     skipped: list[str] = []
     log_path = out_path.with_name(f".{out_path.name}.node.log")
-    pending: list[tuple[InputFrame, float]] = []
+    pending: dict[int, tuple[InputFrame, float]] = {}  # sent, outputs not written yet
     written = 0
     frames = 0
     camera = None
@@ -724,9 +730,9 @@ def _run_through_node(bag, inp, settings, catalog, writer, outputs, progress, do
     def drain(runner: NodeRunner) -> None:
         nonlocal written
         ready = min(runner.count(n) for n in outputs)
-        for i in range(written, min(ready, len(pending))):
-            frame, sent_at = pending[i]
-            data = {n: runner.take(n, i) for n in outputs}
+        for i in range(written, min(ready, frames)):
+            frame, sent_at = pending.pop(i)
+            data = {n: runner.pop(n, i) for n in outputs}
             _write_outputs(writer, outputs, data, frame.timestamp)
             det3 = deserialize_message(data["detections"], Detection3DArray)
             det2 = deserialize_message(data["detections_2d"], Detection2DArray)
@@ -758,8 +764,7 @@ def _run_through_node(bag, inp, settings, catalog, writer, outputs, progress, do
                 if frame.camera_info is not None:
                     camera = _camera_of(frame.camera_info[1]) or camera
                 frame_camera.append(camera or fallback)
-                sent_at = runner.send(frame, frames)
-                pending.append((frame, sent_at))
+                pending[frames] = (frame, runner.send(frame, frames))
                 frames += 1
                 drain(runner)
                 bar.update(1)
