@@ -20,7 +20,7 @@ from motpose_core.train.config import load_train_config
 from motpose_core.train.engine import split_sequences
 from motpose_core.train.validation import pose_summary
 
-CANDIDATES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
+CANDIDATES = (0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
 
 
 def main() -> None:
