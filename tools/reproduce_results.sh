@@ -2,7 +2,7 @@
 # Reproduces the shipped models and the README's results on our SynPick-style benchmark:
 # generate the benchmark split set (fixed seeds), train the lite model with and without temporal
 # fusion under the same budget, evaluate both on the test splits, draw the training curves.
-# About 1.5 h on 2 CPU cores (the two trainings run side by side, one core each).
+# About 1.5 h on 2 CPU cores (the two trainings run side by side, one core each, about 65 min).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 M=.venv/bin/motpose
@@ -29,9 +29,9 @@ for pair in fused:synpick_lite single:synpick_lite_single; do
   done
 done
 $M export runs/synpick_lite/best.pt models/motpose_lite.pt               # best.pt won on validation
-$M export runs/synpick_lite_single/last.pt models/motpose_lite_single.pt # last.pt won on validation
+$M export runs/synpick_lite_single/best.pt models/motpose_lite_single.pt # best.pt = last.pt here
 
-THR=0.1  # the best validation threshold of both models
+THR=0.05  # the best validation threshold of both models (tied with 0.02; COCO's detections start at 0.05)
 $M evaluate --checkpoint models/motpose_lite.pt --data $TEST --informed --score-threshold $THR \
     --out results/fused.json --no-progress | tee results/fused.txt
 $M evaluate --checkpoint models/motpose_lite_single.pt --data $TEST --informed --score-threshold $THR \

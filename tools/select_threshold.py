@@ -43,7 +43,7 @@ def main() -> None:
         row = {"threshold": threshold, "add_s": summary["val_add_s_auc"], "adds": summary["val_adds_auc"],
                "ce": summary["val_ce"], "fn": summary["val_fn"]}
         rows.append(row)
-        print(f"threshold {threshold:.1f}: ADD(-S) {row['add_s']:.2f}  ADD-S {row['adds']:.2f}  "
+        print(f"threshold {threshold:.2f}: ADD(-S) {row['add_s']:.2f}  ADD-S {row['adds']:.2f}  "
               f"CE {row['ce']:.3f}  FN {row['fn']:.3f}")
     best = max(rows, key=lambda r: r["add_s"])
     print(f"best threshold on the validation sequences: {best['threshold']}")
