@@ -393,7 +393,7 @@ class MotposeNode(LifecycleNode):
 
     def _on_reset(self, reason: str) -> None:
         self.stats.count("resets")
-        self.get_logger().info(f"temporal buffer reset: {reason}", throttle_duration_sec=5.0)
+        self.get_logger().info(f"temporal buffer reset: {reason}")
 
     def _apply_pending(self) -> None:
         with self._lock:
