@@ -37,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from motpose_ros.environment import LOCAL_DISCOVERY, scoped_environ
+
 REPO = Path(__file__).resolve().parent.parent
 OVERHEAD_GOAL = 0.10
 TRANSPORT_ENV = "FASTDDS_BUILTIN_TRANSPORTS"
@@ -285,19 +287,9 @@ def measure_node_latency(checkpoint: str | Path, frames: int = 100, rate_hz: flo
     images between processes). `threads`: torch threads, the same here and in the node.
     `transport`: FASTDDS_BUILTIN_TRANSPORTS of both processes (None: Fast DDS's defaults).
     """
-    saved = os.environ.get(TRANSPORT_ENV)
-    if transport is None:
-        os.environ.pop(TRANSPORT_ENV, None)
-    else:
-        os.environ[TRANSPORT_ENV] = transport
-    try:
+    with scoped_environ({TRANSPORT_ENV: transport, **LOCAL_DISCOVERY}):
         result = _measure(checkpoint, frames, rate_hz, image_size, device, score_threshold, overload_factor,
                           overload_s, reliable, threads)
-    finally:
-        if saved is None:
-            os.environ.pop(TRANSPORT_ENV, None)
-        else:
-            os.environ[TRANSPORT_ENV] = saved
     return {"transport": transport or "default", **result}
 
 
@@ -313,8 +305,6 @@ def _measure(checkpoint: str | Path, frames: int, rate_hz: float | None, image_s
     K, model_info = _camera(checkpoint, image_size)
     model_ms = measure_model_time(checkpoint, images, K, device, score_threshold, warmup=5)
     domain_id = 1 + os.getpid() % 200
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ.pop("ROS_LOCALHOST_ONLY", None)
     with tempfile.TemporaryDirectory() as tmp:
         log_path = Path(tmp) / "node.log"
         proc = _node_process(checkpoint, device, score_threshold, domain_id, reliable, threads, log_path)

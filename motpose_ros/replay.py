@@ -55,6 +55,7 @@ from motpose_ros.bag.reader import (
 )
 from motpose_ros.bag.typestore import COMPRESSED_IMAGE, DETECTION_2D_ARRAY, DETECTION_3D_ARRAY
 from motpose_ros.bag.writer import AtomicBagWriter, OutputExistsError, check_destination, temp_sibling
+from motpose_ros.environment import LOCAL_DISCOVERY, set_environ
 
 NODE_NAME = "motpose"  # the node runs under this name, so its `~/x` outputs are /motpose/x
 PER_FRAME_OUTPUTS: dict[str, str] = {  # published once per processed image, in this order
@@ -321,10 +322,8 @@ class NodeRunner:
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
 
-        keys = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOCALHOST_ONLY")
-        self._saved_env = {k: os.environ.get(k) for k in keys}  # restored by __exit__
-        os.environ.update({k: v for k, v in self._env().items() if k in keys[:2]})
-        os.environ.pop("ROS_LOCALHOST_ONLY", None)
+        # this process's participant joins the node's domain; __exit__ restores the environment
+        self._saved_env = set_environ({"ROS_DOMAIN_ID": str(self.domain_id), **LOCAL_DISCOVERY})
         self._log = self.log_path.open("w")
         self.process = subprocess.Popen(
             self._command(), env=self._env(), stdout=self._log, stderr=subprocess.STDOUT
@@ -471,11 +470,7 @@ class NodeRunner:
                 self.process.kill()
                 self.process.wait(timeout=5.0)
         self._log.close()
-        for key, value in getattr(self, "_saved_env", {}).items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
+        set_environ(getattr(self, "_saved_env", {}))
 
 
 # ---- results -------------------------------------------------------------------------------------
