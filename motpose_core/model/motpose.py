@@ -67,10 +67,15 @@ class MOTPose(nn.Module):
         pos = self.position(features)
         return self.transformer(features, pos, self.query_embed.weight)
 
+    @property
+    def _state_has_keypoints(self) -> bool:
+        """Frame states carry keypoints for TOFM1 and TOFM2 (the pose heads' input), pose for TOFM2."""
+        return self.tofm_keypoints is not None or self.tofm_pose is not None
+
     def frame_state(self, embeddings: torch.Tensor) -> FrameState:
         """Single-frame (unfused) values that later frames fuse: (..., N, d) -> FrameState."""
         state = {"embeddings": embeddings}
-        if self.tofm_keypoints is not None or self.tofm_pose is not None:
+        if self._state_has_keypoints:
             keypoints = self.heads.keypoints(embeddings)
             state["keypoints"] = keypoints
             if self.tofm_pose is not None:
@@ -88,7 +93,7 @@ class MOTPose(nn.Module):
         """
         p = 0 if past is None else past["embeddings"].shape[1]
         rfe = self.past_rfe[self.past_rfe.shape[0] - p:]  # (P, d) offsets P..1, oldest first
-        state_kp = with_state and (self.tofm_keypoints is not None or self.tofm_pose is not None)
+        state_kp = with_state and self._state_has_keypoints
         fused = self.tefm(emb, past["embeddings"], rfe) if self.tefm is not None and p else emb
         out, own = _paired(self.heads, fused, emb if state_kp else None)
         keypoints = out["pred_keypoints"]  # (B, N, 32, 2)
@@ -103,12 +108,8 @@ class MOTPose(nn.Module):
         out.update(decode_pose(pose, K, self.cfg.image_size, self.cfg.f_train))
         out["embeddings"] = fused
         if with_state:
-            state = {"embeddings": emb}
-            if own_kp is not None:
-                state["keypoints"] = own_kp
-            if own_pose is not None:
-                state["pose"] = own_pose
-            out["frame_state"] = state
+            own_state = (("embeddings", emb), ("keypoints", own_kp), ("pose", own_pose))
+            out["frame_state"] = {key: value for key, value in own_state if value is not None}
         return out
 
     def forward(self, images: torch.Tensor, K: torch.Tensor, aux: bool = True,
