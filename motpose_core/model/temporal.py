@@ -46,7 +46,6 @@ class TEFM(nn.Module):
 
     def __init__(self, d_model: int, nheads: int, dropout: float) -> None:
         super().__init__()
-        self.d_model = d_model
         self.frame_proj = nn.Linear(2 * d_model, d_model)
         self.cross_attn = nn.MultiheadAttention(d_model, nheads, dropout=dropout, batch_first=True)
         self.norm = nn.LayerNorm(d_model)
