@@ -3,7 +3,8 @@
 Entries (`--only` picks some; each records its settings):
 - `streaming`: single-frame vs fused streaming inference time (motpose_core.model.bench);
 - `node`: node end-to-end latency p50 / p99 vs the node's model time (motpose_ros.bench_node), with the
-  same-host large-data transport the README recommends and with Fast DDS's default transports;
+  Fast DDS profile for large images the README recommends (config/fastdds_large_images.xml), then
+  the live run with Fast DDS's default transports and its builtin large-data mode;
 - `replay`: direct replay throughput of bags/pick_targeted vs the model's rate (motpose_ros.replay);
 - `generation`: `motpose generate` frames/s at 640x480 and 320x240 (motpose_core.synth.bench);
 - `training`: training frames/s, forward + loss + backward + step (motpose_core.train.bench);
@@ -48,8 +49,10 @@ ENTRIES = ("streaming", "node", "replay", "generation", "training", "flops")
 # Per entry: settings of the full run and of --quick (tests, smoke runs).
 SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
     "streaming": {"full": {"frames": 120}, "quick": {"frames": 3}},
-    "node": {"full": {"frames": 100, "overload_s": 15.0, "image_size": [640, 480]},
-             "quick": {"frames": 10, "overload_s": 2.0, "image_size": [320, 240]}},
+    "node": {"full": {"frames": 100, "overload_s": 15.0, "image_size": [640, 480],
+                      "compare_transports": ["default", "large_data"]},
+             "quick": {"frames": 10, "overload_s": 2.0, "image_size": [320, 240],
+                       "compare_transports": ["default"]}},
     "replay": {"full": {"bag": str(REPLAY_BAG), "repeats": 2},
                "quick": {"bag": str(REPLAY_BAG), "repeats": 1}},
     "generation": {"full": {"resolutions": [[640, 480], [320, 240]], "frames": 60, "sequences": 2,
@@ -114,16 +117,19 @@ def bench_streaming(src: ModelSource, device: str, s: dict) -> dict:
 
 
 def bench_node(src: ModelSource, device: str, s: dict) -> dict:
-    """With the README's same-host large-data transport, then the live run with Fast DDS's defaults."""
-    from motpose_ros.bench_node import LARGE_DATA_TRANSPORT, measure_node_latency
+    """With the README's Fast DDS profile for large images (live and overload runs), then the live
+    run again with each of the `compare_transports` (motpose_ros.bench_node.TRANSPORTS)."""
+    from motpose_ros.bench_node import measure_node_latency
 
-    def run(transport: str | None) -> dict:
+    def run(transport: str, overload_s: float) -> dict:
         return measure_node_latency(src.checkpoint, s["frames"], image_size=tuple(s["image_size"]),
-                                    device=device, overload_s=s["overload_s"], transport=transport)
+                                    device=device, overload_s=overload_s, transport=transport)
 
-    result = run(LARGE_DATA_TRANSPORT)
-    default = run(None)
-    result["default_transport"] = {key: default[key] for key in ("transport", "live", "goal")}
+    result = run("large_images", s["overload_s"])
+    result["other_transports"] = {}
+    for name in s["compare_transports"]:
+        other = run(name, 0.0)
+        result["other_transports"][name] = {key: other[key] for key in ("live", "goal")}
     return result
 
 
@@ -249,8 +255,8 @@ def ratios(entries: dict) -> dict:
     """The headline ratios of the entries that ran (None where an entry did not run or failed)."""
     return {"fused_over_single": _get(entries, "streaming", "fused_over_single"),
             "node_overhead_fraction_p50": _get(entries, "node", "live", "node_overhead_fraction_p50"),
-            "node_overhead_fraction_p50_default_transport": _get(entries, "node", "default_transport", "live",
-                                                                 "node_overhead_fraction_p50"),
+            "node_overhead_fraction_p50_default_transport": _get(
+                entries, "node", "other_transports", "default", "live", "node_overhead_fraction_p50"),
             "replay_over_model": _get(entries, "replay", "ratio"),
             "model_gflops_over_matmul_gflops": _get(entries, "flops", "model_over_matmul")}
 
@@ -312,11 +318,11 @@ def summary_line(name: str, r: dict) -> str:
                 f"(x{r['fused_over_single']})")
     if name == "node":
         live = r["live"]
-        default = r["default_transport"]["live"]
+        others = "".join(f"; {o['live']['node_overhead_fraction_p50']} with the {name} transport"
+                         for name, o in r.get("other_transports", {}).items())
         return (f"end-to-end p50 {live['latency_ms']['p50']} ms, p99 {live['latency_ms']['p99']} ms, "
                 f"node model p50 {live['node_model_ms_p50']} ms "
-                f"(overhead {live['node_overhead_fraction_p50']}; "
-                f"{default['node_overhead_fraction_p50']} with Fast DDS's default transports)")
+                f"(overhead {live['node_overhead_fraction_p50']} with the large_images profile{others})")
     if name == "replay":
         return (f"replay {r['replay_fps']:.2f} frames/s, model {r['model_fps']:.2f} frames/s "
                 f"(ratio {r['ratio']:.3f})")

@@ -10,11 +10,12 @@ at p50 (overhead = end-to-end p50 - the node's own model time p50, from its /dia
 part spent inside the node, callback to published minus model, is reported separately, the rest
 is DDS transport of the image and the detections).
 
-`transport` sets Fast DDS's builtin transports (the FASTDDS_BUILTIN_TRANSPORTS environment variable)
-of both processes; None leaves Fast DDS's defaults (UDP + shared memory with 512 KB segments, which
-split a 640x480 rgb8 image into fragments: about 12 ms of transport on our machine).
-LARGE_DATA_TRANSPORT (shared memory for whole images on one host, TCP across hosts) is what the
-README recommends for a camera on the same machine.
+`transport` names the Fast DDS transport setup of both processes (TRANSPORTS): "large_images" is
+the profile the README recommends for a camera on the same machine (config/fastdds_large_images.xml:
+a 16 MB shared-memory segment per participant); "default" leaves Fast DDS's defaults, whose 512 KB
+segment cannot hold a 640x480 rgb8 image (921 KB): the writer then waits for the reader to free
+fragments, about 12 ms per image on our machine; "large_data" is Fast DDS's builtin large-data mode
+(FASTDDS_BUILTIN_TRANSPORTS), which keeps the small segment and measured no better here.
 
     python -m motpose_ros.bench_node --out benchmarks/node_latency.json
     python -m motpose_ros.bench_node --checkpoint model.pt --frames 200 --rate 10 --transport default
@@ -41,8 +42,15 @@ from motpose_ros.environment import LOCAL_DISCOVERY, scoped_environ
 
 REPO = Path(__file__).resolve().parent.parent
 OVERHEAD_GOAL = 0.10
-TRANSPORT_ENV = "FASTDDS_BUILTIN_TRANSPORTS"
-LARGE_DATA_TRANSPORT = "LARGE_DATA?max_msg_size=4MB"
+LARGE_IMAGES_PROFILE = REPO / "config" / "fastdds_large_images.xml"
+PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"  # Fast DDS 2.x (Jazzy)
+BUILTIN_ENV = "FASTDDS_BUILTIN_TRANSPORTS"
+# transport setup name -> the environment of both processes (None: variable removed)
+TRANSPORTS: dict[str, dict[str, str | None]] = {
+    "large_images": {PROFILE_ENV: str(LARGE_IMAGES_PROFILE), BUILTIN_ENV: None},
+    "default": {PROFILE_ENV: None, BUILTIN_ENV: None},
+    "large_data": {PROFILE_ENV: None, BUILTIN_ENV: "LARGE_DATA?max_msg_size=4MB"},
+}
 
 
 def _pct(values, q: float) -> float:
@@ -132,12 +140,13 @@ class _Client:
         self.info_pub = self.node.create_publisher(CameraInfo, "camera_info", in_qos)
         out_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self._lock = threading.Lock()
-        self.received: dict[int, float] = {}
+        self.received: dict[int, tuple[float, float]] = {}  # stamp -> (arrival, deserialised) monotonic
         # per diagnostics period: node model p50, node latency p50 (received -> published), frames, total
         self.periods: list[tuple[float, float, int, int]] = []
         self.diag_values: dict[str, str] = {}
+        # raw: the arrival time is taken before the Python deserialisation (see _on_detections)
         self.node.create_subscription(Detection3DArray, "/motpose_node/detections", self._on_detections,
-                                      out_qos)
+                                      out_qos, raw=True)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, out_qos)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -149,11 +158,18 @@ class _Client:
         while not self._stop.is_set():
             self.executor.spin_once(timeout_sec=0.05)
 
-    def _on_detections(self, msg) -> None:
-        now = time.monotonic()
+    def _on_detections(self, raw: bytes) -> None:
+        """Received = taken from DDS here, before rclpy converts the message to Python objects (~3 ms
+        for a 30-detection array on our machine: the consumer's cost, not the node's); the time after
+        the conversion is kept too."""
+        from rclpy.serialization import deserialize_message
+        from vision_msgs.msg import Detection3DArray
+
+        arrived = time.monotonic()
+        msg = deserialize_message(raw, Detection3DArray)
         key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         with self._lock:
-            self.received.setdefault(key, now)
+            self.received.setdefault(key, (arrived, time.monotonic()))
 
     def _on_diagnostics(self, msg) -> None:
         for status in msg.status:
@@ -206,12 +222,15 @@ class _Client:
         time.sleep(0.2)
         with self._lock:
             got = {k: self.received[k] for k in sent if k in self.received}
-        latencies = [(got[k] - sent[k]) * 1e3 for k in sorted(got)]
-        span = (max(got.values()) - min(got.values())) if len(got) > 1 else float("nan")
+        latencies = [(got[k][0] - sent[k]) * 1e3 for k in sorted(got)]
+        deserialised = [(got[k][1] - sent[k]) * 1e3 for k in sorted(got)]
+        arrivals = [a for a, _ in got.values()]
+        span = (max(arrivals) - min(arrivals)) if len(got) > 1 else float("nan")
         return {"frames_sent": len(sent), "frames_received": len(got),
                 "publish_rate_hz": round(len(sent) / max(t_end - t0, 1e-9), 2),
                 "sustained_rate_hz": round((len(got) - 1) / span, 2) if len(got) > 1 else None,
-                "latency_ms": latencies}
+                "latency_ms": latencies,
+                "latency_ms_p50_python_message": round(_pct(deserialised, 50), 3)}
 
     def node_times(self, since: int) -> tuple[float, float]:
         """Frame-weighted medians over the diagnostics periods after `since` of the node's model time
@@ -279,18 +298,21 @@ def measure_node_latency(checkpoint: str | Path, frames: int = 100, rate_hz: flo
                          image_size: tuple[int, int] = (640, 480), device: str = "cpu",
                          score_threshold: float = 0.0, overload_factor: float = 3.0,
                          overload_s: float = 15.0, reliable: bool = True, threads: int = 1,
-                         transport: str | None = LARGE_DATA_TRANSPORT) -> dict[str, Any]:
-    """Model time here vs node end to end over DDS (live run at `rate_hz`, then an overload run).
+                         transport: str = "large_images") -> dict[str, Any]:
+    """Model time here vs node end to end over DDS (live run at `rate_hz`, then an overload run of
+    `overload_s` seconds; 0 skips it).
 
     rate_hz None: half the model's own rate (the node is never the bottleneck in the live run).
     `reliable`: image QoS of node and publisher (Fast DDS best effort loses fragments of large
     images between processes). `threads`: torch threads, the same here and in the node.
-    `transport`: FASTDDS_BUILTIN_TRANSPORTS of both processes (None: Fast DDS's defaults).
+    `transport`: a TRANSPORTS name, the Fast DDS setup of both processes.
     """
-    with scoped_environ({TRANSPORT_ENV: transport, **LOCAL_DISCOVERY}):
+    if transport not in TRANSPORTS:
+        raise ValueError(f"unknown transport {transport!r}; known: {', '.join(TRANSPORTS)}")
+    with scoped_environ({**TRANSPORTS[transport], **LOCAL_DISCOVERY}):
         result = _measure(checkpoint, frames, rate_hz, image_size, device, score_threshold, overload_factor,
                           overload_s, reliable, threads)
-    return {"transport": transport or "default", **result}
+    return {"transport": transport, **result}
 
 
 def _measure(checkpoint: str | Path, frames: int, rate_hz: float | None, image_size: tuple[int, int],
@@ -322,22 +344,14 @@ def _measure(checkpoint: str | Path, frames: int, rate_hz: float | None, image_s
             live = client.run(_messages(images, K, frames), rate_hz)
             time.sleep(1.5)  # the diagnostics period that holds the last frames
             node_model, node_inside = client.node_times(since)
-            rss_start = _rss_mb(proc.pid)
-            overload_rate = overload_factor * model_rate
-            n_over = int(overload_rate * overload_s)
-            dropped_before = int(client.diag_values.get("dropped_frames", 0))
-            over = client.run(_messages(images, K, n_over), overload_rate)
-            time.sleep(1.5)
-            rss_end = _rss_mb(proc.pid)
-            dropped = int(client.diag_values.get("dropped_frames", 0)) - dropped_before
+            overload = None
+            if overload_s > 0:
+                overload = _overload(client, proc, images, K, overload_factor * model_rate, overload_s)
         finally:
             client.close()
             _stop(proc)
     lat = live.pop("latency_ms")
-    p50 = _pct(lat, 50)
-    overhead = p50 - node_model
-    over_lat = over.pop("latency_ms")
-    third = max(len(over_lat) // 3, 1)
+    overhead = _pct(lat, 50) - node_model
     return {
         "model": model_info,
         "image_size": list(image_size),
@@ -354,18 +368,28 @@ def _measure(checkpoint: str | Path, frames: int, rate_hz: float | None, image_s
             "node_overhead_ms_p50": round(overhead, 3),
             "node_overhead_fraction_p50": round(overhead / node_model, 4),
         },
-        "overload": {
-            "target_rate_hz": round(overload_rate, 2), **over,
-            "dropped_frames": dropped,
-            "latency_ms": _summary(over_lat),
-            "latency_ms_p50_first_third": round(_pct(over_lat[:third], 50), 3),
-            "latency_ms_p50_last_third": round(_pct(over_lat[-third:], 50), 3),
-            "rss_mb_start": rss_start,
-            "rss_mb_end": rss_end,
-        },
+        "overload": overload,
         "goal": {"node_overhead_fraction_max": OVERHEAD_GOAL,
                  "met": bool(overhead / node_model <= OVERHEAD_GOAL)},
     }
+
+
+def _overload(client: _Client, proc: subprocess.Popen, images: list[np.ndarray], K: np.ndarray,
+              rate_hz: float, seconds: float) -> dict[str, Any]:
+    """Publish at `rate_hz` (faster than the node runs) for `seconds`: latency over the run (first vs
+    last third), frames dropped (from the node's diagnostics) and the node's resident memory."""
+    rss_start = _rss_mb(proc.pid)
+    dropped_before = int(client.diag_values.get("dropped_frames", 0))
+    over = client.run(_messages(images, K, int(rate_hz * seconds)), rate_hz)
+    time.sleep(1.5)
+    lat = over.pop("latency_ms")
+    third = max(len(lat) // 3, 1)
+    return {"target_rate_hz": round(rate_hz, 2), **over,
+            "dropped_frames": int(client.diag_values.get("dropped_frames", 0)) - dropped_before,
+            "latency_ms": _summary(lat),
+            "latency_ms_p50_first_third": round(_pct(lat[:third], 50), 3),
+            "latency_ms_p50_last_third": round(_pct(lat[-third:], 50), 3),
+            "rss_mb_start": rss_start, "rss_mb_end": _rss_mb(proc.pid)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -384,9 +408,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--overload-s", type=float, default=15.0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (here and in the node)")
     parser.add_argument("--best-effort", action="store_true", help="best-effort image QoS (default reliable)")
-    parser.add_argument("--transport", default=LARGE_DATA_TRANSPORT,
-                        help=f"FASTDDS_BUILTIN_TRANSPORTS of both processes, 'default' for Fast DDS's "
-                             f"defaults (default: {LARGE_DATA_TRANSPORT})")
+    parser.add_argument("--transport", default="large_images", choices=list(TRANSPORTS),
+                        help="Fast DDS setup of both processes (module docstring; default: large_images)")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "node_latency.json")
     args = parser.parse_args(argv)
     load_start = os.getloadavg()
@@ -395,7 +418,7 @@ def main(argv: list[str] | None = None) -> int:
         result = measure_node_latency(checkpoint, args.frames, args.rate, (args.width, args.height),
                                       args.device, args.score_threshold, overload_s=args.overload_s,
                                       reliable=not args.best_effort, threads=args.threads,
-                                      transport=None if args.transport == "default" else args.transport)
+                                      transport=args.transport)
     result["checkpoint"] = str(args.checkpoint) if args.checkpoint else "random lite model (bench_checkpoint)"
     result["command"] = "python -m motpose_ros.bench_node " + " ".join(sys.argv[1:] if argv is None else argv)
     result["machine"] = {"platform": platform.platform(), "python": platform.python_version(),

@@ -6,6 +6,9 @@ detection is anything with `obj_id, score, R (3, 3), t (3,), box_xyxy (4,)` (the
 `Detection`); `track_ids` are the tracker's ids for the same list, published as `Detection*.id`.
 The builders take the frame's `poses` (from `poses(detections)`, computed once per frame) so that
 the node converts each rotation only once; message construction is most of the node's overhead.
+Composite messages are shallow copies of a default one with every field of the frame set anew
+(`_new`); the untouched defaults (zero covariances, empty strings) are shared between messages, so
+the messages built here are read-only: `copy.deepcopy` one before changing it in place.
 """
 
 from __future__ import annotations
@@ -42,6 +45,22 @@ from motpose_core.geometry import BOX_EDGES, box_corners, project, transform
 MARKER_NAMESPACES = ("boxes", "labels")
 
 
+_TEMPLATES: dict[type, Any] = {}
+
+
+def _new(cls: type, **fields: Any) -> Any:
+    """A `cls` message with `fields` set, from a shallow copy of a default one: `cls(**fields)` would
+    also build every default sub-message it then replaces (Detection3D(): ~5x the cost). The
+    fields set must be new objects; the untouched defaults are shared and never modified."""
+    template = _TEMPLATES.get(cls)
+    if template is None:
+        template = _TEMPLATES[cls] = cls()
+    msg = copy.copy(template)
+    for name, value in fields.items():
+        setattr(msg, name, value)
+    return msg
+
+
 def copy_header(header: Header) -> Header:
     """A new Header with the same stamp and frame_id (messages must not share one object)."""
     out = Header(frame_id=header.frame_id)
@@ -58,7 +77,7 @@ def pose_msg(R: np.ndarray, t: np.ndarray, quat: np.ndarray | None = None) -> Po
     """geometry_msgs/Pose of the object in the camera frame (x_cam = R x_model + t)."""
     x, y, z, w = (float(v) for v in (quaternions(R)[0] if quat is None else quat))
     tx, ty, tz = (float(v) for v in np.asarray(t, dtype=np.float64).reshape(3))
-    return Pose(position=Point(x=tx, y=ty, z=tz), orientation=Quaternion(x=x, y=y, z=z, w=w))
+    return _new(Pose, position=Point(x=tx, y=ty, z=tz), orientation=Quaternion(x=x, y=y, z=z, w=w))
 
 
 def poses(detections: Sequence[Any]) -> list[Pose]:
@@ -75,40 +94,38 @@ def _poses_or(detections: Sequence[Any], frame_poses: Sequence[Pose] | None) -> 
 
 def pose_array(detections: Sequence[Any], header: Header,
                frame_poses: Sequence[Pose] | None = None) -> PoseArray:
-    return PoseArray(header=copy_header(header), poses=list(_poses_or(detections, frame_poses)))
+    return _new(PoseArray, header=copy_header(header), poses=list(_poses_or(detections, frame_poses)))
 
 
 def _hypothesis(det: Any, catalog: ObjectCatalog, pose: Pose) -> ObjectHypothesisWithPose:
     """Class (object name), score and pose; covariance left zero (unknown)."""
-    return ObjectHypothesisWithPose(
-        hypothesis=ObjectHypothesis(class_id=catalog[int(det.obj_id)].name, score=float(det.score)),
-        pose=PoseWithCovariance(pose=pose))
+    return _new(ObjectHypothesisWithPose,
+                hypothesis=ObjectHypothesis(class_id=catalog[int(det.obj_id)].name, score=float(det.score)),
+                pose=_new(PoseWithCovariance, pose=pose))
 
 
 def detection3d_array(detections: Sequence[Any], track_ids: Sequence[int], header: Header,
                       catalog: ObjectCatalog, frame_poses: Sequence[Pose] | None = None) -> Detection3DArray:
     """class_id = object name, bbox = the object's box (catalogue size, metres) at its pose."""
-    out = Detection3DArray(header=copy_header(header))
+    out = []
     for det, tid, pose in zip(detections, track_ids, _poses_or(detections, frame_poses), strict=True):
         sx, sy, sz = (float(v) for v in catalog[int(det.obj_id)].size_m)
-        out.detections.append(Detection3D(
-            header=copy_header(header), results=[_hypothesis(det, catalog, pose)],
-            bbox=BoundingBox3D(center=pose, size=Vector3(x=sx, y=sy, z=sz)), id=str(tid)))
-    return out
+        out.append(_new(Detection3D, header=copy_header(header), results=[_hypothesis(det, catalog, pose)],
+                        bbox=_new(BoundingBox3D, center=pose, size=Vector3(x=sx, y=sy, z=sz)), id=str(tid)))
+    return _new(Detection3DArray, header=copy_header(header), detections=out)
 
 
 def detection2d_array(detections: Sequence[Any], track_ids: Sequence[int], header: Header,
                       catalog: ObjectCatalog, frame_poses: Sequence[Pose] | None = None) -> Detection2DArray:
     """bbox = the predicted image box (pixels); the hypothesis also carries the 6-D pose."""
-    out = Detection2DArray(header=copy_header(header))
+    out = []
     for det, tid, pose in zip(detections, track_ids, _poses_or(detections, frame_poses), strict=True):
         x1, y1, x2, y2 = (float(v) for v in np.asarray(det.box_xyxy).reshape(4))
-        bbox = BoundingBox2D(center=Pose2D(position=Point2D(x=(x1 + x2) / 2.0, y=(y1 + y2) / 2.0), theta=0.0),
-                             size_x=x2 - x1, size_y=y2 - y1)
-        out.detections.append(Detection2D(header=copy_header(header),
-                                          results=[_hypothesis(det, catalog, pose)],
-                                          bbox=bbox, id=str(tid)))
-    return out
+        center = _new(Pose2D, position=Point2D(x=(x1 + x2) / 2.0, y=(y1 + y2) / 2.0), theta=0.0)
+        bbox = _new(BoundingBox2D, center=center, size_x=x2 - x1, size_y=y2 - y1)
+        out.append(_new(Detection2D, header=copy_header(header), results=[_hypothesis(det, catalog, pose)],
+                        bbox=bbox, id=str(tid)))
+    return _new(Detection2DArray, header=copy_header(header), detections=out)
 
 
 def _color(catalog: ObjectCatalog, obj_id: int, alpha: float) -> ColorRGBA:
@@ -116,17 +133,8 @@ def _color(catalog: ObjectCatalog, obj_id: int, alpha: float) -> ColorRGBA:
     return ColorRGBA(r=r / 255.0, g=g / 255.0, b=b / 255.0, a=alpha)
 
 
-_MARKER_TEMPLATE = Marker()
-
-
 def _marker(header: Header, ns: str, marker_id: int, action: int, **fields: Any) -> Marker:
-    """A Marker from a shallow copy of a default one (a fresh Marker() costs ~10x more); every
-    field set here is a new object, the untouched defaults are shared and never modified."""
-    m = copy.copy(_MARKER_TEMPLATE)
-    m.header, m.ns, m.id, m.action = copy_header(header), ns, int(marker_id), action
-    for name, value in fields.items():
-        setattr(m, name, value)
-    return m
+    return _new(Marker, header=copy_header(header), ns=ns, id=int(marker_id), action=action, **fields)
 
 
 def marker_array(detections: Sequence[Any], track_ids: Sequence[int], header: Header, catalog: ObjectCatalog,
@@ -141,8 +149,8 @@ def marker_array(detections: Sequence[Any], track_ids: Sequence[int], header: He
         sx, sy, sz = (float(v) for v in info.size_m)
         out.markers.append(_marker(header, "boxes", tid, Marker.ADD, type=Marker.CUBE, pose=pose,
                                    scale=Vector3(x=sx, y=sy, z=sz), color=_color(catalog, det.obj_id, 0.5)))
-        label = Pose(position=Point(x=pose.position.x, y=pose.position.y - 0.6 * info.diameter_m,
-                                    z=pose.position.z), orientation=Quaternion(w=1.0))
+        label = _new(Pose, position=Point(x=pose.position.x, y=pose.position.y - 0.6 * info.diameter_m,
+                                          z=pose.position.z), orientation=Quaternion(w=1.0))
         out.markers.append(_marker(header, "labels", tid, Marker.ADD, type=Marker.TEXT_VIEW_FACING,
                                    pose=label, scale=Vector3(z=0.02), color=_color(catalog, det.obj_id, 1.0),
                                    text=f"{info.name} #{tid} {float(det.score):.2f}"))

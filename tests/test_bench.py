@@ -96,21 +96,25 @@ def test_unknown_only_name_is_rejected(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_node_entry_runs_both_transports(checkpoint, monkeypatch):
-    """The node entry over real DDS with a tiny model: the large-data and the default transports,
-    with the caller's FASTDDS_BUILTIN_TRANSPORTS restored afterwards."""
-    from motpose_ros.bench_node import LARGE_DATA_TRANSPORT, TRANSPORT_ENV
+def test_node_entry_runs_the_profile_and_the_compared_transports(checkpoint, monkeypatch):
+    """The node entry over real DDS with a tiny model: the large-images profile (live + overload),
+    then the compared transports (live only), with the caller's Fast DDS variables restored."""
+    from motpose_ros.bench_node import BUILTIN_ENV, PROFILE_ENV
 
-    monkeypatch.setenv(TRANSPORT_ENV, "UDPv4")
+    monkeypatch.setenv(BUILTIN_ENV, "UDPv4")
+    monkeypatch.delenv(PROFILE_ENV, raising=False)
+    settings = bench.SETTINGS["node"]["quick"]
     src = bench.model_source(checkpoint, checkpoint.parent)
-    result = bench.bench_node(src, "cpu", bench.SETTINGS["node"]["quick"])
-    assert result["transport"] == LARGE_DATA_TRANSPORT
-    assert result["default_transport"]["transport"] == "default"
-    for live in (result["live"], result["default_transport"]["live"]):
-        assert live["frames_received"] == live["frames_sent"] == bench.SETTINGS["node"]["quick"]["frames"]
+    result = bench.bench_node(src, "cpu", settings)
+    assert result["transport"] == "large_images"
+    assert list(result["other_transports"]) == settings["compare_transports"] == ["default"]
+    for live in (result["live"], result["other_transports"]["default"]["live"]):
+        assert live["frames_received"] == live["frames_sent"] == settings["frames"]
         assert _positive(live["latency_ms"]["p50"]) and _positive(live["node_model_ms_p50"])
         assert live["latency_ms"]["p50"] > live["node_model_ms_p50"]
+        assert live["latency_ms_p50_python_message"] >= live["latency_ms"]["p50"]
     assert result["overload"]["frames_received"] > 0
     assert bench.ratios({"node": result})["node_overhead_fraction_p50_default_transport"] is not None
-    assert "default transports" in bench.summary_line("node", result)
-    assert os.environ[TRANSPORT_ENV] == "UDPv4"
+    assert "with the default transport" in bench.summary_line("node", result)
+    assert os.environ[BUILTIN_ENV] == "UDPv4"
+    assert PROFILE_ENV not in os.environ

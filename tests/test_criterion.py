@@ -13,6 +13,7 @@ from motpose_core.catalog import load_catalog
 from motpose_core.model.criterion import (
     LossWeights,
     SetCriterion,
+    cell_labels,
     cross_ratio_loss,
     ploss,
     sloss,
@@ -256,3 +257,41 @@ def test_all_frames_terms_are_the_mean_over_the_supervised_frames():
     assert losses["loss_bbox"].item() == pytest.approx((0.2 / 2 + 0.0) / 2, abs=1e-6)
     with pytest.raises(ValueError, match="frame_targets"):
         crit(last, [tgt])
+
+
+def test_cell_labels_take_the_smallest_box_around_each_cell_centre():
+    boxes = torch.tensor([[0.25, 0.25, 0.5, 0.5], [0.3, 0.3, 0.2, 0.2]])  # cxcywh; 2nd inside the 1st
+    grid = cell_labels(boxes, torch.tensor([3, 7]), 4, 4, 21)  # cell centres at 1/8, 3/8, 5/8, 7/8
+    expected = torch.full((4, 4), 21)
+    expected[:2, :2] = 3
+    expected[1, 1] = 7
+    assert torch.equal(grid, expected)
+    assert torch.equal(cell_labels(torch.zeros(0, 4), torch.zeros(0, dtype=torch.int64), 2, 3, 21),
+                       torch.full((2, 3), 21))
+
+
+def test_encoder_class_loss_supervises_the_cells_of_the_supervised_frames():
+    """loss_enc_cls: NLL of every encoder cell against cell_labels of its frame's targets, the
+    no-object class weighted eos_coef; weighted by enc_cls in the total (0 by default)."""
+    tgt = _target()
+    outputs = _perfect_outputs(tgt, 4, 3)
+    labels = cell_labels(tgt["boxes"], tgt["labels"], 6, 8, 3)
+    enc = torch.zeros(1, 2, 6, 8, 4)  # (B, T, h, w, C+1): uniform logits for frame 0
+    enc[0, 1] = torch.nn.functional.one_hot(labels, 4).float() * 30.0  # frame 1 right everywhere
+    outputs["enc_logits"] = enc.clone().requires_grad_()
+    crit = _simple_criterion()
+    losses = crit(outputs, [tgt])  # only the last frame is supervised
+    assert losses["loss_enc_cls"].item() == pytest.approx(0.0, abs=1e-6)
+    assert losses["loss"].item() == pytest.approx(crit(_perfect_outputs(tgt, 4, 3), [tgt])["loss"].item(),
+                                                  abs=1e-6)  # weight 0: not in the total
+    outputs["frame_outputs"] = [_perfect_outputs(tgt, 4, 3)]
+    weighted = _simple_criterion(weights=LossWeights(enc_cls=2.0))
+    both = weighted(outputs, [tgt], [[tgt]])
+    # frame 0 uniform over 4 classes (log 4 per cell), frame 1 right (0), same labels in both frames:
+    # the class-weighted mean over the cells of both frames is log 4 / 2
+    assert both["loss_enc_cls"].item() == pytest.approx(math.log(4) / 2, rel=1e-5)
+    assert (labels == 3).any() and (labels != 3).any()
+    plain = weighted({k: v for k, v in outputs.items() if k != "enc_logits"}, [tgt], [[tgt]])
+    assert both["loss"].item() == pytest.approx(plain["loss"].item() + math.log(4), rel=1e-5)
+    both["loss"].backward()
+    assert outputs["enc_logits"].grad[0, 0].abs().sum() > 0

@@ -79,6 +79,39 @@ def test_shared_poses_give_the_same_messages():
     assert messages.poses([]) == []
 
 
+def test_template_built_messages_serialise_like_constructed_ones():
+    """The builders copy default messages (messages._new): the bytes on the wire are those of messages
+    built field by field, no list is shared between two messages, and the defaults stay defaults."""
+    from geometry_msgs.msg import PoseWithCovariance, Vector3
+    from rclpy.serialization import serialize_message
+    from vision_msgs.msg import (
+        BoundingBox3D,
+        Detection3D,
+        Detection3DArray,
+        ObjectHypothesis,
+        ObjectHypothesisWithPose,
+    )
+
+    header, dets = _header(), _dets()
+    out = messages.detection3d_array(dets, [1, 2], header, CATALOG)
+    poses = messages.poses(dets)
+    expected = Detection3DArray(header=messages.copy_header(header), detections=[
+        Detection3D(header=messages.copy_header(header), id=str(tid), results=[ObjectHypothesisWithPose(
+            hypothesis=ObjectHypothesis(class_id=CATALOG[d.obj_id].name, score=d.score),
+            pose=PoseWithCovariance(pose=pose))],
+            bbox=BoundingBox3D(center=pose, size=Vector3(x=float(CATALOG[d.obj_id].size_m[0]),
+                                                         y=float(CATALOG[d.obj_id].size_m[1]),
+                                                         z=float(CATALOG[d.obj_id].size_m[2]))))
+        for d, tid, pose in zip(dets, [1, 2], poses, strict=True)])
+    assert serialize_message(out) == serialize_message(expected)
+    assert out.detections[0].results is not out.detections[1].results
+    again = messages.detection3d_array(dets, [1, 2], header, CATALOG)
+    assert again.detections is not out.detections
+    messages.marker_array(dets, [1, 2], header, CATALOG, [3])
+    for cls, template in messages._TEMPLATES.items():
+        assert template == cls(), cls.__name__
+
+
 def test_pose_array():
     header = _header()
     out = messages.pose_array(_dets(), header)

@@ -189,6 +189,45 @@ def test_group_norm_backbone_trains_everything_from_scratch(tmp_path):
     assert torch.count_nonzero(frozen_stem.body.layer2[0].bn2.weight) == 0
     assert not frozen_stem.body.layer1[0].bn2.weight.requires_grad
 
+
+def test_three_stage_backbone_has_stride_16_and_loads_imagenet_files(tmp_path):
+    """stages=3 stops after layer3: stride 16, 256 channels, no layer4 parameters; a full
+    torchvision-named state dict loads (its layer4 and fc are dropped)."""
+    full = Backbone("resnet18", D)
+    short = Backbone("resnet18", D, norm="group", stages=3)
+    assert not any(k.startswith("body.layer4.") for k in short.state_dict())
+    assert short.body.num_channels == 256
+    out = short(torch.randn(2, 3, H, W))
+    assert out.shape == (2, D, -(-H // 16), W // 16)
+    perturb_zero_init(short)
+    weighted_sum([short(torch.randn(2, 3, H, W))]).backward()
+    assert_all_grads(short)
+    state = {k.removeprefix("body."): v for k, v in full.state_dict().items() if k.startswith("body.")}
+    state["fc.weight"], state["fc.bias"] = torch.zeros(1000, 512), torch.zeros(1000)
+    torch.save(state, tmp_path / "resnet18.pth")
+    loaded = Backbone("resnet18", D, pretrained=tmp_path / "resnet18.pth", stages=3)
+    assert torch.equal(loaded.body.layer3[1].conv2.weight, full.body.layer3[1].conv2.weight)
+    count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
+    assert count(loaded.body) < 0.3 * count(full.body)
+    for bad in (2, 5, True, "3"):
+        with pytest.raises(ValueError, match="'backbone_stages'"):
+            ModelConfig.from_dict({"backbone_stages": bad})
+    with pytest.raises(ValueError, match="'encoder_class_head'"):
+        ModelConfig.from_dict({"encoder_class_head": 1})
+
+
+def test_encoder_class_head_gives_a_class_per_cell_of_every_frame():
+    cfg = tiny_cfg(encoder_class_head=True, backbone_stages=3)
+    model = MOTPose(cfg)
+    images, K = torch.rand(2, T, 3, H, W), torch.eye(3).expand(2, T, 3, 3).clone()
+    out = model(images, K)
+    assert out["enc_logits"].shape == (2, T, -(-H // 16), W // 16, cfg.num_classes + 1)
+    assert "enc_logits" not in MOTPose(tiny_cfg())(images, K)
+    weighted_sum([out["enc_logits"]]).backward()
+    assert model.encoder_class_head.weight.grad.abs().sum() > 0
+    assert model.backbone.input_proj.weight.grad.abs().sum() > 0
+
+
 # ---- position encodings ------------------------------------------------------------------------
 def test_sine_position_encoding():
     pos = PositionEmbeddingSine(D)(torch.zeros(2, D, 3, 4))
@@ -213,8 +252,8 @@ def test_transformer_returns_every_decoder_layer():
     perturb_zero_init(tr)
     feats, pos = torch.randn(2, D, 2, 2, requires_grad=True), torch.randn(2, D, 2, 2)
     queries = torch.randn(N, D, requires_grad=True)
-    hs = tr(feats, pos, queries)
-    assert hs.shape == (3, 2, N, D)
+    hs, memory = tr(feats, pos, queries)
+    assert hs.shape == (3, 2, N, D) and memory.shape == (2, 4, D)
     weighted_sum([hs]).backward()
     assert_all_grads(tr)
     assert feats.grad.abs().sum() > 0 and queries.grad.abs().sum() > 0

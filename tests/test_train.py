@@ -49,6 +49,7 @@ def test_shipped_configs(repo_root):
     ("data", {"window": 5}, "data.window"),
     ("data", {"min_visib": 2.0}, "data.min_visib"),
     ("model", {"d_model": 33}, "d_model"),
+    ("loss", {"weights": {"enc_cls": 1.0}}, "loss.weights.enc_cls"),  # needs model.encoder_class_head
     ("device", "tpu", "device"),
 ])
 def test_config_errors_name_file_and_field(tmp_path, section, values, field):

@@ -4,7 +4,9 @@ torchvision is not a dependency; the ResNet here uses the same names (conv1, bn1
 downsample.0 / downsample.1), so an ImageNet state-dict file saved from torchvision loads with exact
 key matching (its classifier `fc.*` is dropped, `num_batches_tracked` is ignored). BatchNorm is
 frozen (`FrozenBatchNorm2d`: fixed statistics and affine terms, DETR) and the stem and layer1 do not
-train. The output is the last stage (stride 32) projected to d by a 1x1 convolution.
+train. The output is the last stage (stride 32) projected to d by a 1x1 convolution; `stages=3` stops
+after layer3 (stride 16, no layer4 parameters: ResNet-18 keeps 2.8 M of its 11.2 M), a twice finer
+feature map, as DETR's dilated-C5 variant, at a quarter of the parameters.
 
 Frozen BatchNorm only makes sense with ImageNet weights: frozen at its initial values it is the
 identity, so a backbone trained from scratch would have no normalisation at all. For training from
@@ -118,9 +120,10 @@ class Bottleneck(nn.Module):
 
 
 class ResNet(nn.Module):
-    """torchvision-named ResNet trunk without the classifier: image (B, 3, H, W) -> (B, C, H/32, W/32)."""
+    """torchvision-named ResNet trunk without the classifier: image (B, 3, H, W) -> (B, C, H/s, W/s),
+    s = 32 with all 4 stages, 16 with `stages=3`."""
 
-    def __init__(self, name: str, norm: str = "frozen_bn") -> None:
+    def __init__(self, name: str, norm: str = "frozen_bn", stages: int = 4) -> None:
         super().__init__()
         if name not in ARCHITECTURES:
             raise ValueError(f"unknown backbone {name!r}; choose one of {', '.join(ARCHITECTURES)}")
@@ -135,8 +138,11 @@ class ResNet(nn.Module):
         self.layer1 = self._make_layer(block, 64, blocks[0], 1)
         self.layer2 = self._make_layer(block, 128, blocks[1], 2)
         self.layer3 = self._make_layer(block, 256, blocks[2], 2)
-        self.layer4 = self._make_layer(block, 512, blocks[3], 2)
-        self.num_channels = 512 * block.expansion
+        if stages not in (3, 4):
+            raise ValueError(f"backbone stages must be 3 or 4, got {stages!r}")
+        self.layer4 = self._make_layer(block, 512, blocks[3], 2) if stages == 4 else nn.Identity()
+        self.stages = stages
+        self.num_channels = (512 if stages == 4 else 256) * block.expansion
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
@@ -157,7 +163,8 @@ class ResNet(nn.Module):
 
 
 def load_torchvision_weights(resnet: ResNet, path: str | Path) -> None:
-    """Load a torchvision ImageNet state dict file into `resnet` (exact key match besides fc.*)."""
+    """Load a torchvision ImageNet state dict file into `resnet` (exact key match besides fc.*, and
+    layer4.* for a 3-stage trunk)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"pretrained backbone weights not found: {path} (config field 'pretrained')")
@@ -169,7 +176,8 @@ def load_torchvision_weights(resnet: ResNet, path: str | Path) -> None:
         state = state["state_dict"]
     if not isinstance(state, dict):
         raise ValueError(f"{path}: expected a torchvision ResNet state dict, got {type(state).__name__}")
-    state = {k: v for k, v in state.items() if k not in CLASSIFIER_KEYS}
+    state = {k: v for k, v in state.items() if k not in CLASSIFIER_KEYS
+             and not (resnet.stages == 3 and k.startswith("layer4."))}
     try:
         resnet.load_state_dict(state, strict=True)
     except RuntimeError as exc:
@@ -177,12 +185,12 @@ def load_torchvision_weights(resnet: ResNet, path: str | Path) -> None:
 
 
 class Backbone(nn.Module):
-    """ResNet trunk + 1x1 projection to d: (B, 3, H, W) normalised image -> (B, d, H/32, W/32)."""
+    """ResNet trunk + 1x1 projection to d: (B, 3, H, W) normalised image -> (B, d, H/s, W/s)."""
 
     def __init__(self, name: str, d_model: int, pretrained: str | Path | None = None,
-                 norm: str = "frozen_bn", freeze_stem: bool = True) -> None:
+                 norm: str = "frozen_bn", freeze_stem: bool = True, stages: int = 4) -> None:
         super().__init__()
-        self.body = ResNet(name, norm)
+        self.body = ResNet(name, norm, stages)
         if pretrained is not None:
             if norm != "frozen_bn":
                 raise ValueError(f"pretrained ImageNet weights need backbone norm 'frozen_bn', got {norm!r}")
@@ -198,7 +206,7 @@ class Backbone(nn.Module):
     def _zero_init_residuals(self, skip_layer1: bool) -> None:
         """Start every trainable residual block as the identity (its last norm's scale = 0); a frozen
         block keeps its random branch, which would otherwise stay zero for good."""
-        layers = [self.body.layer2, self.body.layer3, self.body.layer4]
+        layers = [self.body.layer2, self.body.layer3] + ([self.body.layer4] if self.body.stages == 4 else [])
         if not skip_layer1:
             layers.insert(0, self.body.layer1)
         for layer in layers:

@@ -18,6 +18,7 @@ from typing import Any
 
 BACKBONES = ("resnet18", "resnet34", "resnet50")
 BACKBONE_NORMS = ("frozen_bn", "group")
+BACKBONE_STAGES = (3, 4)
 
 
 @dataclass
@@ -28,6 +29,7 @@ class ModelConfig:
     pretrained: str | None = None  # path to a torchvision ImageNet state-dict file, or None
     backbone_norm: str = "frozen_bn"  # "group": trainable GroupNorm, for training from scratch
     freeze_stem: bool = True  # stem + layer1 fixed (DETR); False trains them (from scratch)
+    backbone_stages: int = 4  # ResNet stages used: 4 = stride 32 (DETR); 3 = up to layer3, stride 16
     d_model: int = 256
     nheads: int = 8
     enc_layers: int = 6
@@ -44,6 +46,9 @@ class ModelConfig:
     tofm_pose: bool = True
     f_train: float = 1067.13  # pixels at image_size (see the module docstring)
     depth_prior: float = 1.0  # metres: the depth the zero-initialised translation head starts at
+    # convergence aid (not in the paper): a class head on every encoder cell, trained with the loss
+    # weight `enc_cls` to the class of the ground-truth box around the cell (criterion.encoder_class_loss)
+    encoder_class_head: bool = False
     source: str = field(default="<memory>", compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -76,6 +81,8 @@ class ModelConfig:
         if self.pretrained is not None and self.backbone_norm != "frozen_bn":
             _fail(where, "backbone_norm", "must be frozen_bn with pretrained ImageNet weights "
                   f"(their BatchNorm statistics), got {self.backbone_norm!r}")
+        if isinstance(self.backbone_stages, bool) or self.backbone_stages not in BACKBONE_STAGES:
+            _fail(where, "backbone_stages", f"must be 3 or 4, got {self.backbone_stages!r}")
         for name in ("d_model", "nheads", "enc_layers", "dec_layers", "dim_feedforward",
                      "num_queries", "num_classes", "window"):
             value = getattr(self, name)
@@ -87,7 +94,8 @@ class ModelConfig:
             _fail(where, "d_model", f"must be even (sine encodings), got {self.d_model}")
         if not isinstance(self.dropout, int | float) or not 0.0 <= float(self.dropout) < 1.0:
             _fail(where, "dropout", f"must be in [0, 1), got {self.dropout!r}")
-        for name in ("freeze_stem", "temporal_fusion", "tefm", "tofm_keypoints", "tofm_pose"):
+        for name in ("freeze_stem", "temporal_fusion", "tefm", "tofm_keypoints", "tofm_pose",
+                     "encoder_class_head"):
             if not isinstance(getattr(self, name), bool):
                 _fail(where, name, f"must be true or false, got {getattr(self, name)!r}")
         if self.temporal_fusion and self.window < 2:

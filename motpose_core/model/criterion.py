@@ -6,6 +6,11 @@ translation L2 + rotation PLoss (non-symmetric) or ShapeMatch-loss SLoss (symmet
 temporal consistency (0.1) = L2 between object embeddings of consecutive frames. Every decoder layer in
 `aux_outputs` gets the same per-frame losses with its own matching (DETR auxiliary losses).
 
+Not in the paper, off by default (weight 0): `enc_cls`, a dense class loss on the encoder output
+(`enc_logits`, the model's `encoder_class_head`), a convergence aid in the spirit of two-stage
+Deformable DETR's class loss on encoder proposals: every encoder cell is trained, with the no-object
+weight `eos_coef`, to the class of the smallest ground-truth box containing the cell's centre.
+
 Normalisation (DETR): sums over matched objects are divided by the number of ground-truth objects,
 averaged over the data-parallel group. Our choices where the paper is silent: keypoint L1 is summed over
 (x, y) and averaged over the 32 points of an object; translation L2 is the squared distance in metres;
@@ -39,12 +44,13 @@ class LossWeights:
     cross_ratio: float = 1.0
     pose: float = 0.05
     temporal: float = 0.1
+    enc_cls: float = 0.0  # not in the paper: dense encoder class loss (module docstring)
 
     def per_term(self) -> dict[str, float]:
         """Weight of each loss key the criterion returns (both pose parts share the pose weight)."""
         return {"loss_ce": self.cls, "loss_bbox": self.bbox, "loss_giou": self.giou,
                 "loss_kp": self.keypoints, "loss_cr": self.cross_ratio, "loss_t": self.pose,
-                "loss_rot": self.pose, "loss_temporal": self.temporal}
+                "loss_rot": self.pose, "loss_temporal": self.temporal, "loss_enc_cls": self.enc_cls}
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -57,6 +63,25 @@ def class_error(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
     if labels.numel() == 0:
         return logits.new_zeros(())
     return 100.0 - 100.0 * (logits.argmax(-1) == labels).float().mean()
+
+
+def cell_labels(boxes: torch.Tensor, labels: torch.Tensor, h: int, w: int, no_object: int) -> torch.Tensor:
+    """(h, w) class index per cell of an h x w grid over the image: the label of the smallest box
+    (n, 4) cxcywh normalised containing the cell's centre, `no_object` where none does."""
+    ys = (torch.arange(h, device=boxes.device, dtype=boxes.dtype) + 0.5) / h
+    xs = (torch.arange(w, device=boxes.device, dtype=boxes.dtype) + 0.5) / w
+    out = torch.full((h, w), no_object, dtype=torch.int64, device=boxes.device)
+    if boxes.numel() == 0:
+        return out
+    x1, y1, x2, y2 = box_cxcywh_to_xyxy(boxes).unbind(-1)  # (n,) each
+    x1, y1, x2, y2 = (v[:, None, None] for v in (x1, y1, x2, y2))  # (n, 1, 1) each
+    inside = ((xs[None, None] >= x1) & (xs[None, None] <= x2)
+              & (ys[None, :, None] >= y1) & (ys[None, :, None] <= y2))  # (n, h, w)
+    area = (boxes[:, 2] * boxes[:, 3])[:, None, None].expand_as(inside)
+    smallest = torch.where(inside, area, torch.full_like(area, float("inf"))).argmin(0)  # (h, w)
+    covered = inside.any(0)
+    out[covered] = labels.to(out.device)[smallest[covered]]
+    return out
 
 
 def cross_ratio_loss(keypoints: torch.Tensor, min_edge: float = 0.1) -> torch.Tensor:
@@ -143,6 +168,8 @@ class SetCriterion(nn.Module):
         losses = {k: torch.stack([f[k] for f in per_frame]).mean() for k in per_frame[-1]}
         if "frame_embeddings" in outputs:
             losses["loss_temporal"] = temporal_consistency_loss(outputs["frame_embeddings"])
+        if "enc_logits" in outputs:
+            losses["loss_enc_cls"] = self.encoder_class_loss(outputs["enc_logits"], [t for _, t in pairs])
         losses["loss"] = self.weighted_total(losses)
         return losses
 
@@ -198,6 +225,18 @@ class SetCriterion(nn.Module):
                                     device=logits.device)  # (B, N)
         target_classes[src] = labels
         return F.cross_entropy(logits.float().transpose(1, 2), target_classes, self.empty_weight)
+
+    def encoder_class_loss(self, enc_logits: torch.Tensor,
+                           frame_targets: list[list[dict[str, torch.Tensor]]]) -> torch.Tensor:
+        """Dense class NLL of encoder cells (module docstring): enc_logits (B, T, h, w, C+1), targets of
+        the last F <= T frames of the window (oldest first; one dict per image each)."""
+        frames = len(frame_targets)
+        logits = enc_logits[:, enc_logits.shape[1] - frames:]  # (B, F, h, w, C+1)
+        h, w = logits.shape[2:4]
+        labels = torch.stack([torch.stack([cell_labels(t["boxes"], t["labels"], h, w, self.num_classes)
+                                           for t in targets]) for targets in frame_targets], dim=1)
+        return F.cross_entropy(logits.float().flatten(0, 3), labels.to(logits.device).flatten(),
+                               self.empty_weight)
 
     def box_losses(self, boxes: torch.Tensor, tgt_boxes: torch.Tensor,
                    num_boxes: float) -> dict[str, torch.Tensor]:

@@ -19,7 +19,9 @@ A disabled module is the identity; with no past frame the result is the single-f
     pred_uvz (B, N, 3) projected centre in pixels + depth in metres, embeddings (B, N, d) (after
     TEFM), aux_outputs (list over the earlier decoder layers of dicts with the same pred_* keys
     and embeddings, fused with the same past frames), frame_embeddings (B, T, N, d) single-frame
-    last-layer embeddings of every frame (for the temporal-consistency loss).
+    last-layer embeddings of every frame (for the temporal-consistency loss), and with the config's
+    `encoder_class_head` enc_logits (B, T, h, w, C+1): a class per encoder cell of every frame (a
+    training aid: streaming inference never computes it).
 """
 
 from __future__ import annotations
@@ -46,11 +48,12 @@ class MOTPose(nn.Module):
         self.cfg = cfg
         d = cfg.d_model
         self.backbone = Backbone(cfg.backbone, d, cfg.pretrained if load_pretrained else None,
-                                 cfg.backbone_norm, cfg.freeze_stem)
+                                 cfg.backbone_norm, cfg.freeze_stem, cfg.backbone_stages)
         self.position = PositionEmbeddingSine(d)
         self.transformer = Transformer(d, cfg.nheads, cfg.enc_layers, cfg.dec_layers,
                                        cfg.dim_feedforward, cfg.dropout)
         self.query_embed = nn.Embedding(cfg.num_queries, d)
+        self.encoder_class_head = nn.Linear(d, cfg.num_classes + 1) if cfg.encoder_class_head else None
         self.heads = DetectionHeads(d, cfg.num_classes)
         self.pose_heads = PoseHeads(d, cfg.depth_prior)
         self.tefm = TEFM(d, cfg.nheads, cfg.dropout) if cfg.use_tefm else None
@@ -63,9 +66,14 @@ class MOTPose(nn.Module):
     # ---- single-frame path -------------------------------------------------------------------
     def encode_frames(self, images: torch.Tensor) -> torch.Tensor:
         """(M, 3, H, W) images in [0, 1] -> (L, M, N, d) decoder outputs of every layer."""
+        return self._encode(images)[0]
+
+    def _encode(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(M, 3, H, W) -> decoder outputs (L, M, N, d) and the encoder output (M, h, w, d)."""
         features = self.backbone(normalize_images(images))  # (M, d, h, w)
         pos = self.position(features)
-        return self.transformer(features, pos, self.query_embed.weight)
+        hs, memory = self.transformer(features, pos, self.query_embed.weight)
+        return hs, memory.unflatten(1, features.shape[-2:])
 
     @property
     def _state_has_keypoints(self) -> bool:
@@ -120,7 +128,7 @@ class MOTPose(nn.Module):
         its own earlier frames of the window only (as streaming would produce them).
         """
         b, t = self._check_inputs(images, K)
-        hs = self.encode_frames(images.flatten(0, 1))  # (L, B*T, N, d)
+        hs, memory = self._encode(images.flatten(0, 1))  # (L, B*T, N, d), (B*T, h, w, d)
         hs = hs.unflatten(1, (b, t))  # (L, B, T, N, d)
         frame_embeddings = hs[-1]  # (B, T, N, d)
         fuse = self.cfg.temporal_fusion and t > 1
@@ -131,6 +139,8 @@ class MOTPose(nn.Module):
         if all_frames:
             out["frame_outputs"] = outputs[:-1]
         out["frame_embeddings"] = frame_embeddings
+        if self.encoder_class_head is not None:
+            out["enc_logits"] = self.encoder_class_head(memory).unflatten(0, (b, t))  # (B, T, h, w, C+1)
         return out
 
     def _frame_output(self, hs: torch.Tensor, states: FrameState | None, K: torch.Tensor, k: int,

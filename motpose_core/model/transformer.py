@@ -70,7 +70,10 @@ class Transformer(nn.Module):
             if p.dim() > 1:
                 nn.init.xavier_uniform_(p)
 
-    def forward(self, features: torch.Tensor, pos: torch.Tensor, query_embed: torch.Tensor) -> torch.Tensor:
+    def forward(self, features: torch.Tensor, pos: torch.Tensor, query_embed: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """features and pos (B, d, h, w), query_embed (N, d) -> decoder outputs of every layer
+        (L, B, N, d) and the encoder output (B, hw, d)."""
         b = features.shape[0]
         src = features.flatten(2).transpose(1, 2)  # (B, hw, d)
         pos = pos.flatten(2).transpose(1, 2)  # (B, hw, d)
@@ -82,4 +85,4 @@ class Transformer(nn.Module):
         for layer in self.decoder:
             tgt = layer(tgt, src, pos, query_pos)
             outputs.append(self.decoder_norm(tgt))
-        return torch.stack(outputs)  # (L, B, N, d)
+        return torch.stack(outputs), src  # (L, B, N, d), (B, hw, d)

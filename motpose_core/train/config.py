@@ -248,6 +248,8 @@ def _validate(cfg: TrainConfig) -> None:
     for key, value in dataclasses.asdict(lo.weights).items():
         if value < 0:
             _fail(src, f"loss.weights.{key}", f"must be >= 0, got {value}")
+    if lo.weights.enc_cls > 0 and not cfg.model.encoder_class_head:
+        _fail(src, "loss.weights.enc_cls", "needs model.encoder_class_head: true (the head it trains)")
     if not d.train_splits:
         _fail(src, "data.train_splits", "must name at least one split folder")
     if not 0.0 <= d.val_holdout < 1.0:

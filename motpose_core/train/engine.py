@@ -42,7 +42,7 @@ from motpose_core.train.config import ConfigError, TrainConfig
 # validate_fn(model, cfg, epoch) -> extra validation metrics (e.g. ADD(-S) AUC); runs on rank 0.
 ValidateFn = Callable[[nn.Module, TrainConfig, int], dict[str, float]]
 MAIN_TERMS = ("loss", "loss_ce", "loss_bbox", "loss_giou", "loss_kp", "loss_cr", "loss_t", "loss_rot",
-              "loss_temporal", "class_error")
+              "loss_temporal", "loss_enc_cls", "class_error")
 BACKBONE_PREFIX = "backbone.body."  # the ResNet trunk; its 1x1 projection trains at the full lr
 
 
