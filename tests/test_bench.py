@@ -118,3 +118,45 @@ def test_node_entry_runs_the_profile_and_the_compared_transports(checkpoint, mon
     assert "with the default transport" in bench.summary_line("node", result)
     assert os.environ[BUILTIN_ENV] == "UDPv4"
     assert PROFILE_ENV not in os.environ
+
+
+_SEGMENT_PROBE = """
+import pathlib, sys, time
+import rclpy
+from sensor_msgs.msg import Image
+before = {p.name for p in pathlib.Path("/dev/shm").iterdir()}
+rclpy.init()
+node = rclpy.create_node("segment_probe")
+node.create_publisher(Image, "image", 1)
+time.sleep(0.3)
+sizes = [p.stat().st_size for p in pathlib.Path("/dev/shm").iterdir() if p.name not in before
+         and p.name.startswith("fastrtps_") and not p.name.startswith("fastrtps_port")
+         and not p.name.endswith("_el")]
+print(max(sizes))
+"""
+
+
+@pytest.mark.skipif(not Path("/dev/shm").is_dir(), reason="no /dev/shm: Fast DDS has no shared memory here")
+@pytest.mark.parametrize(("transport", "low", "high"), [("large_images", 16 << 20, 32 << 20),
+                                                         ("default", 1, 1 << 20)])
+def test_large_images_profile_gives_each_participant_a_16mb_segment(transport, low, high):
+    """config/fastdds_large_images.xml loads and takes effect: the shared-memory segment a participant
+    creates (a file in /dev/shm) holds 16 MB, against Fast DDS's 512 KB default."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("rclpy")
+    from motpose_ros.bench_node import TRANSPORTS
+    from motpose_ros.environment import LOCAL_DISCOVERY
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(150 + os.getpid() % 50))
+    for key, value in {**TRANSPORTS[transport], **LOCAL_DISCOVERY}.items():
+        if value is None:
+            env.pop(key, None)
+        else:
+            env[key] = value
+    out = subprocess.run([sys.executable, "-c", _SEGMENT_PROBE], env=env, capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert low <= int(out.stdout.split()[-1]) < high
+    assert "Error" not in out.stderr, out.stderr
