@@ -413,9 +413,8 @@ class MotposeNode(LifecycleNode):
         self._apply_pending()
         pubs = self._pubs
         wanted = [name for name in FRAME_OUTPUTS if pubs[name].get_subscription_count() > 0]
-        result = self._pipeline.process(frame.msg.header, rgb, wanted)
-        for name, msg in result.messages.items():
-            pubs[name].publish(msg)
+        result = self._pipeline.process(frame.msg.header, rgb, wanted,
+                                        emit=lambda name, msg: pubs[name].publish(msg))
         self._last_header = frame.msg.header
         self.stats.processed((time.monotonic() - frame.received) * 1e3, result.model_ms)
 

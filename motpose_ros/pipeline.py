@@ -148,8 +148,11 @@ class FramePipeline:
         self._clear_markers = False
         self._warned_fallback = False
 
-    def process(self, header, rgb: np.ndarray, outputs: Collection[str] = FRAME_OUTPUTS) -> FrameResult:
-        """One decoded (H, W, 3) RGB image with its header -> the messages of `outputs` and more."""
+    def process(self, header, rgb: np.ndarray, outputs: Collection[str] = FRAME_OUTPUTS,
+                emit: Callable[[str, Any], None] | None = None) -> FrameResult:
+        """One decoded (H, W, 3) RGB image with its header -> the messages of `outputs` and more.
+        `emit(name, msg)` is called with each message as soon as it is built, in FRAME_OUTPUTS order
+        (the node publishes the poses before it draws the markers and the debug image)."""
         unknown = set(outputs) - set(FRAME_OUTPUTS)
         if unknown:
             raise ValueError(f"unknown outputs {sorted(unknown)}; known: {', '.join(FRAME_OUTPUTS)}")
@@ -168,7 +171,7 @@ class FramePipeline:
         track_ids = self.tracker.update([d.obj_id for d in detections],
                                         np.array([d.t for d in detections]).reshape(-1, 3),
                                         np.array([d.box_xyxy for d in detections]).reshape(-1, 4))
-        msgs = self._messages(header, rgb, K, detections, track_ids, set(outputs))
+        msgs = self._messages(header, rgb, K, detections, track_ids, set(outputs), emit)
         return FrameResult(msgs, detections, track_ids, K, model_ms)
 
     def _camera_K(self, image_wh: tuple[int, int]) -> np.ndarray:
@@ -199,17 +202,24 @@ class FramePipeline:
         return None
 
     def _messages(self, header, rgb: np.ndarray, K: np.ndarray, detections: list, track_ids: list[int],
-                  wanted: set[str]) -> dict[str, Any]:
-        """The wanted messages; the marker ids are tracked whether or not markers are wanted."""
+                  wanted: set[str], emit: Callable[[str, Any], None] | None) -> dict[str, Any]:
+        """The wanted messages, each passed to `emit` once built; the marker ids are tracked whether
+        or not markers are wanted."""
         catalog = self.catalog
         poses = messages.poses(detections) if wanted else []
         out: dict[str, Any] = {}
+
+        def put(name: str, msg: Any) -> None:
+            out[name] = msg
+            if emit is not None:
+                emit(name, msg)
+
         if "poses" in wanted:
-            out["poses"] = messages.pose_array(detections, header, poses)
+            put("poses", messages.pose_array(detections, header, poses))
         if "detections" in wanted:
-            out["detections"] = messages.detection3d_array(detections, track_ids, header, catalog, poses)
+            put("detections", messages.detection3d_array(detections, track_ids, header, catalog, poses))
         if "detections_2d" in wanted:
-            out["detections_2d"] = messages.detection2d_array(detections, track_ids, header, catalog, poses)
+            put("detections_2d", messages.detection2d_array(detections, track_ids, header, catalog, poses))
         current = set(track_ids)
         if "markers" in wanted:
             vanished = [] if self._clear_markers else sorted(self._marker_ids - current)
@@ -217,9 +227,9 @@ class FramePipeline:
             if self._clear_markers:
                 markers.markers.insert(0, messages.delete_all_markers(header).markers[0])
                 self._clear_markers = False
-            out["markers"] = markers
+            put("markers", markers)
         self._marker_ids = current
         if "debug_image" in wanted:
             overlay = messages.draw_detections(rgb, detections, track_ids, K, catalog)
-            out["debug_image"] = rgb_to_image(overlay, messages.copy_header(header), "rgb8")
+            put("debug_image", rgb_to_image(overlay, messages.copy_header(header), "rgb8"))
         return out

@@ -123,6 +123,12 @@ def test_outputs_and_headers(checkpoint):
     assert (image.width, image.height, image.encoding) == (W, H, "rgb8")
     assert result.model_ms > 0.0
     assert list(_step(p, 3.3, outputs=("markers", "detections")).messages) == ["detections", "markers"]
+    emitted = []
+    header = image_msg(IMAGE, "rgb8", 3.35, "cam_x").header
+    emitting = p.process(header, IMAGE, ("debug_image", "poses", "markers"),
+                         emit=lambda name, msg: emitted.append((name, msg)))
+    assert [name for name, _ in emitted] == ["poses", "markers", "debug_image"]  # poses first
+    assert all(msg is emitting.messages[name] for name, msg in emitted)
     with pytest.raises(ValueError, match="unknown outputs"):
         _step(p, 3.4, outputs=("pose",))
 
