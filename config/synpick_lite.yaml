@@ -12,6 +12,8 @@ model:
   backbone_norm: group      # DEVIATION: frozen BatchNorm (DETR) is the identity without ImageNet
                             # statistics; trainable GroupNorm normalises a backbone trained from scratch
   freeze_stem: true         # as DETR (stem + layer1 fixed: random filters here, ~40 % cheaper steps)
+  backbone_stages: 3        # DEVIATION: 4 (up to layer3: stride 16 for small objects at 320x240, as
+                            # DETR-DC5; 2.8 M instead of 11.2 M backbone parameters, a 9 MB checkpoint)
   d_model: 128              # DEVIATION: 256
   nheads: 8
   enc_layers: 3             # DEVIATION: 6
@@ -28,6 +30,7 @@ model:
   tofm_pose: true
   f_train: 907.4            # (fx + fy) / 2 at 320x240 of the generator's camera (20 deg FOV)
   depth_prior: 1.9          # metres: the camera is about 2 m above the tote floor
+  encoder_class_head: true  # DEVIATION (convergence aid): a class per encoder cell, trained by loss enc_cls
 
 data:
   root: data/synpick_lite
@@ -46,7 +49,7 @@ optim:
   lr: 2.0e-4                # DEVIATION: 1e-4 (DETR convergence aid: higher lr)
   lr_backbone: 2.0e-4       # DEVIATION: 1e-5 (no ImageNet weights: the backbone learns from scratch)
   weight_decay: 1.0e-4
-  epochs: 10                # DEVIATION: 150 (10 x 150 steps ~ 50 min at ~2 s per step on one core)
+  epochs: 14                # DEVIATION: 150 (14 x 150 steps ~ 1 h at ~1.6 s per step on one core)
   batch_size: 2             # DEVIATION: 4 windows (2 windows x 4 frames = 8 images per step)
   clip: 0.1
   schedule: cosine          # DEVIATION: step (a short schedule decays smoothly)
@@ -58,7 +61,8 @@ optim:
   amp: auto
 
 loss:
-  weights: {cls: 1.0, bbox: 5.0, giou: 2.0, keypoints: 10.0, cross_ratio: 1.0, pose: 0.05, temporal: 0.1}
+  weights: {cls: 1.0, bbox: 5.0, giou: 2.0, keypoints: 10.0, cross_ratio: 1.0, pose: 0.05, temporal: 0.1,
+            enc_cls: 1.0}         # DEVIATION (convergence aid): dense encoder class loss, 0 in the paper
   eos_coef: 0.1
   model_points: 300         # a few hundred points for PLoss / SLoss
   cr_min_edge: 0.1

@@ -118,12 +118,14 @@ def bench_streaming(src: ModelSource, device: str, s: dict) -> dict:
 
 def bench_node(src: ModelSource, device: str, s: dict) -> dict:
     """With the README's Fast DDS profile for large images (live and overload runs), then the live
-    run again with each of the `compare_transports` (motpose_ros.bench_node.TRANSPORTS)."""
-    from motpose_ros.bench_node import measure_node_latency
+    run again with each of the `compare_transports` (motpose_ros.bench_node.TRANSPORTS); each run in
+    a fresh process (measure_node_latency_isolated)."""
+    from motpose_ros.bench_node import measure_node_latency_isolated
 
     def run(transport: str, overload_s: float) -> dict:
-        return measure_node_latency(src.checkpoint, s["frames"], image_size=tuple(s["image_size"]),
-                                    device=device, overload_s=overload_s, transport=transport)
+        return measure_node_latency_isolated(src.checkpoint, frames=s["frames"],
+                                             image_size=tuple(s["image_size"]), device=device,
+                                             overload_s=overload_s, transport=transport)
 
     result = run("large_images", s["overload_s"])
     result["other_transports"] = {}

@@ -315,6 +315,17 @@ def measure_node_latency(checkpoint: str | Path, frames: int = 100, rate_hz: flo
     return {"transport": transport, **result}
 
 
+def measure_node_latency_isolated(checkpoint: str | Path, **kwargs: Any) -> dict[str, Any]:
+    """`measure_node_latency` in a fresh interpreter: Fast DDS reads its XML profile file once per
+    process, so a later participant of the same process would keep an earlier run's transport
+    (this measured the defaults with the profile's 16 MB segment still in place)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(measure_node_latency, checkpoint, **kwargs).result()
+
+
 def _measure(checkpoint: str | Path, frames: int, rate_hz: float | None, image_size: tuple[int, int],
              device: str, score_threshold: float, overload_factor: float, overload_s: float, reliable: bool,
              threads: int) -> dict[str, Any]:

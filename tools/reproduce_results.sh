@@ -2,7 +2,7 @@
 # Reproduces the shipped models and the README's results on our SynPick-style benchmark:
 # generate the benchmark split set (fixed seeds), train the lite model with and without temporal
 # fusion under the same budget, evaluate both on the test splits, draw the training curves.
-# About 1.5 h on 2 CPU cores (the two trainings run side by side, one core each, about 65 min).
+# About 1.5 h on 2 CPU cores (the two trainings run side by side, one core each, about 70 min).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 M=.venv/bin/motpose
@@ -21,17 +21,16 @@ wait
 # Checkpoint (best.pt by validation loss, or last.pt) and score threshold are chosen on the
 # held-out validation sequences by ADD(-S) AUC, never on the test split.
 mkdir -p results
-for pair in fused:synpick_lite single:synpick_lite_single; do
-  name=${pair%%:*} run=${pair#*:}
-  for c in best last; do
-    .venv/bin/python tools/select_threshold.py config/$run.yaml runs/$run/$c.pt \
-        --out results/threshold_${name}_$c.json
-  done
+.venv/bin/python tools/select_threshold.py config/synpick_lite.yaml runs/synpick_lite/best.pt \
+    --out results/threshold_fused_best.json  # best.pt = last.pt (the last epoch was the best)
+for c in best last; do
+  .venv/bin/python tools/select_threshold.py config/synpick_lite_single.yaml runs/synpick_lite_single/$c.pt \
+      --out results/threshold_single_$c.json
 done
-$M export runs/synpick_lite/best.pt models/motpose_lite.pt               # best.pt won on validation
-$M export runs/synpick_lite_single/best.pt models/motpose_lite_single.pt # best.pt = last.pt here
+$M export runs/synpick_lite/best.pt models/motpose_lite.pt               # = last.pt (epoch 13, the last)
+$M export runs/synpick_lite_single/last.pt models/motpose_lite_single.pt # last.pt won on validation
 
-THR=0.05  # the best validation threshold of both models (tied with 0.02; COCO's detections start at 0.05)
+THR=0.05  # tied best validation threshold of both models (with 0.02 and 0.1; COCO's detections start at 0.05)
 $M evaluate --checkpoint models/motpose_lite.pt --data $TEST --informed --score-threshold $THR \
     --out results/fused.json --no-progress | tee results/fused.txt
 $M evaluate --checkpoint models/motpose_lite_single.pt --data $TEST --informed --score-threshold $THR \
@@ -40,3 +39,5 @@ cp runs/synpick_lite/metrics.jsonl results/train_fused.jsonl
 cp runs/synpick_lite_single/metrics.jsonl results/train_single.jsonl
 $M plot-training fused=results/train_fused.jsonl single-frame=results/train_single.jsonl \
     --out results/training_curves.png
+.venv/bin/python tools/class_error.py models/motpose_lite.pt models/motpose_lite_single.pt \
+    --data $DATA/train_pick3 --sequences 6 --out results/class_error.json
