@@ -127,6 +127,7 @@ class _Client:
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+        from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import CameraInfo, Image
         from vision_msgs.msg import Detection3DArray
 
@@ -145,6 +146,7 @@ class _Client:
         self.periods: list[tuple[float, float, int, int]] = []
         self.diag_values: dict[str, str] = {}
         # raw: the arrival time is taken before the Python deserialisation (see _on_detections)
+        self._deserialize_detections = lambda raw: deserialize_message(raw, Detection3DArray)
         self.node.create_subscription(Detection3DArray, "/motpose_node/detections", self._on_detections,
                                       out_qos, raw=True)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, out_qos)
@@ -162,11 +164,8 @@ class _Client:
         """Received = taken from DDS here, before rclpy converts the message to Python objects (~3 ms
         for a 30-detection array on our machine: the consumer's cost, not the node's); the time after
         the conversion is kept too."""
-        from rclpy.serialization import deserialize_message
-        from vision_msgs.msg import Detection3DArray
-
         arrived = time.monotonic()
-        msg = deserialize_message(raw, Detection3DArray)
+        msg = self._deserialize_detections(raw)
         key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         with self._lock:
             self.received.setdefault(key, (arrived, time.monotonic()))
@@ -254,9 +253,8 @@ class _Client:
 
 def _node_process(checkpoint: Path, device: str, score_threshold: float, domain_id: int, reliable: bool,
                   threads: int, log_path: Path) -> subprocess.Popen:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONUNBUFFERED="1", OMP_NUM_THREADS=str(threads))
-    env.pop("ROS_LOCALHOST_ONLY", None)
+    # discovery and transport come from this process's environment (measure_node_latency sets them)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED="1", OMP_NUM_THREADS=str(threads))
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     args = [sys.executable, "-m", "motpose_ros.node", "--ros-args", "--params-file",
             str(REPO / "config" / "node.yaml"), "-p", f"checkpoint:={checkpoint}", "-p", f"device:={device}",

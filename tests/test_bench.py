@@ -147,16 +147,12 @@ def test_large_images_profile_gives_each_participant_a_16mb_segment(transport, l
 
     pytest.importorskip("rclpy")
     from motpose_ros.bench_node import TRANSPORTS
-    from motpose_ros.environment import LOCAL_DISCOVERY
+    from motpose_ros.environment import LOCAL_DISCOVERY, scoped_environ
 
-    env = dict(os.environ, ROS_DOMAIN_ID=str(150 + os.getpid() % 50))
-    for key, value in {**TRANSPORTS[transport], **LOCAL_DISCOVERY}.items():
-        if value is None:
-            env.pop(key, None)
-        else:
-            env[key] = value
-    out = subprocess.run([sys.executable, "-c", _SEGMENT_PROBE], env=env, capture_output=True, text=True,
-                         timeout=60)
+    with scoped_environ({**TRANSPORTS[transport], **LOCAL_DISCOVERY,
+                         "ROS_DOMAIN_ID": str(150 + os.getpid() % 50)}):
+        out = subprocess.run([sys.executable, "-c", _SEGMENT_PROBE], capture_output=True, text=True,
+                             timeout=60)
     assert out.returncode == 0, out.stderr
     assert low <= int(out.stdout.split()[-1]) < high
     assert "Error" not in out.stderr, out.stderr

@@ -73,12 +73,11 @@ def cell_labels(boxes: torch.Tensor, labels: torch.Tensor, h: int, w: int, no_ob
     out = torch.full((h, w), no_object, dtype=torch.int64, device=boxes.device)
     if boxes.numel() == 0:
         return out
-    x1, y1, x2, y2 = box_cxcywh_to_xyxy(boxes).unbind(-1)  # (n,) each
-    x1, y1, x2, y2 = (v[:, None, None] for v in (x1, y1, x2, y2))  # (n, 1, 1) each
+    x1, y1, x2, y2 = box_cxcywh_to_xyxy(boxes)[:, :, None, None].unbind(1)  # (n, 1, 1) each
     inside = ((xs[None, None] >= x1) & (xs[None, None] <= x2)
               & (ys[None, :, None] >= y1) & (ys[None, :, None] <= y2))  # (n, h, w)
-    area = (boxes[:, 2] * boxes[:, 3])[:, None, None].expand_as(inside)
-    smallest = torch.where(inside, area, torch.full_like(area, float("inf"))).argmin(0)  # (h, w)
+    area = (boxes[:, 2] * boxes[:, 3])[:, None, None]  # (n, 1, 1)
+    smallest = torch.where(inside, area, float("inf")).argmin(0)  # (h, w)
     covered = inside.any(0)
     out[covered] = labels.to(out.device)[smallest[covered]]
     return out
