@@ -159,6 +159,17 @@ def test_backbone_shapes_gradients_and_frozen_parts():
     assert all(torch.equal(v, backbone.state_dict()[k]) for k, v in stats.items())
 
 
+def test_resnet_forward_equals_the_plain_nchw_computation():
+    """The stem pools in channels-last memory (faster on CPU); values and output layout are those of
+    the plain NCHW sequence of the same modules."""
+    body = ResNet("resnet18", "group", stages=3).eval()
+    x = torch.randn(2, 3, H, W)
+    plain = body.relu(body.bn1(body.conv1(x)))
+    plain = body.layer3(body.layer2(body.layer1(body.maxpool(plain))))
+    out = body(x)
+    assert out.is_contiguous() and torch.allclose(out, plain, atol=1e-5)
+
+
 def test_group_norm_backbone_trains_everything_from_scratch(tmp_path):
     backbone = Backbone("resnet18", D, norm="group", freeze_stem=False)
     norms = [m for m in backbone.body.modules() if isinstance(m, torch.nn.GroupNorm)]

@@ -158,7 +158,9 @@ class ResNet(nn.Module):
         return nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        x = self.relu(self.bn1(self.conv1(x)))  # (B, 64, H/2, W/2)
+        # The same pooling, several times faster on CPU in channels-last memory than in NCHW.
+        x = self.maxpool(x.contiguous(memory_format=torch.channels_last)).contiguous()
         return self.layer4(self.layer3(self.layer2(self.layer1(x))))
 
 
