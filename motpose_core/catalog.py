@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
+
+from motpose_core.yamlfile import read_yaml
 
 DEFAULT_CATALOG = Path(__file__).resolve().parent.parent / "config" / "objects" / "ycbv.yaml"
 PROXY_SHAPES = ("box", "cylinder")
@@ -171,12 +172,7 @@ def load_catalog(path: str | Path | None = None, models_dir: str | Path | None =
     asks for the models_info.json symmetries instead.
     """
     path = Path(path) if path is not None else DEFAULT_CATALOG
-    if not path.is_file():
-        raise CatalogError(f"{path}: object catalogue not found")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise CatalogError(f"{path}: not valid YAML ({exc})") from exc
+    data = read_yaml(path, CatalogError)
     if not isinstance(data, dict) or not isinstance(data.get("objects"), list):
         raise CatalogError(f"{path}: expected a mapping with an 'objects' list")
     objects = [_parse_object(e, f"{path}: objects[{i}]") for i, e in enumerate(data["objects"])]

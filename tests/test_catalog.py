@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from motpose_core.catalog import CatalogError, load_catalog
+from motpose_core.yamlfile import read_yaml
 
 
 @pytest.fixture(scope="module")
@@ -91,3 +92,21 @@ def test_bad_catalogue_files_name_the_problem(tmp_path, content, message):
     with pytest.raises(CatalogError, match=message) as err:
         load_catalog(path)
     assert str(path) in str(err.value)
+
+
+def test_read_yaml_names_the_file_and_raises_the_callers_error(tmp_path):
+    good = tmp_path / "good.yaml"
+    good.write_text("a: [1, 2]\n")
+    assert read_yaml(good) == {"a": [1, 2]}
+    for path, content, message in ((tmp_path / "bad.yaml", "a: [", "not valid YAML"),
+                                   (tmp_path / "binary.yaml", b"\xff\xfe\x00", "cannot read"),
+                                   (tmp_path / "missing.yaml", None, "file not found")):
+        if isinstance(content, str):
+            path.write_text(content)
+        elif content is not None:
+            path.write_bytes(content)
+        with pytest.raises(CatalogError, match=message) as err:
+            read_yaml(path, CatalogError)
+        assert str(err.value).startswith(str(path))
+    with pytest.raises(CatalogError, match="file not found"):
+        load_catalog(tmp_path / "missing.yaml")

@@ -13,6 +13,7 @@ from motpose_core.catalog import load_catalog
 from motpose_core.model.criterion import (
     LossWeights,
     SetCriterion,
+    cell_assignment,
     cell_labels,
     cross_ratio_loss,
     ploss,
@@ -97,6 +98,12 @@ def test_temporal_consistency_hand_value():
     emb[:, 1] = 1.0  # steps 0 -> 1 and 1 -> 2 each differ by 1 everywhere
     assert temporal_consistency_loss(emb).item() == pytest.approx(1.0)
     assert temporal_consistency_loss(torch.ones(2, 4, 3, 8)).item() == 0.0
+    # query selection: slots swap between frames; objects pair by their nearest reference centre
+    emb = torch.tensor([[[[0.0], [1.0]], [[1.0], [0.0]]]])  # (B=1, T=2, N=2, d=1): slots swapped
+    refs = torch.tensor([[[[0.2, 0.2, 0.1, 0.1], [0.8, 0.8, 0.1, 0.1]],
+                          [[0.79, 0.8, 0.1, 0.1], [0.21, 0.2, 0.1, 0.1]]]])
+    assert temporal_consistency_loss(emb).item() == pytest.approx(1.0)
+    assert temporal_consistency_loss(emb, refs).item() == pytest.approx(0.0)
 
 
 def _simple_criterion(num_classes=3, weights=None, eos=0.1):
@@ -295,3 +302,47 @@ def test_encoder_class_loss_supervises_the_cells_of_the_supervised_frames():
     assert both["loss"].item() == pytest.approx(plain["loss"].item() + math.log(4), rel=1e-5)
     both["loss"].backward()
     assert outputs["enc_logits"].grad[0, 0].abs().sum() > 0
+
+
+def test_cell_assignment_indexes_the_smallest_box_and_marks_uncovered_cells():
+    boxes = torch.tensor([[0.25, 0.25, 0.5, 0.5], [0.3, 0.3, 0.2, 0.2]])
+    index = cell_assignment(boxes, 4, 4)
+    expected = torch.full((4, 4), -1)
+    expected[:2, :2] = 0
+    expected[1, 1] = 1
+    assert torch.equal(index, expected)
+    assert torch.equal(cell_assignment(torch.zeros(0, 4), 2, 3), torch.full((2, 3), -1))
+
+
+def test_encoder_box_loss_trains_covered_cells_towards_their_box():
+    """loss_enc_bbox / loss_enc_giou: L1 (summed over cxcywh) and 1 - GIoU of the covered cells'
+    proposals against their cell_assignment box, averaged over the covered cells; uncovered cells
+    do not count; weighted by enc_bbox / enc_giou (0 by default)."""
+    tgt = _target()
+    h, w = 6, 8
+    index = cell_assignment(tgt["boxes"], h, w)
+    covered = index >= 0
+    enc = torch.full((1, 1, h, w, 4), 0.5)
+    enc[0, 0][covered] = tgt["boxes"][index[covered]]
+    outputs = _perfect_outputs(tgt, 4, 3)
+    outputs["enc_boxes"] = enc.clone()
+    losses = _simple_criterion()(outputs, [tgt])
+    assert losses["loss_enc_bbox"].item() == pytest.approx(0.0, abs=1e-6)
+    assert losses["loss_enc_giou"].item() == pytest.approx(0.0, abs=1e-6)
+    shifted = enc.clone()
+    shifted[0, 0][covered] += torch.tensor([0.02, 0.0, 0.0, 0.0])
+    shifted[0, 0][~covered] = 0.9  # far off, but no box covers these cells
+    outputs["enc_boxes"] = shifted.requires_grad_()
+    weighted = _simple_criterion(weights=LossWeights(enc_bbox=5.0, enc_giou=2.0))
+    losses = weighted(outputs, [tgt])
+    assert losses["loss_enc_bbox"].item() == pytest.approx(0.02, rel=1e-4)
+    assert 0.0 < losses["loss_enc_giou"].item() < 0.3
+    plain = weighted({k: v for k, v in outputs.items() if k != "enc_boxes"}, [tgt])
+    extra = 5.0 * losses["loss_enc_bbox"].item() + 2.0 * losses["loss_enc_giou"].item()
+    assert losses["loss"].item() == pytest.approx(plain["loss"].item() + extra, rel=1e-5)
+    losses["loss"].backward()
+    assert outputs["enc_boxes"].grad[0, 0][covered].abs().sum() > 0
+    assert outputs["enc_boxes"].grad[0, 0][~covered].abs().sum() == 0
+    empty = {key: value[:0] for key, value in tgt.items()}
+    none = _simple_criterion()({**_perfect_outputs(tgt, 4, 3), "enc_boxes": enc}, [empty])
+    assert none["loss_enc_bbox"].item() == 0.0 and none["loss_enc_giou"].item() == 0.0

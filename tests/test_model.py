@@ -14,7 +14,12 @@ from motpose_core.model.backbone import Backbone, FrozenBatchNorm2d, ResNet
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.heads import DetectionHeads, PoseHeads, decode_pose
 from motpose_core.model.motpose import MOTPose
-from motpose_core.model.position_encoding import PositionEmbeddingSine, relative_frame_encoding
+from motpose_core.model.position_encoding import (
+    PositionEmbeddingSine,
+    box_sine_encoding,
+    relative_frame_encoding,
+)
+from motpose_core.model.query_selection import BOX_PRIOR, QuerySelection, cell_anchors
 from motpose_core.model.temporal import TEFM, TOFM, cross_attention
 from motpose_core.model.transformer import Transformer
 
@@ -237,6 +242,92 @@ def test_encoder_class_head_gives_a_class_per_cell_of_every_frame():
     weighted_sum([out["enc_logits"]]).backward()
     assert model.encoder_class_head.weight.grad.abs().sum() > 0
     assert model.backbone.input_proj.weight.grad.abs().sum() > 0
+
+
+QS = dict(encoder_class_head=True, query_selection=True, backbone_stages=3)  # 4 x 3 cells at 64 x 48
+
+
+def test_query_selection_config_is_validated():
+    with pytest.raises(ValueError, match=r"'query_selection'.*encoder_class_head"):
+        ModelConfig.from_dict({"query_selection": True})
+    with pytest.raises(ValueError, match="'query_selection'"):
+        ModelConfig.from_dict({"query_selection": "yes", "encoder_class_head": True})
+    with pytest.raises(ValueError, match=r"'d_model'.*divisible by 8"):
+        ModelConfig.from_dict({"query_selection": True, "encoder_class_head": True, "d_model": 36,
+                               "nheads": 2})
+    cfg = tiny_cfg(**QS)
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_query_selection_takes_the_most_confident_cells_and_their_proposals():
+    torch.manual_seed(0)
+    select = QuerySelection(D, 3)
+    memory = torch.randn(2, 3, 4, D, requires_grad=True)  # (M, h, w, d)
+    proposals = select.proposals(memory)
+    # the zero-initialised box MLP starts every proposal as its cell's anchor
+    assert torch.allclose(proposals, cell_anchors(3, 4).expand(2, -1, -1, -1), atol=1e-5)
+    assert torch.allclose(cell_anchors(3, 4)[1, 2], torch.tensor([2.5 / 4, 1.5 / 3, BOX_PRIOR, BOX_PRIOR]))
+    logits = torch.zeros(2, 3, 4, 22)
+    logits[..., -1] = 5.0  # mostly no-object ...
+    best = [(2, 1), (0, 3), (1, 0)]  # ... but these cells are objects, most confident first
+    for rank, (i, j) in enumerate(best):
+        logits[0, i, j, rank + 4] = 12.0 - rank  # any object class counts
+    logits[1, 0, 0, 0] = 20.0
+    content, position, reference = select(memory, logits, proposals)
+    assert content.shape == position.shape == (2, 3, D) and reference.shape == (2, 3, 4)
+    for rank, (i, j) in enumerate(best):
+        assert torch.equal(content[0, rank], memory[0, i, j])
+        assert torch.equal(reference[0, rank], proposals[0, i, j])
+    assert torch.equal(content[1, 0], memory[1, 0, 0])
+    assert not reference.requires_grad and position.requires_grad
+    weighted_sum([content]).backward()
+    assert memory.grad[0, 2, 1].abs().sum() > 0 and memory.grad[0, 2, 2].abs().sum() == 0
+    with pytest.raises(ValueError, match="num_queries=3"):
+        select(memory[:, :1, :2], logits[:, :1, :2], proposals[:, :1, :2])
+
+
+def test_heads_refine_reference_boxes_and_centre_keypoints_on_them():
+    heads = DetectionHeads(D, 21)
+    heads.bbox_embed.zero_last()
+    heads.keypoint_embed.zero_last()
+    reference = torch.rand(2, N, 4) * 0.8 + 0.1
+    out = heads(torch.randn(2, N, D), reference)
+    assert torch.allclose(out["pred_boxes"], reference, atol=1e-5)
+    assert torch.allclose(out["pred_keypoints"], reference[..., None, :2].expand(2, N, 32, 2), atol=1e-6)
+    assert torch.allclose(heads(torch.randn(2, N, D))["pred_keypoints"], torch.full((2, N, 32, 2), 0.5))
+
+
+def test_query_selection_model_outputs_and_every_parameter_trains():
+    cfg = tiny_cfg(**QS)
+    model = MOTPose(cfg).train()
+    assert not hasattr(model, "query_embed")
+    perturb_zero_init(model)
+    out = model(torch.rand(2, T, 3, H, W), camera(), all_frames=True)
+    assert out["enc_boxes"].shape == (2, T, 3, 4, 4) and out["pred_boxes"].shape == (2, N, 4)
+    assert out["frame_references"].shape == (2, T, N, 4) and not out["frame_references"].requires_grad
+    assert ((out["enc_boxes"] > 0) & (out["enc_boxes"] < 1)).all()
+    hs, reference = model.encode_frames(torch.rand(3, 3, H, W))
+    assert hs.shape == (cfg.dec_layers, 3, N, D) and reference.shape == (3, N, 4)
+    tensors = list(output_tensors({k: v for k, v in out.items() if k != "frame_outputs"}))
+    for frame in out["frame_outputs"]:
+        tensors += list(output_tensors(frame))
+    weighted_sum(tensors).backward()
+    assert_all_grads(model)
+    assert MOTPose(tiny_cfg()).encode_frames(torch.rand(1, 3, H, W))[1] is None
+
+
+def test_box_sine_encoding():
+    boxes = torch.tensor([[0.25, 0.5, 0.1, 0.2], [0.25, 0.5, 0.1, 0.3]])
+    enc = box_sine_encoding(boxes, D)
+    assert enc.shape == (2, D)
+    per = D // 4  # features per box value, cx first: sin(cx * 2 pi) is feature 0, cos feature 1
+    assert enc[0, 0].item() == pytest.approx(math.sin(0.25 * 2 * math.pi), abs=1e-6)
+    assert enc[0, 1].item() == pytest.approx(math.cos(0.25 * 2 * math.pi), abs=1e-6)
+    assert enc[0, per].item() == pytest.approx(math.sin(0.5 * 2 * math.pi), abs=1e-6)
+    assert torch.equal(enc[0, :3 * per], enc[1, :3 * per]) and not torch.equal(enc[0], enc[1])
+    assert box_sine_encoding(boxes[None], D).shape == (1, 2, D)
+    with pytest.raises(ValueError, match="divisible by 8"):
+        box_sine_encoding(boxes, 36)
 
 
 # ---- position encodings ------------------------------------------------------------------------

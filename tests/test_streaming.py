@@ -50,8 +50,11 @@ def frames(count: int) -> list[np.ndarray]:
     return [rng.integers(0, 256, (H, W, 3), dtype=np.uint8) for _ in range(count)]
 
 
+QS = {"encoder_class_head": True, "query_selection": True, "backbone_stages": 3}
+
+
 @pytest.mark.parametrize("overrides", [{}, {"tefm": False}, {"tofm_keypoints": False}, {"tofm_pose": False},
-                                       {"temporal_fusion": False}])
+                                       {"temporal_fusion": False}, QS])
 def test_streaming_equals_windowed_forward(catalog, overrides):
     model = random_model(tiny_cfg(**overrides))
     stream = StreamingPredictor(model, catalog)
@@ -76,21 +79,24 @@ def test_streaming_equals_windowed_forward(catalog, overrides):
     assert stream.frames_in_window == 1
 
 
-@pytest.mark.parametrize("overrides", [{}, {"tefm": False}, {"tofm_keypoints": False}, {"tofm_pose": False}])
+@pytest.mark.parametrize("overrides", [{}, {"tefm": False}, {"tofm_keypoints": False}, {"tofm_pose": False},
+                                       QS])
 def test_predict_with_state_equals_frame_state(overrides):
     model = random_model(tiny_cfg(**overrides))
     emb = torch.randn(2, T, N, 32)
+    reference = torch.rand(2, T, N, 4) if model.cfg.query_selection else None
+    ref = (lambda frames: None) if reference is None else (lambda frames: reference[:, frames])
     K = torch.tensor(K_NP, dtype=torch.float32).expand(2, 3, 3)
-    past = model.frame_state(emb[:, :-1])
+    past = model.frame_state(emb[:, :-1], ref(slice(0, -1)))
     with torch.no_grad():
         for p in (None, past):
-            out = model.predict(emb[:, -1], p, K, with_state=True)
-            expected = model.frame_state(emb[:, -1])
+            out = model.predict(emb[:, -1], p, K, ref(-1), with_state=True)
+            expected = model.frame_state(emb[:, -1], ref(-1))
             state = out["frame_state"]
             assert state.keys() == expected.keys()
             for key, value in expected.items():
                 assert torch.allclose(state[key], value, atol=1e-6), key
-            plain = model.predict(emb[:, -1], p, K)
+            plain = model.predict(emb[:, -1], p, K, ref(-1))
             for key in COMPARED:
                 assert torch.allclose(out[key], plain[key], atol=1e-6), key
 

@@ -50,6 +50,8 @@ def test_shipped_configs(repo_root):
     ("data", {"min_visib": 2.0}, "data.min_visib"),
     ("model", {"d_model": 33}, "d_model"),
     ("loss", {"weights": {"enc_cls": 1.0}}, "loss.weights.enc_cls"),  # needs model.encoder_class_head
+    ("loss", {"weights": {"enc_bbox": 5.0}}, "loss.weights.enc_bbox"),  # needs model.query_selection
+    ("model", {"encoder_class_head": True, "query_selection": True}, "loss.weights.enc_cls"),  # must be > 0
     ("device", "tpu", "device"),
 ])
 def test_config_errors_name_file_and_field(tmp_path, section, values, field):
@@ -106,6 +108,31 @@ def test_backbone_gets_its_own_lr(tmp_path):
 
 def _params(model) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+
+def test_init_from_starts_a_new_schedule_from_a_checkpoints_weights(tmp_path):
+    data = (ToyWindows(4, 2, seed=1), ToyWindows(2, 2, seed=2))
+    first = train(train_config_from_dict(tiny_config(tmp_path, out_dir=str(tmp_path / "a"))), datasets=data,
+                  collate_fn=collate_toy, progress=False)
+    second = train_config_from_dict(tiny_config(tmp_path, optim={"epochs": 1}, out_dir=str(tmp_path / "b")))
+    trainer = Trainer(second, data, progress=False, collate_fn=collate_toy)
+    trainer.init_weights(tmp_path / "a" / "last.pt")
+    start = _params(trainer.model)
+    for key, value in _params(first.model).items():
+        assert torch.equal(start[key], value), key
+    assert trainer.start_epoch == 0 and not trainer.optimizer.state_dict()["state"]
+    result = trainer.fit()
+    assert [r["epoch"] for r in result.history] == [0]
+    assert any(not torch.equal(start[k], v) for k, v in _params(result.model).items())  # it trained on
+    _, _, extra = load_checkpoint(tmp_path / "b" / "last.pt")
+    assert extra["init_from"] == str(tmp_path / "a" / "last.pt")
+    other = train_config_from_dict(tiny_config(tmp_path, model={"num_queries": 7},
+                                               out_dir=str(tmp_path / "c")))
+    with pytest.raises(ConfigError, match="num_queries: 6 vs 7"):
+        Trainer(other, data, progress=False, collate_fn=collate_toy).init_weights(tmp_path / "a" / "last.pt")
+    with pytest.raises(ConfigError, match="either resume or init_from"):
+        train(second, resume=tmp_path / "a" / "last.pt", init_from=tmp_path / "a" / "last.pt", datasets=data,
+              collate_fn=collate_toy, progress=False)
 
 
 def test_checkpoint_resume_continues(tmp_path):

@@ -22,7 +22,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
 from motpose_core.catalog import ObjectCatalog, ObjectInfo
 from motpose_core.device import resolve_device
@@ -30,6 +29,7 @@ from motpose_core.model.config import ModelConfig
 from motpose_core.model.motpose import MOTPose
 from motpose_core.model.preprocess import prepare_image
 from motpose_core.model.streaming import StreamingPredictor
+from motpose_core.yamlfile import read_yaml
 
 # The lite model used when no config file is given (ResNet-18, small transformer, 320x240).
 LITE_FALLBACK = dict(backbone="resnet18", d_model=128, nheads=8, enc_layers=3, dec_layers=3,
@@ -50,9 +50,9 @@ def _dummy_catalog(num_classes: int) -> ObjectCatalog:
 @torch.inference_mode()
 def _single_frame(model: MOTPose, image: np.ndarray, K: np.ndarray, device: torch.device) -> dict:
     tensor, K_model = prepare_image(image, K, model.cfg.image_size)
-    emb = model.encode_frames(tensor[None].to(device))[-1]  # (1, N, d)
+    hs, reference = model.encode_frames(tensor[None].to(device))  # (L, 1, N, d), (1, N, 4) or None
     K_t = torch.as_tensor(K_model, dtype=torch.float32, device=device)[None]
-    return model.predict(emb, None, K_t)
+    return model.predict(hs[-1], None, K_t, reference)
 
 
 def measure_streaming(cfg: ModelConfig, frames: int = 40, device: str | torch.device = "cpu",
@@ -110,11 +110,7 @@ def load_model_config(path: str | Path | None) -> ModelConfig:
     """The `model:` section of a YAML config, or the lite fallback when `path` is None."""
     if path is None:
         return ModelConfig(**LITE_FALLBACK, source="bench lite fallback")
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ValueError(f"{path}: cannot read config ({exc})") from exc
+    data = read_yaml(path)
     if not isinstance(data, dict) or not isinstance(data.get("model"), dict):
         raise ValueError(f"{path}: no 'model' mapping")
     return ModelConfig.from_dict(data["model"], source=f"{path} (model)")

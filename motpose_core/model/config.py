@@ -49,6 +49,9 @@ class ModelConfig:
     # convergence aid (not in the paper): a class head on every encoder cell, trained with the loss
     # weight `enc_cls` to the class of the ground-truth box around the cell (criterion.encoder_class_loss)
     encoder_class_head: bool = False
+    # convergence aid (not in the paper): the decoder's queries are the encoder cells with the highest
+    # object probability and their proposed boxes (model.query_selection); needs encoder_class_head
+    query_selection: bool = False
     source: str = field(default="<memory>", compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -95,9 +98,14 @@ class ModelConfig:
         if not isinstance(self.dropout, int | float) or not 0.0 <= float(self.dropout) < 1.0:
             _fail(where, "dropout", f"must be in [0, 1), got {self.dropout!r}")
         for name in ("freeze_stem", "temporal_fusion", "tefm", "tofm_keypoints", "tofm_pose",
-                     "encoder_class_head"):
+                     "encoder_class_head", "query_selection"):
             if not isinstance(getattr(self, name), bool):
                 _fail(where, name, f"must be true or false, got {getattr(self, name)!r}")
+        if self.query_selection and not self.encoder_class_head:
+            _fail(where, "query_selection", "needs encoder_class_head: true (its scores select the queries)")
+        if self.query_selection and self.d_model % 8 != 0:
+            _fail(where, "d_model", f"must be divisible by 8 with query_selection (box sine encoding), "
+                  f"got {self.d_model}")
         if self.temporal_fusion and self.window < 2:
             _fail(where, "window", f"must be >= 2 with temporal_fusion, got {self.window}")
         for name in ("f_train", "depth_prior"):

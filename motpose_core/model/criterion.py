@@ -3,13 +3,16 @@
 Terms (paper weights in `LossWeights`): class NLL with the no-object class weighted 0.1 (1); box L1 (5)
 and generalised IoU (2); IBB keypoint L1 (10) and cross-ratio consistency (1); pose (0.05) =
 translation L2 + rotation PLoss (non-symmetric) or ShapeMatch-loss SLoss (symmetric objects, PoseCNN);
-temporal consistency (0.1) = L2 between object embeddings of consecutive frames. Every decoder layer in
+temporal consistency (0.1) = L2 between object embeddings of consecutive frames (slot by slot; with query
+selection between nearest reference boxes). Every decoder layer in
 `aux_outputs` gets the same per-frame losses with its own matching (DETR auxiliary losses).
 
 Not in the paper, off by default (weight 0): `enc_cls`, a dense class loss on the encoder output
 (`enc_logits`, the model's `encoder_class_head`), a convergence aid in the spirit of two-stage
 Deformable DETR's class loss on encoder proposals: every encoder cell is trained, with the no-object
-weight `eos_coef`, to the class of the smallest ground-truth box containing the cell's centre.
+weight `eos_coef`, to the class of the smallest ground-truth box containing the cell's centre. With
+query selection, `enc_bbox` / `enc_giou` train the box every such cell proposes (`enc_boxes`) to that
+ground-truth box (L1 and 1 - GIoU, averaged over the covered cells).
 
 Normalisation (DETR): sums over matched objects are divided by the number of ground-truth objects,
 averaged over the data-parallel group. Our choices where the paper is silent: keypoint L1 is summed over
@@ -45,12 +48,15 @@ class LossWeights:
     pose: float = 0.05
     temporal: float = 0.1
     enc_cls: float = 0.0  # not in the paper: dense encoder class loss (module docstring)
+    enc_bbox: float = 0.0  # not in the paper: dense encoder box L1 (query selection's proposals)
+    enc_giou: float = 0.0  # not in the paper: dense encoder box GIoU
 
     def per_term(self) -> dict[str, float]:
         """Weight of each loss key the criterion returns (both pose parts share the pose weight)."""
         return {"loss_ce": self.cls, "loss_bbox": self.bbox, "loss_giou": self.giou,
                 "loss_kp": self.keypoints, "loss_cr": self.cross_ratio, "loss_t": self.pose,
-                "loss_rot": self.pose, "loss_temporal": self.temporal, "loss_enc_cls": self.enc_cls}
+                "loss_rot": self.pose, "loss_temporal": self.temporal, "loss_enc_cls": self.enc_cls,
+                "loss_enc_bbox": self.enc_bbox, "loss_enc_giou": self.enc_giou}
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -65,22 +71,27 @@ def class_error(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
     return 100.0 - 100.0 * (logits.argmax(-1) == labels).float().mean()
 
 
-def cell_labels(boxes: torch.Tensor, labels: torch.Tensor, h: int, w: int, no_object: int) -> torch.Tensor:
-    """(h, w) class index per cell of an h x w grid over the image: the label of the smallest box
-    (n, 4) cxcywh normalised containing the cell's centre, `no_object` where none does."""
-    ys = (torch.arange(h, device=boxes.device, dtype=boxes.dtype) + 0.5) / h
-    xs = (torch.arange(w, device=boxes.device, dtype=boxes.dtype) + 0.5) / w
-    out = torch.full((h, w), no_object, dtype=torch.int64, device=boxes.device)
+def cell_assignment(boxes: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """(h, w) index of the smallest box (n, 4) cxcywh normalised that contains each cell's centre on
+    an h x w grid over the image, -1 where none does."""
+    out = torch.full((h, w), -1, dtype=torch.int64, device=boxes.device)
     if boxes.numel() == 0:
         return out
+    ys = (torch.arange(h, device=boxes.device, dtype=boxes.dtype) + 0.5) / h
+    xs = (torch.arange(w, device=boxes.device, dtype=boxes.dtype) + 0.5) / w
     x1, y1, x2, y2 = box_cxcywh_to_xyxy(boxes)[:, :, None, None].unbind(1)  # (n, 1, 1) each
     inside = ((xs[None, None] >= x1) & (xs[None, None] <= x2)
               & (ys[None, :, None] >= y1) & (ys[None, :, None] <= y2))  # (n, h, w)
     area = (boxes[:, 2] * boxes[:, 3])[:, None, None]  # (n, 1, 1)
     smallest = torch.where(inside, area, float("inf")).argmin(0)  # (h, w)
-    covered = inside.any(0)
-    out[covered] = labels.to(out.device)[smallest[covered]]
-    return out
+    return torch.where(inside.any(0), smallest, out)
+
+
+def cell_labels(boxes: torch.Tensor, labels: torch.Tensor, h: int, w: int, no_object: int) -> torch.Tensor:
+    """(h, w) class index per cell: the label of its `cell_assignment` box, `no_object` where none."""
+    index = cell_assignment(boxes, h, w)
+    padded = torch.cat([labels.to(index.device), labels.new_full((1,), no_object).to(index.device)])
+    return padded[index]  # index -1 picks the appended no-object label
 
 
 def cross_ratio_loss(keypoints: torch.Tensor, min_edge: float = 0.1) -> torch.Tensor:
@@ -166,9 +177,12 @@ class SetCriterion(nn.Module):
         per_frame = [self.layer_losses(o, t) for o, t in pairs]
         losses = {k: torch.stack([f[k] for f in per_frame]).mean() for k in per_frame[-1]}
         if "frame_embeddings" in outputs:
-            losses["loss_temporal"] = temporal_consistency_loss(outputs["frame_embeddings"])
+            losses["loss_temporal"] = temporal_consistency_loss(outputs["frame_embeddings"],
+                                                                outputs.get("frame_references"))
         if "enc_logits" in outputs:
             losses["loss_enc_cls"] = self.encoder_class_loss(outputs["enc_logits"], [t for _, t in pairs])
+        if "enc_boxes" in outputs:
+            losses.update(self.encoder_box_loss(outputs["enc_boxes"], [t for _, t in pairs]))
         losses["loss"] = self.weighted_total(losses)
         return losses
 
@@ -237,6 +251,30 @@ class SetCriterion(nn.Module):
         return F.cross_entropy(logits.float().flatten(0, 3), labels.to(logits.device).flatten(),
                                self.empty_weight)
 
+    def encoder_box_loss(self, enc_boxes: torch.Tensor,
+                         frame_targets: list[list[dict[str, torch.Tensor]]]) -> dict[str, torch.Tensor]:
+        """Dense box L1 and 1 - GIoU of the boxes encoder cells propose, enc_boxes (B, T, h, w, 4),
+        against the `cell_assignment` box of every covered cell, averaged over the covered cells of
+        the last F <= T frames (targets as in `encoder_class_loss`); 0 when no cell is covered."""
+        frames = len(frame_targets)
+        boxes = enc_boxes[:, enc_boxes.shape[1] - frames:].float()  # (B, F, h, w, 4)
+        h, w = boxes.shape[2:4]
+        preds, goals = [], []
+        for f, targets in enumerate(frame_targets):
+            for b, target in enumerate(targets):
+                gt = target["boxes"].to(boxes.device).float()
+                index = cell_assignment(gt, h, w)  # (h, w)
+                covered = index >= 0
+                preds.append(boxes[b, f][covered])
+                goals.append(gt[index[covered]])
+        pred, goal = torch.cat(preds), torch.cat(goals)  # (K, 4)
+        if len(pred) == 0:
+            zero = enc_boxes.sum() * 0.0
+            return {"loss_enc_bbox": zero, "loss_enc_giou": zero}
+        giou = torch.diag(generalized_box_iou(box_cxcywh_to_xyxy(pred), box_cxcywh_to_xyxy(goal)))
+        return {"loss_enc_bbox": F.l1_loss(pred, goal, reduction="none").sum(-1).mean(),
+                "loss_enc_giou": (1.0 - giou).mean()}
+
     def box_losses(self, boxes: torch.Tensor, tgt_boxes: torch.Tensor,
                    num_boxes: float) -> dict[str, torch.Tensor]:
         """Matched boxes (K, 4) vs targets (K, 4), both cxcywh normalised: L1 and 1 - GIoU."""
@@ -269,8 +307,20 @@ class SetCriterion(nn.Module):
         return {"loss_t": loss_t.sum() / num_boxes, "loss_rot": loss_rot.sum() / num_boxes}
 
 
-def temporal_consistency_loss(embeddings: torch.Tensor) -> torch.Tensor:
-    """(B, T, N, d) object embeddings of a window -> mean squared change between consecutive frames."""
+def temporal_consistency_loss(embeddings: torch.Tensor,
+                              references: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, T, N, d) object embeddings of a window -> mean squared change between consecutive frames.
+
+    Slot n of one frame is compared with slot n of the previous frame (learned queries keep their
+    slots). With query selection, whose slots follow the encoder's scores, pass the reference boxes
+    (B, T, N, 4): each object is then compared with the previous frame's object whose reference
+    centre is nearest.
+    """
     if embeddings.shape[1] < 2:
         return embeddings.sum() * 0.0
-    return (embeddings[:, 1:] - embeddings[:, :-1]).float().pow(2).mean()
+    previous = embeddings[:, :-1]  # (B, T-1, N, d)
+    if references is not None:
+        centres = references[..., :2].detach().float()  # (B, T, N, 2)
+        nearest = torch.cdist(centres[:, 1:], centres[:, :-1]).argmin(-1)  # (B, T-1, N)
+        previous = previous.gather(2, nearest[..., None].expand(-1, -1, -1, embeddings.shape[-1]))
+    return (embeddings[:, 1:] - previous).float().pow(2).mean()

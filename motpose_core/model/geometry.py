@@ -81,3 +81,9 @@ def cross_ratio_sq(keypoints: torch.Tensor) -> torch.Tensor:
         return ((p - q) ** 2).sum(-1)
 
     return (sq(a, c) * sq(b, d)) / (sq(b, c) * sq(a, d)).clamp(min=1e-12)
+
+
+def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
+    """logit(x) for x in [0, 1], clamped away from +-inf."""
+    x = x.clamp(0.0, 1.0)
+    return torch.log(x.clamp(min=eps) / (1.0 - x).clamp(min=eps))

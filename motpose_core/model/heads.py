@@ -2,6 +2,8 @@
 
 Per object embedding (d): class logits (C+1, last = no object), 2-D box (cx, cy, w, h normalised,
 sigmoid), 32 IBB keypoints (normalised image coordinates, unbounded so points may leave the image).
+With query selection each object also has a reference box: the box head then corrects it in logit
+space and the keypoints are offsets from its centre (`motpose_core.model.query_selection`).
 From the flattened 64 keypoint values: rotation (6-D, Zhou et al.) and translation parameters.
 
 Pose parameters, the 9 values per object that TOFM2 fuses: [a1 (3), a2 (3), u, v, log z_raw]
@@ -62,15 +64,21 @@ class DetectionHeads(nn.Module):
         with torch.no_grad():
             self.class_embed.bias[-1] = math.log(1.0 - prior * num_classes)
 
-    def keypoints(self, emb: torch.Tensor) -> torch.Tensor:
-        """(..., N, d) -> (..., N, 32, 2) normalised keypoints."""
-        return (0.5 + self.keypoint_embed(emb)).unflatten(-1, (NUM_KEYPOINTS, 2))
+    def keypoints(self, emb: torch.Tensor, reference: torch.Tensor | None = None) -> torch.Tensor:
+        """(..., N, d) -> (..., N, 32, 2) normalised keypoints, offsets from the image centre or
+        from the centres of reference boxes (..., N, 4)."""
+        centre = 0.5 if reference is None else reference[..., None, :2]  # (..., N, 1, 2)
+        return centre + self.keypoint_embed(emb).unflatten(-1, (NUM_KEYPOINTS, 2))
 
-    def forward(self, emb: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(self, emb: torch.Tensor, reference: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Embeddings (..., N, d), with query selection their reference boxes (..., N, 4) cxcywh."""
+        delta = self.bbox_embed(emb)  # (..., N, 4)
+        if reference is not None:
+            delta = delta + geometry.inverse_sigmoid(reference)
         return {
             "pred_logits": self.class_embed(emb),
-            "pred_boxes": self.bbox_embed(emb).sigmoid(),
-            "pred_keypoints": self.keypoints(emb),
+            "pred_boxes": delta.sigmoid(),
+            "pred_keypoints": self.keypoints(emb, reference),
         }
 
 

@@ -19,9 +19,11 @@ A disabled module is the identity; with no past frame the result is the single-f
     pred_uvz (B, N, 3) projected centre in pixels + depth in metres, embeddings (B, N, d) (after
     TEFM), aux_outputs (list over the earlier decoder layers of dicts with the same pred_* keys
     and embeddings, fused with the same past frames), frame_embeddings (B, T, N, d) single-frame
-    last-layer embeddings of every frame (for the temporal-consistency loss), and with the config's
+    last-layer embeddings of every frame (for the temporal-consistency loss; with query selection
+    also frame_references (B, T, N, 4), their reference boxes), and with the config's
     `encoder_class_head` enc_logits (B, T, h, w, C+1): a class per encoder cell of every frame (a
-    training aid: streaming inference never computes it).
+    training aid, and with query selection the score that selects the queries); with
+    `query_selection` also enc_boxes (B, T, h, w, 4), the box each encoder cell proposes (cxcywh).
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from motpose_core.model.config import ModelConfig
 from motpose_core.model.heads import POSE_DIM, DetectionHeads, PoseHeads, decode_pose
 from motpose_core.model.position_encoding import PositionEmbeddingSine, relative_frame_encoding
 from motpose_core.model.preprocess import normalize_images
+from motpose_core.model.query_selection import QuerySelection
 from motpose_core.model.temporal import TEFM, TOFM
 from motpose_core.model.transformer import Transformer
 
@@ -52,8 +55,11 @@ class MOTPose(nn.Module):
         self.position = PositionEmbeddingSine(d)
         self.transformer = Transformer(d, cfg.nheads, cfg.enc_layers, cfg.dec_layers,
                                        cfg.dim_feedforward, cfg.dropout)
-        self.query_embed = nn.Embedding(cfg.num_queries, d)
         self.encoder_class_head = nn.Linear(d, cfg.num_classes + 1) if cfg.encoder_class_head else None
+        if cfg.query_selection:
+            self.query_selection = QuerySelection(d, cfg.num_queries)
+        else:
+            self.query_embed = nn.Embedding(cfg.num_queries, d)
         self.heads = DetectionHeads(d, cfg.num_classes)
         self.pose_heads = PoseHeads(d, cfg.depth_prior)
         self.tefm = TEFM(d, cfg.nheads, cfg.dropout) if cfg.use_tefm else None
@@ -64,27 +70,44 @@ class MOTPose(nn.Module):
         self.register_buffer("past_rfe", relative_frame_encoding(offsets, d), persistent=False)  # (T-1, d)
 
     # ---- single-frame path -------------------------------------------------------------------
-    def encode_frames(self, images: torch.Tensor) -> torch.Tensor:
-        """(M, 3, H, W) images in [0, 1] -> (L, M, N, d) decoder outputs of every layer."""
-        return self._encode(images)[0]
+    def encode_frames(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(M, 3, H, W) images in [0, 1] -> decoder outputs of every layer (L, M, N, d) and, with
+        query selection, the queries' reference boxes (M, N, 4) cxcywh (else None)."""
+        hs, _, reference = self._encode(images)
+        return hs, reference
 
-    def _encode(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(M, 3, H, W) -> decoder outputs (L, M, N, d) and the encoder output (M, h, w, d)."""
+    def _encode(self, images: torch.Tensor
+                ) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor | None]:
+        """(M, 3, H, W) -> decoder outputs (L, M, N, d), the dense encoder outputs ("enc_logits"
+        (M, h, w, C+1), with query selection "enc_boxes" (M, h, w, 4); empty without the encoder
+        class head) and the reference boxes (M, N, 4) or None."""
         features = self.backbone(normalize_images(images))  # (M, d, h, w)
         pos = self.position(features)
-        hs, memory = self.transformer(features, pos, self.query_embed.weight)
-        return hs, memory.unflatten(1, features.shape[-2:])
+        if self.encoder_class_head is None:
+            hs, _ = self.transformer(features, pos, self.query_embed.weight)
+            return hs, {}, None
+        memory, pos = self.transformer.encode(features, pos)  # (M, hw, d) each
+        memory_grid = memory.unflatten(1, features.shape[-2:])  # (M, h, w, d)
+        dense = {"enc_logits": self.encoder_class_head(memory_grid)}
+        if self.cfg.query_selection:
+            dense["enc_boxes"] = self.query_selection.proposals(memory_grid)
+            tgt, query_pos, reference = self.query_selection(memory_grid, dense["enc_logits"],
+                                                             dense["enc_boxes"])
+            return self.transformer.decode(tgt, memory, pos, query_pos), dense, reference
+        query_pos = self.query_embed.weight[None].expand(memory.shape[0], -1, -1)  # (M, N, d)
+        return self.transformer.decode(torch.zeros_like(query_pos), memory, pos, query_pos), dense, None
 
     @property
     def _state_has_keypoints(self) -> bool:
         """Frame states carry keypoints for TOFM1 and TOFM2 (the pose heads' input), pose for TOFM2."""
         return self.tofm_keypoints is not None or self.tofm_pose is not None
 
-    def frame_state(self, embeddings: torch.Tensor) -> FrameState:
-        """Single-frame (unfused) values that later frames fuse: (..., N, d) -> FrameState."""
+    def frame_state(self, embeddings: torch.Tensor, reference: torch.Tensor | None = None) -> FrameState:
+        """Single-frame (unfused) values that later frames fuse: (..., N, d) with the reference boxes
+        (..., N, 4) of query selection -> FrameState."""
         state = {"embeddings": embeddings}
         if self._state_has_keypoints:
-            keypoints = self.heads.keypoints(embeddings)
+            keypoints = self.heads.keypoints(embeddings, reference)
             state["keypoints"] = keypoints
             if self.tofm_pose is not None:
                 state["pose"] = self.pose_heads(keypoints)
@@ -92,8 +115,9 @@ class MOTPose(nn.Module):
 
     # ---- fusion and outputs for the current frame ----------------------------------------------
     def predict(self, emb: torch.Tensor, past: FrameState | None, K: torch.Tensor,
-                with_state: bool = False) -> dict[str, torch.Tensor]:
-        """Current embeddings (B, N, d), past states (B, P, ...) or None, K (B, 3, 3) -> outputs.
+                reference: torch.Tensor | None = None, with_state: bool = False) -> dict[str, torch.Tensor]:
+        """Current embeddings (B, N, d), past states (B, P, ...) or None, K (B, 3, 3), with query
+        selection the current reference boxes (B, N, 4) -> outputs.
 
         `with_state` also returns "frame_state", the current frame's own `frame_state(emb)` for a
         streaming cache, computed in the same head passes as the fused outputs (one batched call
@@ -103,7 +127,7 @@ class MOTPose(nn.Module):
         rfe = self.past_rfe[self.past_rfe.shape[0] - p:]  # (P, d) offsets P..1, oldest first
         state_kp = with_state and self._state_has_keypoints
         fused = self.tefm(emb, past["embeddings"], rfe) if self.tefm is not None and p else emb
-        out, own = _paired(self.heads, fused, emb if state_kp else None)
+        out, own = _paired(self.heads, fused, emb if state_kp else None, reference)
         keypoints = out["pred_keypoints"]  # (B, N, 32, 2)
         if self.tofm_keypoints is not None and p:
             flat = self.tofm_keypoints(keypoints.flatten(-2), past["keypoints"].flatten(-2), rfe)
@@ -128,28 +152,36 @@ class MOTPose(nn.Module):
         its own earlier frames of the window only (as streaming would produce them).
         """
         b, t = self._check_inputs(images, K)
-        hs, memory = self._encode(images.flatten(0, 1))  # (L, B*T, N, d), (B*T, h, w, d)
+        hs, dense, reference = self._encode(images.flatten(0, 1))  # (L, B*T, N, d), ..., (B*T, N, 4)
         hs = hs.unflatten(1, (b, t))  # (L, B, T, N, d)
+        if reference is not None:
+            reference = reference.unflatten(0, (b, t))  # (B, T, N, 4)
         frame_embeddings = hs[-1]  # (B, T, N, d)
         fuse = self.cfg.temporal_fusion and t > 1
-        states = self.frame_state(frame_embeddings[:, :-1]) if fuse else None  # (B, T-1, ...)
+        states = None
+        if fuse:
+            past_reference = None if reference is None else reference[:, :-1]  # (B, T-1, N, 4)
+            states = self.frame_state(frame_embeddings[:, :-1], past_reference)
         frames = range(t) if all_frames else [t - 1]
-        outputs = [self._frame_output(hs, states, K[:, k], k, aux) for k in frames]
+        outputs = [self._frame_output(hs, states, K[:, k], k, aux, reference) for k in frames]
         out = outputs[-1]
         if all_frames:
             out["frame_outputs"] = outputs[:-1]
         out["frame_embeddings"] = frame_embeddings
-        if self.encoder_class_head is not None:
-            out["enc_logits"] = self.encoder_class_head(memory).unflatten(0, (b, t))  # (B, T, h, w, C+1)
+        if reference is not None:
+            out["frame_references"] = reference  # (B, T, N, 4)
+        out.update({key: value.unflatten(0, (b, t)) for key, value in dense.items()})  # (B, T, h, w, ...)
         return out
 
     def _frame_output(self, hs: torch.Tensor, states: FrameState | None, K: torch.Tensor, k: int,
-                      aux: bool) -> dict:
-        """Outputs of window frame k from decoder outputs hs (L, B, T, N, d), fused with frames < k."""
+                      aux: bool, reference: torch.Tensor | None) -> dict:
+        """Outputs of window frame k from decoder outputs hs (L, B, T, N, d) (and reference boxes
+        (B, T, N, 4)), fused with frames < k."""
         past = None if states is None or k == 0 else {key: v[:, :k] for key, v in states.items()}
-        out = self.predict(hs[-1, :, k], past, K)
+        ref = None if reference is None else reference[:, k]
+        out = self.predict(hs[-1, :, k], past, K, ref)
         if aux:
-            out["aux_outputs"] = [self.predict(hs[i, :, k], past, K) for i in range(hs.shape[0] - 1)]
+            out["aux_outputs"] = [self.predict(hs[i, :, k], past, K, ref) for i in range(hs.shape[0] - 1)]
         return out
 
     def _check_inputs(self, images: torch.Tensor, K: torch.Tensor) -> tuple[int, int]:
@@ -165,16 +197,16 @@ class MOTPose(nn.Module):
         return b, t
 
 
-def _paired(fn, x: torch.Tensor, extra: torch.Tensor | None):
-    """(fn(x), fn(extra)) with one call on both stacked along the batch (None for a missing extra;
-    one call when they are the same tensor). fn returns a tensor or a dict of tensors."""
+def _paired(fn, x: torch.Tensor, extra: torch.Tensor | None, *shared: torch.Tensor | None):
+    """(fn(x, *shared), fn(extra, *shared)) with one call on both stacked along the batch (None for a
+    missing extra; one call when they are the same tensor). fn returns a tensor or a dict of tensors."""
     if extra is None:
-        return fn(x), None
+        return fn(x, *shared), None
     if extra is x:
-        y = fn(x)
+        y = fn(x, *shared)
         return y, y
     b = x.shape[0]
-    y = fn(torch.cat([x, extra]))  # (2B, ...)
+    y = fn(torch.cat([x, extra]), *(None if s is None else torch.cat([s, s]) for s in shared))  # (2B, ...)
     if isinstance(y, dict):
         return {k: v[:b] for k, v in y.items()}, {k: v[b:] for k, v in y.items()}
     return y[:b], y[b:]

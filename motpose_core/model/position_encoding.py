@@ -2,7 +2,9 @@
 relative frame encoding (RFE) of the temporal fusion modules.
 
 Both are fixed functions (no parameters). The 2-D encoding has d/2 features per axis, positions
-normalised to [0, 2*pi], temperature 10000. The RFE of offset k (0 = current frame, k = k frames
+normalised to [0, 2*pi], temperature 10000; `box_sine_encoding` applies the same 1-D encoding
+to each of a box's four normalised values (d/4 features each: query positions of query selection).
+The RFE of offset k (0 = current frame, k = k frames
 back) is [sin(k w_0), cos(k w_0), sin(k w_1), ...] with w_i = 10000^(-2i/d), dimension d.
 """
 
@@ -51,3 +53,16 @@ def relative_frame_encoding(offsets: torch.Tensor, dim: int) -> torch.Tensor:
     freq = torch.exp(-math.log(10000.0) * i / dim)  # (dim/2,)
     angles = offsets.to(torch.float32)[..., None] * freq  # (..., dim/2)
     return torch.stack([angles.sin(), angles.cos()], dim=-1).flatten(-2)  # (..., dim)
+
+
+def box_sine_encoding(boxes: torch.Tensor, dim: int, temperature: float = 10000.0) -> torch.Tensor:
+    """(..., 4) normalised boxes (cx, cy, w, h) -> (..., dim) sine encoding, dim/4 features per value
+    scaled to [0, 2*pi] as the feature-map encoding (sin on even, cos on odd features)."""
+    if dim % 8:
+        raise ValueError(f"the box sine encoding needs a dimension divisible by 8, got {dim}")
+    per_value = dim // 4
+    i = torch.arange(per_value, dtype=torch.float32, device=boxes.device)
+    dim_t = temperature ** (2 * torch.div(i, 2, rounding_mode="floor") / per_value)
+    angles = boxes.float()[..., None] * (2 * math.pi) / dim_t  # (..., 4, dim/4)
+    lead = angles.shape[:-2]
+    return _interleave(angles.reshape(-1, per_value)).reshape(*lead, dim).to(boxes.dtype)

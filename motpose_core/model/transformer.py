@@ -2,7 +2,8 @@
 
 The encoder runs self-attention over the flattened feature map (positional encoding added to
 queries and keys of every layer); the decoder turns N learned object queries into N object
-embeddings and returns every layer's (normed) output for the auxiliary losses.
+embeddings and returns every layer's (normed) output for the auxiliary losses. `encode` and
+`decode` are the two halves, for decoders whose queries come from the encoder (query selection).
 """
 
 from __future__ import annotations
@@ -74,15 +75,23 @@ class Transformer(nn.Module):
                 ) -> tuple[torch.Tensor, torch.Tensor]:
         """features and pos (B, d, h, w), query_embed (N, d) -> decoder outputs of every layer
         (L, B, N, d) and the encoder output (B, hw, d)."""
-        b = features.shape[0]
+        memory, pos = self.encode(features, pos)
+        query_pos = query_embed[None].expand(memory.shape[0], -1, -1)  # (B, N, d)
+        return self.decode(torch.zeros_like(query_pos), memory, pos, query_pos), memory
+
+    def encode(self, features: torch.Tensor, pos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """features and pos (B, d, h, w) -> encoder output and position, both flattened (B, hw, d)."""
         src = features.flatten(2).transpose(1, 2)  # (B, hw, d)
         pos = pos.flatten(2).transpose(1, 2)  # (B, hw, d)
         for layer in self.encoder:
             src = layer(src, pos)
-        query_pos = query_embed[None].expand(b, -1, -1)  # (B, N, d)
-        tgt = torch.zeros_like(query_pos)
+        return src, pos
+
+    def decode(self, tgt: torch.Tensor, memory: torch.Tensor, pos: torch.Tensor,
+               query_pos: torch.Tensor) -> torch.Tensor:
+        """Query content and position (B, N, d), memory and its position (B, hw, d) -> (L, B, N, d)."""
         outputs = []
         for layer in self.decoder:
-            tgt = layer(tgt, src, pos, query_pos)
+            tgt = layer(tgt, memory, pos, query_pos)
             outputs.append(self.decoder_norm(tgt))
-        return torch.stack(outputs), src  # (L, B, N, d), (B, hw, d)
+        return torch.stack(outputs)

@@ -18,6 +18,9 @@ from motpose_core.train.distributed import env_dist_info
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True, help="training YAML (e.g. config/synpick_lite.yaml)")
     parser.add_argument("--resume", metavar="PATH", help="continue from a last.pt written by an earlier run")
+    parser.add_argument("--init-from", metavar="PATH",
+                        help="start from the weights of a checkpoint with the same model config (fresh "
+                             "optimiser and schedule: fine-tuning, or a second schedule)")
     parser.add_argument("--out-dir", help="output folder (overrides out_dir)")
     parser.add_argument("--data-root", help="dataset folder (overrides data.root)")
     parser.add_argument("--device", help="cpu | cuda | cuda:N (overrides device)")
@@ -48,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         cfg = apply_overrides(load_train_config(args.config), args)
-        result = train(cfg, resume=args.resume, progress=not args.no_progress)
+        result = train(cfg, resume=args.resume, progress=not args.no_progress, init_from=args.init_from)
     except (ConfigError, CatalogError, CheckpointError, DataError) as exc:
         print(f"motpose train: {exc}", file=sys.stderr)
         return 2

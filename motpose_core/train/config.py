@@ -15,10 +15,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.criterion import LossWeights
+from motpose_core.yamlfile import read_yaml
 
 SCHEDULES = ("step", "cosine", "none")
 AMP_MODES = ("auto", "bf16", "fp16", "off")
@@ -133,13 +132,7 @@ def _plain(obj: Any) -> Any:
 
 def load_train_config(path: str | Path) -> TrainConfig:
     """Read and validate a training YAML; errors name the file and the field."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: training config not found")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from exc
+    data = read_yaml(path, ConfigError)
     return train_config_from_dict(data if data is not None else {}, str(path))
 
 
@@ -250,6 +243,12 @@ def _validate(cfg: TrainConfig) -> None:
             _fail(src, f"loss.weights.{key}", f"must be >= 0, got {value}")
     if lo.weights.enc_cls > 0 and not cfg.model.encoder_class_head:
         _fail(src, "loss.weights.enc_cls", "needs model.encoder_class_head: true (the head it trains)")
+    for key in ("enc_bbox", "enc_giou"):
+        if getattr(lo.weights, key) > 0 and not cfg.model.query_selection:
+            _fail(src, f"loss.weights.{key}", "needs model.query_selection: true (the proposals it trains)")
+    if cfg.model.query_selection and lo.weights.enc_cls <= 0:
+        _fail(src, "loss.weights.enc_cls", "must be > 0 with model.query_selection (it trains the "
+              "scores that select the queries)")
     if not d.train_splits:
         _fail(src, "data.train_splits", "must name at least one split folder")
     if not 0.0 <= d.val_holdout < 1.0:

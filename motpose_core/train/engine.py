@@ -42,7 +42,7 @@ from motpose_core.train.config import ConfigError, TrainConfig
 # validate_fn(model, cfg, epoch) -> extra validation metrics (e.g. ADD(-S) AUC); runs on rank 0.
 ValidateFn = Callable[[nn.Module, TrainConfig, int], dict[str, float]]
 MAIN_TERMS = ("loss", "loss_ce", "loss_bbox", "loss_giou", "loss_kp", "loss_cr", "loss_t", "loss_rot",
-              "loss_temporal", "loss_enc_cls", "class_error")
+              "loss_temporal", "loss_enc_cls", "loss_enc_bbox", "loss_enc_giou", "class_error")
 BACKBONE_PREFIX = "backbone.body."  # the ResNet trunk; its 1x1 projection trains at the full lr
 
 
@@ -421,6 +421,19 @@ class Trainer:
         self.show = progress and self.info.is_main
         self.start_epoch = 0
         self.stop = StopState()
+        self.init_from: str | None = None
+
+    def init_weights(self, path: str | Path) -> None:
+        """Start from the weights of a checkpoint (a training or a shipped one) whose model config
+        equals the configured one; optimiser, schedule, epochs and early stopping start afresh."""
+        state, ckpt_cfg, _ = read_checkpoint(path)
+        ours, theirs = self.cfg.model.to_dict(), ckpt_cfg.to_dict()
+        differ = sorted(k for k in ours if k != "pretrained" and ours[k] != theirs.get(k))
+        if differ:
+            details = ", ".join(f"{k}: {theirs.get(k)!r} vs {ours[k]!r}" for k in differ)
+            raise ConfigError(f"{path}: its model config differs from {self.cfg.source} ({details})")
+        self.model.load_state_dict(state)
+        self.init_from = str(path)
 
     def resume(self, path: str | Path) -> None:
         """Continue from a last.pt: weights, optimiser, schedule, scaler, RNG, epoch, early stopping."""
@@ -457,7 +470,7 @@ class Trainer:
 
     def save(self, epoch: int, record: dict[str, Any], best: bool) -> None:
         extra = {"epoch": epoch, "metrics": {"train": record["train"], "val": record["val"]},
-                 "train_config": self.cfg.to_dict()}
+                 "train_config": self.cfg.to_dict(), "init_from": self.init_from}
         training = {"epoch": epoch, "optimizer": self.optimizer.state_dict(),
                     "scheduler": self.scheduler.state_dict(), "scaler": self.runner.scaler.state_dict(),
                     "rng": rng_state(), "best": self.stop.best, "best_epoch": self.stop.best_epoch,
@@ -504,9 +517,15 @@ class Trainer:
 
 def train(cfg: TrainConfig, resume: str | Path | None = None, validate_fn: ValidateFn | None = None,
           datasets: tuple[Dataset, Dataset | None] | None = None, progress: bool = True,
-          collate_fn: Callable | None = None) -> TrainResult:
-    """Train as configured; `datasets` (train, val) with their `collate_fn` replace reading `cfg.data`."""
+          collate_fn: Callable | None = None, init_from: str | Path | None = None) -> TrainResult:
+    """Train as configured; `datasets` (train, val) with their `collate_fn` replace reading `cfg.data`.
+    `resume` continues an interrupted run (a last.pt); `init_from` starts a new run from the weights
+    of a checkpoint (fine-tuning, or a second schedule after a first)."""
+    if resume is not None and init_from is not None:
+        raise ConfigError("train: give either resume or init_from, not both")
     trainer = Trainer(cfg, datasets, validate_fn, progress, collate_fn)
+    if init_from is not None:
+        trainer.init_weights(init_from)
     if resume is not None:
         trainer.resume(resume)
     return trainer.fit()
