@@ -32,6 +32,9 @@ motpose_node:
     # true (bag replay): every frame is queued and processed in order; use qos_reliability:
     # reliable and a larger qos_depth so that DDS does not drop frames either.
     lossless: false
+    # Lossless mode: at most this many frames wait for the model (~1 MB each at 640x480 rgb8); a
+    # frame arriving at a full queue is dropped with a warning (play the bag slower instead).
+    queue_limit: 100
     # Subscribe to <image>/compressed (sensor_msgs/CompressedImage, jpeg/png) instead of image.
     compressed: false
     # Configure and activate on start (no lifecycle manager needed). false: wait for

@@ -77,16 +77,21 @@ class FrameQueue:
     """Hand-over between the subscription callback and the inference thread.
 
     Live mode keeps one slot: a frame arriving while one waits replaces it (`put` returns True:
-    one frame dropped). Lossless mode is a FIFO: every frame is processed, in order.
+    one frame dropped). Lossless mode is a FIFO of at most `limit` frames, processed in order; a
+    frame arriving at a full queue is the one dropped (`put` returns True), so memory stays bounded
+    when the input outpaces the model for long.
     """
 
-    def __init__(self, lossless: bool) -> None:
+    def __init__(self, lossless: bool, limit: int = 1) -> None:
         self.lossless = lossless
+        self.limit = limit
         self._items: deque[QueuedFrame] = deque()
         self._cond = threading.Condition()
 
     def put(self, item: QueuedFrame) -> bool:
         with self._cond:
+            if self.lossless and len(self._items) >= self.limit:
+                return True
             dropped = not self.lossless and bool(self._items)
             if dropped:
                 self._items.clear()
@@ -174,7 +179,7 @@ class MotposeNode(LifecycleNode):
         self._camera = None  # the camera of a cleaned-up pipeline, for the next one
         self._pipeline: FramePipeline | None = None
         self._last_header = None
-        self._queue = FrameQueue(self.params.lossless)
+        self._queue = FrameQueue(self.params.lossless, self.params.queue_limit)
         self._worker: threading.Thread | None = None
         self._stop = threading.Event()
         self._subs: list = []
@@ -259,7 +264,7 @@ class MotposeNode(LifecycleNode):
         qos = image_qos(p)
         self._last_header = None
         self._pipeline.reset()
-        self._queue = FrameQueue(p.lossless)
+        self._queue = FrameQueue(p.lossless, p.queue_limit)
         if p.compressed:
             topic = self.resolve_topic_name("image") + "/compressed"
             self._subs.append(self.create_subscription(CompressedImage, topic, self._on_compressed, qos))
@@ -352,6 +357,10 @@ class MotposeNode(LifecycleNode):
         self.stats.count("received")
         if self._queue.put(frame):
             self.stats.count("dropped")
+            if self._queue.lossless:
+                self.get_logger().warning(
+                    f"lossless queue full ({self._queue.limit} frames): frame dropped; publish slower "
+                    "(e.g. ros2 bag play --rate 0.5) or raise queue_limit", throttle_duration_sec=5.0)
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
         try:

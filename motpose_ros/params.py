@@ -44,6 +44,7 @@ class NodeParams:
     qos_reliability: str = "best_effort"
     qos_depth: int = 1
     lossless: bool = False
+    queue_limit: int = 100
     compressed: bool = False
     autostart: bool = True
     known_objects: tuple[str, ...] = ()
@@ -61,6 +62,8 @@ DESCRIPTIONS: dict[str, str] = {
     "qos_reliability": "image / camera_info subscription reliability: best_effort or reliable",
     "qos_depth": "image / camera_info subscription history depth (keep last N)",
     "lossless": "queue and process every frame in order (bag replay) instead of dropping while busy",
+    "queue_limit": "lossless mode: most frames waiting for the model; a frame arriving at a full queue "
+                   "is dropped with a warning",
     "compressed": "subscribe to image/compressed (sensor_msgs/CompressedImage) instead of image",
     "autostart": "configure and activate at start (without a lifecycle manager)",
     "known_objects": "informed detection: object names or ids, repeated per instance "
@@ -107,13 +110,13 @@ def validate(name: str, value: Any) -> Any:
         if name == "max_gap_s" and not value > 0.0:
             raise ParamError(f"max_gap_s must be positive, got {value}")
         return value
-    if name in ("window", "qos_depth"):
+    if name in ("window", "qos_depth", "queue_limit"):
         if isinstance(value, bool) or not isinstance(value, int):
             raise ParamError(f"{name} must be an integer, got {value!r}")
         if name == "window" and value < 0:
             raise ParamError(f"window must be >= 0 (0 = the model's trained window), got {value}")
-        if name == "qos_depth" and not 1 <= value <= 10000:
-            raise ParamError(f"qos_depth must be in 1..10000, got {value}")
+        if name in ("qos_depth", "queue_limit") and not 1 <= value <= 10000:
+            raise ParamError(f"{name} must be in 1..10000, got {value}")
         return int(value)
     if fields[name].type in ("bool", bool):
         if not isinstance(value, bool):

@@ -477,3 +477,24 @@ def test_diagnostics_counts_errors_per_period():
     second = stats.take_period()
     assert second["errors_in_period"] == 0 and second["inference_errors"] == 1
     assert second["latency_ms_p50"] == 10.0 and second["model_ms_p50"] == 8.0
+
+
+def test_frame_queue_live_keeps_the_newest_and_lossless_is_a_bounded_fifo():
+    from motpose_ros.node import FrameQueue, QueuedFrame
+
+    frames = [QueuedFrame(i, False, float(i)) for i in range(5)]
+    live = FrameQueue(lossless=False)
+    assert [live.put(f) for f in frames[:3]] == [False, True, True]  # each newer frame replaces the wait
+    assert len(live) == 1 and live.get(0.0).msg == 2 and live.get(0.0) is None
+    lossless = FrameQueue(lossless=True, limit=3)
+    assert [lossless.put(f) for f in frames] == [False, False, False, True, True]  # full: new ones drop
+    assert [lossless.get(0.0).msg for _ in range(3)] == [0, 1, 2] and lossless.get(0.0) is None
+
+
+def test_queue_limit_parameter_is_validated():
+    from motpose_ros.params import ParamError, validate
+
+    assert validate("queue_limit", 50) == 50
+    for bad in (0, 10001, 2.5, True):
+        with pytest.raises(ParamError, match="queue_limit must be"):
+            validate("queue_limit", bad)
