@@ -7,9 +7,10 @@ node configures and activates itself.
 
 Inputs: `image` (sensor_msgs/Image) or, with `compressed`, `<image>/compressed`
 (sensor_msgs/CompressedImage); `camera_info` for K (missing: the checkpoint's training camera,
-with a warning once). Outputs (headers copied from the image): `~/poses`, `~/detections`,
-`~/detections_2d`, `~/markers`, `~/debug_image` (only while subscribed), `~/label_info`
-(latched) and `/diagnostics` once per second.
+with a warning once). The first image after activation waits up to CAMERA_INFO_WAIT_S for a
+camera_info published beside it (the two topics arrive in either order). Outputs (headers copied
+from the image): `~/poses`, `~/detections`, `~/detections_2d`, `~/markers`, `~/debug_image` (only
+while subscribed), `~/label_info` (latched) and `/diagnostics` once per second.
 
 Threads: subscription callbacks only queue the message. The inference thread takes the newest
 frame (live mode: frames arriving while busy replace the waiting one and are counted as dropped)
@@ -58,6 +59,7 @@ from motpose_ros.pipeline import FRAME_OUTPUTS, FramePipeline
 NODE_NAME = "motpose_node"
 DIAGNOSTICS_PERIOD_S = 1.0
 WORKER_JOIN_S = 30.0  # deactivate waits this long for the frame being processed
+CAMERA_INFO_WAIT_S = 1.0  # the first image waits this long (from its arrival) for a camera_info
 OUTPUT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 DEBUG_IMAGE_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -182,6 +184,7 @@ class MotposeNode(LifecycleNode):
         self._queue = FrameQueue(self.params.lossless, self.params.queue_limit)
         self._worker: threading.Thread | None = None
         self._stop = threading.Event()
+        self._first_frame = True  # the next frame is the first since activation
         self._subs: list = []
         self._pubs: dict[str, Any] = {}
         self._diag_pub = None
@@ -264,6 +267,7 @@ class MotposeNode(LifecycleNode):
         qos = image_qos(p)
         self._last_header = None
         self._pipeline.reset()
+        self._first_frame = True
         self._queue = FrameQueue(p.lossless, p.queue_limit)
         if p.compressed:
             topic = self.resolve_topic_name("image") + "/compressed"
@@ -419,6 +423,9 @@ class MotposeNode(LifecycleNode):
         rgb = self._decode(frame)
         if rgb is None:
             return
+        if self._first_frame:
+            self._first_frame = False
+            self._wait_for_camera_info(frame.received + CAMERA_INFO_WAIT_S)
         self._apply_pending()
         pubs = self._pubs
         wanted = [name for name in FRAME_OUTPUTS if pubs[name].get_subscription_count() > 0]
@@ -426,6 +433,11 @@ class MotposeNode(LifecycleNode):
                                         emit=lambda name, msg: pubs[name].publish(msg))
         self._last_header = frame.msg.header
         self.stats.processed((time.monotonic() - frame.received) * 1e3, result.model_ms)
+
+    def _wait_for_camera_info(self, deadline: float) -> None:
+        """Until a camera_info has arrived, the monotonic `deadline` or deactivation."""
+        while self._pipeline.camera is None and time.monotonic() < deadline and not self._stop.is_set():
+            self._stop.wait(0.01)
 
     def _publish_label_info(self) -> None:
         header = Header(frame_id="")

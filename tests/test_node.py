@@ -443,6 +443,18 @@ def test_lifecycle_lossless_compressed(ros, checkpoint, tmp_path):
         assert change_state(h.node, NODE, "deactivate") and change_state(h.node, NODE, "cleanup")
         assert lifecycle_state(h.node, NODE) == "unconfigured"
         assert proc.alive()
+        # After a new activation the first image waits for a camera_info published just after it.
+        assert change_state(h.node, NODE, "configure") and change_state(h.node, NODE, "activate")
+        assert h.wait_ready(STARTUP_S, compressed=True), proc.log()
+        late_K = K * np.array([[1.3], [1.3], [1.0]])  # not the training camera the fallback would use
+        fallbacks = proc.log().count("no camera_info on")
+        key = h.send(msg=_compressed(imgs[1], 300.0, "cam_late_info"))
+        time.sleep(0.3)
+        h.info_pub.publish(camera_info_msg(late_K, 64, 48, 300.0, "cam_late_info"))
+        late = h.wait_outputs(key, OUTPUT_S)
+        assert late is not None, proc.log()
+        _assert_same_as_model(late, reference_detections(checkpoint, [imgs[1]], [late_K])[0])
+        assert proc.log().count("no camera_info on") == fallbacks  # no fallback this time
 
 
 # ---- startup validation ----------------------------------------------------------------------------
