@@ -6,7 +6,7 @@ import json
 
 import cv2
 
-from motpose_core.train.curves import read_metrics
+from motpose_core.train.curves import chain_metrics, read_metrics
 from motpose_ros.cli import main as cli_main
 
 
@@ -36,3 +36,16 @@ def test_bad_logs_name_the_file_and_line(tmp_path, capsys):
     out = str(tmp_path / "o.png")
     assert cli_main(["plot-training", "no-equals-sign", "--out", out]) == 2
     assert cli_main(["plot-training", f"x={tmp_path / 'missing.jsonl'}", "--out", out]) == 2
+
+
+def test_stages_chain_into_one_run(tmp_path):
+    _log(tmp_path / "a.jsonl", True)
+    _log(tmp_path / "b.jsonl", True)
+    chained = chain_metrics([read_metrics(tmp_path / "a.jsonl"), read_metrics(tmp_path / "b.jsonl")])
+    assert [r["step"] for r in chained] == [10, 20, 30, 30, 40, 50, 60, 60]
+    assert [r["epoch"] for r in chained if r["type"] == "epoch"] == [0, 1]
+    assert read_metrics(tmp_path / "b.jsonl")[0]["step"] == 10  # the records read are not changed
+    out = tmp_path / "chained.png"
+    assert cli_main(["plot-training", f"fused={tmp_path / 'a.jsonl'},{tmp_path / 'b.jsonl'}",
+                     "--out", str(out)]) == 0
+    assert cv2.imread(str(out)) is not None

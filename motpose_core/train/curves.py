@@ -1,5 +1,7 @@
 """Training curves: the loss (and validation metrics, when logged) of one or more runs from their
-`metrics.jsonl`, drawn into one PNG; `motpose plot-training NAME=metrics.jsonl ... --out FILE.png`."""
+`metrics.jsonl`, drawn into one PNG; `motpose plot-training NAME=metrics.jsonl ... --out FILE.png`.
+A run trained in stages (a second schedule started with `motpose train --init-from`) is drawn as one
+curve from its logs in order, `NAME=first.jsonl,second.jsonl`."""
 
 from __future__ import annotations
 
@@ -32,6 +34,25 @@ def read_metrics(path: str | Path) -> list[dict]:
             raise ValueError(f"{path}:{number}: a record needs a 'type' (step or epoch)")
         records.append(record)
     return records
+
+
+def chain_metrics(stages: list[list[dict]]) -> list[dict]:
+    """The records of consecutive training stages as one run: each stage's steps and epochs continue
+    after the last step and epoch of the stages before it."""
+    chained: list[dict] = []
+    step_offset, epoch_offset = 0, 0
+    for records in stages:
+        for record in records:
+            moved = dict(record)
+            if "step" in moved:
+                moved["step"] = moved["step"] + step_offset
+            if "epoch" in moved:
+                moved["epoch"] = moved["epoch"] + epoch_offset
+            chained.append(moved)
+        if chained:
+            step_offset = max((r["step"] for r in chained if "step" in r), default=step_offset)
+            epoch_offset = max((r["epoch"] for r in chained if "epoch" in r), default=epoch_offset - 1) + 1
+    return chained
 
 
 def plot_training_curves(runs: dict[str, list[dict]], out: str | Path) -> Path:
@@ -68,7 +89,8 @@ def plot_training_curves(runs: dict[str, list[dict]], out: str | Path) -> Path:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("runs", nargs="+", metavar="NAME=METRICS.jsonl",
-                        help="runs to draw, e.g. fused=runs/synpick_lite/metrics.jsonl")
+                        help="runs to draw, e.g. fused=runs/synpick_lite/metrics.jsonl; a run trained "
+                             "in stages: NAME=first.jsonl,second.jsonl")
     parser.add_argument("--out", required=True, help="PNG file to write")
 
 
@@ -80,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"motpose plot-training: expected NAME=METRICS.jsonl, got {item!r}")
             return 2
         try:
-            runs[name] = read_metrics(path)
+            runs[name] = chain_metrics([read_metrics(p) for p in path.split(",")])
         except ValueError as exc:
             print(f"motpose plot-training: {exc}")
             return 2
