@@ -260,6 +260,7 @@ def ratios(entries: dict) -> dict:
             "node_overhead_fraction_p50_default_transport": _get(
                 entries, "node", "other_transports", "default", "live", "node_overhead_fraction_p50"),
             "replay_over_model": _get(entries, "replay", "ratio"),
+            "replay_over_model_in_loop": _get(entries, "replay", "ratio_in_loop"),
             "model_gflops_over_matmul_gflops": _get(entries, "flops", "model_over_matmul")}
 
 
@@ -327,7 +328,7 @@ def summary_line(name: str, r: dict) -> str:
                 f"(overhead {live['node_overhead_fraction_p50']} with the large_images profile{others})")
     if name == "replay":
         return (f"replay {r['replay_fps']:.2f} frames/s, model {r['model_fps']:.2f} frames/s "
-                f"(ratio {r['ratio']:.3f})")
+                f"(ratio {r['ratio']:.3f}; in the loop {r['ratio_in_loop']:.3f})")
     if name == "generation":
         return ", ".join(f"{k}: {v} frames/s" for k, v in r["frames_per_s"].items())
     if name == "training":

@@ -120,6 +120,7 @@ class ReplayResult:
     fps: float
     metrics: dict | None = None
     warnings: list[str] = field(default_factory=list)
+    model_seconds: float | None = None  # direct mode: time in the model's steps within `seconds`
 
 
 # ---- the input ----------------------------------------------------------------------------------
@@ -617,7 +618,7 @@ def replay(
                 _copy_inputs(bag, writer)
                 outputs = _register_outputs(writer, settings.debug_image)
                 run = _run_through_node if through_node else _run_direct
-                results, frames, skipped, seconds, window = run(
+                results, frames, skipped, seconds, window, model_seconds = run(
                     bag, inp, settings, catalog, writer, outputs, progress, domain_id, out_path
                 )
                 if frames == 0:
@@ -641,6 +642,7 @@ def replay(
         frames / seconds if seconds > 0 else 0.0,
         metrics,
         notes,
+        model_seconds,
     )
 
 
@@ -661,7 +663,7 @@ def _run_direct(bag, inp, settings, catalog, writer, outputs, progress, domain_i
         print(f"warning: {w.message}", file=sys.stderr)
     results = Results(inp, catalog)
     skipped: list[str] = []
-    frames = 0
+    frames, model_ms = 0, 0.0
     t_start = time.perf_counter()
     with _bar(inp, progress, "direct") as bar:
         for frame in iter_frames(bag, inp, skipped):
@@ -677,9 +679,11 @@ def _run_direct(bag, inp, settings, catalog, writer, outputs, progress, domain_i
             msgs = result.messages
             _write_outputs(writer, outputs, {k: _serialize(v) for k, v in msgs.items()}, frame.timestamp)
             results.add(frame, result.K, msgs["detections"], msgs["detections_2d"], seconds)
+            model_ms += result.model_ms
             frames += 1
             bar.update(1)
-    return results, frames, skipped, time.perf_counter() - t_start, pipeline.predictor.window
+    seconds = time.perf_counter() - t_start
+    return results, frames, skipped, seconds, pipeline.predictor.window, model_ms / 1e3
 
 
 def _label_header(image_msg):
@@ -772,7 +776,7 @@ def _run_through_node(bag, inp, settings, catalog, writer, outputs, progress, do
     except BaseException:
         log_path.unlink(missing_ok=True)
         raise
-    return results, frames, skipped, seconds, cfg.window if cfg.temporal_fusion else 1
+    return results, frames, skipped, seconds, cfg.window if cfg.temporal_fusion else 1, None
 
 
 def _camera_of(msg) -> tuple[np.ndarray, tuple[int, int]] | None:
@@ -807,7 +811,9 @@ def measure_replay(bag: str | Path, checkpoint: str | Path, device: str = "cpu",
     memory; the replay rate is a full direct `replay` (bag reading, decoding, model, tracker,
     messages, result-bag writing) in frames per second of its processing loop. The rate including
     start-up (model loading, bag scan, input copy, CSV, evaluation) is reported beside it. Each is
-    the best of `repeats` runs, alternated so both see the same machine load.
+    the best of `repeats` runs, alternated so both see the same machine load. `ratio_in_loop` is
+    immune to the machine's speed changing between those runs: the time of the model's steps inside
+    the replay loop over the loop's time, from the same frames at the same time (best run).
     """
     import torch
 
@@ -828,7 +834,7 @@ def measure_replay(bag: str | Path, checkpoint: str | Path, device: str = "cpu",
         camera = _camera_of(f.camera_info[1]) if f.camera_info is not None else None
         K, size = camera or (K0, size0)
         inputs.append((f.rgb, K_for_size(K, size, (f.rgb.shape[1], f.rgb.shape[0]))))
-    model_rates, replay_rates, total_rates = [], [], []
+    model_rates, replay_rates, total_rates, in_loop = [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(repeats):
             predictor.reset()
@@ -840,6 +846,7 @@ def measure_replay(bag: str | Path, checkpoint: str | Path, device: str = "cpu",
             res = replay(bag, settings, out=Path(tmp) / f"out{r}", progress=False, log=lambda _: None)
             total_rates.append(res.frames / (time.perf_counter() - t0))
             replay_rates.append(res.fps)
+            in_loop.append(res.model_seconds / res.seconds)
     model_fps, replay_fps = max(model_rates), max(replay_rates)
     return {
         "bag": str(bag),
@@ -852,6 +859,7 @@ def measure_replay(bag: str | Path, checkpoint: str | Path, device: str = "cpu",
         "model_fps": model_fps,
         "replay_fps": replay_fps,
         "ratio": replay_fps / model_fps,
+        "ratio_in_loop": max(in_loop),
         "replay_fps_including_startup": max(total_rates),
         "goal_ratio": 0.9,
         "repeats": repeats,
@@ -911,7 +919,8 @@ def run(args: argparse.Namespace) -> int:
             write_json(args.measure, result)
             print(
                 f"replay {result['replay_fps']:.2f} frames/s, model {result['model_fps']:.2f} frames/s "
-                f"(ratio {result['ratio']:.2f}); written to {args.measure}"
+                f"(ratio {result['ratio']:.2f}; in the loop {result['ratio_in_loop']:.2f}); "
+                f"written to {args.measure}"
             )
             return 0
         settings = ReplaySettings(
