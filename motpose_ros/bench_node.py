@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from motpose_ros.environment import LOCAL_DISCOVERY, scoped_environ
+from motpose_ros.environment import LOCAL_DISCOVERY, node_process_env, scoped_environ
 
 REPO = Path(__file__).resolve().parent.parent
 OVERHEAD_GOAL = 0.10
@@ -254,8 +254,7 @@ class _Client:
 def _node_process(checkpoint: Path, device: str, score_threshold: float, domain_id: int, reliable: bool,
                   threads: int, log_path: Path) -> subprocess.Popen:
     # discovery and transport come from this process's environment (measure_node_latency sets them)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED="1", OMP_NUM_THREADS=str(threads))
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env = node_process_env(ROS_DOMAIN_ID=str(domain_id), OMP_NUM_THREADS=str(threads))
     args = [sys.executable, "-m", "motpose_ros.node", "--ros-args", "--params-file",
             str(REPO / "config" / "node.yaml"), "-p", f"checkpoint:={checkpoint}", "-p", f"device:={device}",
             "-p", f"score_threshold:={score_threshold}", "-p", "max_gap_s:=5.0",

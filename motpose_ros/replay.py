@@ -55,7 +55,7 @@ from motpose_ros.bag.reader import (
 )
 from motpose_ros.bag.typestore import COMPRESSED_IMAGE, DETECTION_2D_ARRAY, DETECTION_3D_ARRAY
 from motpose_ros.bag.writer import AtomicBagWriter, OutputExistsError, check_destination, temp_sibling
-from motpose_ros.environment import LOCAL_DISCOVERY, set_environ
+from motpose_ros.environment import LOCAL_DISCOVERY, node_process_env, set_environ
 
 NODE_NAME = "motpose"  # the node runs under this name, so its `~/x` outputs are /motpose/x
 PER_FRAME_OUTPUTS: dict[str, str] = {  # published once per processed image, in this order
@@ -295,17 +295,6 @@ class NodeRunner:
             args += ["-p", f"{name}:={value}"]
         return args
 
-    def _env(self) -> dict[str, str]:
-        env = dict(os.environ)
-        env["ROS_DOMAIN_ID"] = str(self.domain_id)
-        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-        env.pop("ROS_LOCALHOST_ONLY", None)
-        env.pop("ROS_STATIC_PEERS", None)
-        env["PYTHONUNBUFFERED"] = "1"
-        repo = str(Path(__file__).resolve().parents[1])
-        env["PYTHONPATH"] = os.pathsep.join(p for p in (repo, env.get("PYTHONPATH", "")) if p)
-        return env
-
     def log_tail(self, lines: int = 15) -> str:
         try:
             text = self.log_path.read_text(errors="replace").splitlines()
@@ -327,7 +316,7 @@ class NodeRunner:
         self._saved_env = set_environ({"ROS_DOMAIN_ID": str(self.domain_id), **LOCAL_DISCOVERY})
         self._log = self.log_path.open("w")
         self.process = subprocess.Popen(
-            self._command(), env=self._env(), stdout=self._log, stderr=subprocess.STDOUT
+            self._command(), env=node_process_env(), stdout=self._log, stderr=subprocess.STDOUT
         )
         self._stop = threading.Event()
         try:

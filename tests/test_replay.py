@@ -118,7 +118,8 @@ def test_through_node_equals_direct(tmp_path, checkpoint, monkeypatch):
     )
     assert direct.frames == node.frames > 0
     assert direct.detections == node.detections > 0
-    assert 0.0 < direct.model_seconds < direct.seconds and node.model_seconds is None  # not seen in this process
+    assert 0.0 < direct.model_seconds < direct.seconds
+    assert node.model_seconds is None  # the node's model time is not seen in this process
     assert (os.environ["ROS_DOMAIN_ID"], os.environ["ROS_LOCALHOST_ONLY"]) == ("199", "1")  # restored
     a, b = _read(direct.out), _read(node.out)
     assert sorted(a) == sorted(b)
