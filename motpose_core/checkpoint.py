@@ -58,6 +58,14 @@ def save_checkpoint(path: str | Path, model: MOTPose, cfg: ModelConfig, extra: d
 
 def read_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], ModelConfig, dict[str, Any]]:
     """The validated contents of a checkpoint file: (state_dict in float32, config, extra)."""
+    state, cfg, extra, _ = read_checkpoint_payload(path)
+    return state, cfg, extra
+
+
+def read_checkpoint_payload(path: str | Path
+                            ) -> tuple[dict[str, torch.Tensor], ModelConfig, dict[str, Any], dict[str, Any]]:
+    """`read_checkpoint`'s (state_dict, config, extra) and the whole loaded file, in one read (the
+    training state of a resumable run is its "training" entry)."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path}")
@@ -80,7 +88,7 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], ModelCon
     except (ValueError, TypeError) as exc:
         raise CheckpointError(str(exc)) from exc
     state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
-    return state, cfg, extra
+    return state, cfg, extra, payload
 
 
 def load_checkpoint(path: str | Path,

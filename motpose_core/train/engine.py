@@ -31,7 +31,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler, Subset
 from tqdm import tqdm
 
 from motpose_core.catalog import load_catalog
-from motpose_core.checkpoint import read_checkpoint, save_checkpoint
+from motpose_core.checkpoint import read_checkpoint, read_checkpoint_payload, save_checkpoint
 from motpose_core.device import resolve_device
 from motpose_core.model.criterion import SetCriterion
 from motpose_core.model.matcher import HungarianMatcher
@@ -292,8 +292,7 @@ def save_training_checkpoint(path: Path, model: nn.Module, cfg: TrainConfig, ext
 
 def read_training_state(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any], dict[str, Any]]:
     """(model state dict, extra, training state) of a `last.pt`; names the file when it cannot resume."""
-    state, _, extra = read_checkpoint(path)
-    payload = torch.load(path, map_location="cpu", weights_only=True)
+    state, _, extra, payload = read_checkpoint_payload(path)
     if "training" not in payload:
         raise ConfigError(f"{path}: has no training state (only last.pt checkpoints can be resumed)")
     return state, extra, payload["training"]
