@@ -263,3 +263,17 @@ def test_two_process_gloo_ddp_step(tmp_path):
     records = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
     assert len(records) == 1  # only rank 0 logs
     assert (tmp_path / "run" / "last.pt").is_file()
+
+
+def test_command_line_overrides_config_fields(tmp_path):
+    path = tmp_path / "cfg.yaml"
+    path.write_text(yaml.safe_dump(tiny_config(tmp_path, optim={"epochs": 3, "patience": 2})))
+    parser = __import__("argparse").ArgumentParser()
+    command.add_arguments(parser)
+    args = parser.parse_args(["--config", str(path), "--epochs", "5", "--patience", "0",
+                              "--out-dir", str(tmp_path / "o")])
+    cfg = command.apply_overrides(load_train_config(path), args)
+    assert (cfg.optim.epochs, cfg.optim.patience, cfg.out_dir) == (5, 0, str(tmp_path / "o"))
+    with pytest.raises(ConfigError, match=r"optim\.patience"):
+        command.apply_overrides(load_train_config(path), parser.parse_args(["--config", str(path),
+                                                                            "--patience", "-1"]))

@@ -17,6 +17,13 @@ $M generate --out $DATA --split test_pick3 test_move3 test_pick_bad --sequences 
 OMP_NUM_THREADS=1 $M train --config config/synpick_lite.yaml --no-progress &
 OMP_NUM_THREADS=1 $M train --config config/synpick_lite_single.yaml --no-progress &
 wait
+# A second schedule with the same budget for both: a new run (fresh optimiser, warm-up and cosine
+# decay, early stopping) from the last checkpoint of each first run.
+OMP_NUM_THREADS=1 $M train --config config/synpick_lite.yaml --init-from runs/synpick_lite/last.pt \
+    --out-dir runs/synpick_lite_stage2 --no-progress &
+OMP_NUM_THREADS=1 $M train --config config/synpick_lite_single.yaml --init-from runs/synpick_lite_single/last.pt \
+    --out-dir runs/synpick_lite_single_stage2 --no-progress &
+wait
 
 # Checkpoint (best.pt by validation loss, or last.pt) and score threshold are chosen on the
 # held-out validation sequences by ADD(-S) AUC, never on the test split.

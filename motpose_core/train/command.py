@@ -25,6 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data-root", help="dataset folder (overrides data.root)")
     parser.add_argument("--device", help="cpu | cuda | cuda:N (overrides device)")
     parser.add_argument("--epochs", type=int, help="overrides optim.epochs")
+    parser.add_argument("--patience", type=int, help="overrides optim.patience (0: no early stopping)")
     parser.add_argument("--workers", type=int, help="overrides workers")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -40,6 +41,8 @@ def apply_overrides(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
         data["device"] = args.device
     if args.epochs is not None:
         data["optim"]["epochs"] = args.epochs
+    if args.patience is not None:
+        data["optim"]["patience"] = args.patience
     if args.workers is not None:
         data["workers"] = args.workers
     return train_config_from_dict(data, cfg.source)
