@@ -2,7 +2,7 @@
 # Reproduces the shipped models and the README's results on our SynPick-style benchmark:
 # generate the benchmark split set (fixed seeds), train the lite model with and without temporal
 # fusion under the same budget, evaluate both on the test splits, draw the training curves.
-# About 1.5 h on 2 CPU cores (the two trainings run side by side, one core each, about 70 min).
+# About 3 h on 2 CPU cores (two schedules; the two trainings run side by side, one core each).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 M=.venv/bin/motpose
@@ -18,11 +18,14 @@ OMP_NUM_THREADS=1 $M train --config config/synpick_lite.yaml --no-progress &
 OMP_NUM_THREADS=1 $M train --config config/synpick_lite_single.yaml --no-progress &
 wait
 # A second schedule with the same budget for both: a new run (fresh optimiser, warm-up and cosine
-# decay, early stopping) from the last checkpoint of each first run.
+# decay) from the last checkpoint of each first run, all 14 epochs (no early stopping: on the noisy
+# 24-window validation loss it stopped the single-frame run after 6 epochs while its validation
+# ADD-S was rising; the fused run was stopped after 13 and resumed with --patience 0, which gives
+# the same weights as this command).
 OMP_NUM_THREADS=1 $M train --config config/synpick_lite.yaml --init-from runs/synpick_lite/last.pt \
-    --out-dir runs/synpick_lite_stage2 --no-progress &
+    --out-dir runs/synpick_lite_stage2 --patience 0 --no-progress &
 OMP_NUM_THREADS=1 $M train --config config/synpick_lite_single.yaml --init-from runs/synpick_lite_single/last.pt \
-    --out-dir runs/synpick_lite_single_stage2 --no-progress &
+    --out-dir runs/synpick_lite_single_stage2 --patience 0 --no-progress &
 wait
 
 # Checkpoint (best.pt by validation loss, or last.pt) and score threshold are chosen on the
