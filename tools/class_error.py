@@ -3,7 +3,7 @@ queries (Hungarian matching, as in training) whose top class, no-object included
 The first thing to check when a model trained from scratch detects little.
 
     .venv/bin/python tools/class_error.py models/motpose_lite.pt --data data/synpick_lite/train_pick3 \\
-        --sequences 6 --out results/class_error.json
+        --sequences 6 --out results/class_error_train.json
 """
 
 from __future__ import annotations

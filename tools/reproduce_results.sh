@@ -31,14 +31,14 @@ wait
 # Checkpoint (best.pt by validation loss, or last.pt) and score threshold are chosen on the
 # held-out validation sequences by ADD(-S) AUC, never on the test split.
 mkdir -p results
-.venv/bin/python tools/select_threshold.py config/synpick_lite.yaml runs/synpick_lite/best.pt \
-    --out results/threshold_fused_best.json  # best.pt = last.pt (the last epoch was the best)
 for c in best last; do
-  .venv/bin/python tools/select_threshold.py config/synpick_lite_single.yaml runs/synpick_lite_single/$c.pt \
+  .venv/bin/python tools/select_threshold.py config/synpick_lite.yaml runs/synpick_lite_stage2/$c.pt \
+      --out results/threshold_fused_$c.json
+  .venv/bin/python tools/select_threshold.py config/synpick_lite_single.yaml runs/synpick_lite_single_stage2/$c.pt \
       --out results/threshold_single_$c.json
 done
-$M export runs/synpick_lite/best.pt models/motpose_lite.pt               # = last.pt (epoch 13, the last)
-$M export runs/synpick_lite_single/last.pt models/motpose_lite_single.pt # last.pt won on validation
+$M export runs/synpick_lite_stage2/best.pt models/motpose_lite.pt               # epoch 9: won on validation
+$M export runs/synpick_lite_single_stage2/best.pt models/motpose_lite_single.pt # epoch 2: won on validation
 
 THR=0.05  # tied best validation threshold of both models (with 0.02 and 0.1; COCO's detections start at 0.05)
 $M evaluate --checkpoint models/motpose_lite.pt --data $TEST --informed --score-threshold $THR \
@@ -47,7 +47,11 @@ $M evaluate --checkpoint models/motpose_lite_single.pt --data $TEST --informed -
     --skip-first 3 --out results/single.json --no-progress | tee results/single.txt  # the fused T-1
 cp runs/synpick_lite/metrics.jsonl results/train_fused.jsonl
 cp runs/synpick_lite_single/metrics.jsonl results/train_single.jsonl
-$M plot-training fused=results/train_fused.jsonl single-frame=results/train_single.jsonl \
-    --out results/training_curves.png
-.venv/bin/python tools/class_error.py models/motpose_lite.pt models/motpose_lite_single.pt \
-    --data $DATA/train_pick3 --sequences 6 --out results/class_error.json
+cp runs/synpick_lite_stage2/metrics.jsonl results/train_fused_stage2.jsonl
+cp runs/synpick_lite_single_stage2/metrics.jsonl results/train_single_stage2.jsonl
+$M plot-training fused=results/train_fused.jsonl,results/train_fused_stage2.jsonl \
+    single-frame=results/train_single.jsonl,results/train_single_stage2.jsonl --out results/training_curves.png
+for split in train_pick3 test_pick3; do  # class error on seen (6 sequences) and unseen (5) frames
+  .venv/bin/python tools/class_error.py models/motpose_lite.pt models/motpose_lite_single.pt \
+      --data $DATA/$split --sequences 6 --out results/class_error_${split%%_*}.json
+done
