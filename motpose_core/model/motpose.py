@@ -73,29 +73,29 @@ class MOTPose(nn.Module):
     def encode_frames(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(M, 3, H, W) images in [0, 1] -> decoder outputs of every layer (L, M, N, d) and, with
         query selection, the queries' reference boxes (M, N, 4) cxcywh (else None)."""
-        hs, _, reference = self._encode(images)
+        hs, _, reference = self._encode(images, dense_outputs=False)
         return hs, reference
 
-    def _encode(self, images: torch.Tensor
+    def _encode(self, images: torch.Tensor, dense_outputs: bool
                 ) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor | None]:
         """(M, 3, H, W) -> decoder outputs (L, M, N, d), the dense encoder outputs ("enc_logits"
         (M, h, w, C+1), with query selection "enc_boxes" (M, h, w, 4); empty without the encoder
-        class head) and the reference boxes (M, N, 4) or None."""
+        class head, and without `dense_outputs` unless query selection needs them) and the
+        reference boxes (M, N, 4) or None."""
         features = self.backbone(normalize_images(images))  # (M, d, h, w)
         pos = self.position(features)
-        if self.encoder_class_head is None:
-            hs, _ = self.transformer(features, pos, self.query_embed.weight)
-            return hs, {}, None
+        if not self.cfg.query_selection:
+            hs, memory = self.transformer(features, pos, self.query_embed.weight)  # learned queries
+            dense = {}
+            if dense_outputs and self.encoder_class_head is not None:
+                dense["enc_logits"] = self.encoder_class_head(memory.unflatten(1, features.shape[-2:]))
+            return hs, dense, None
         memory, pos = self.transformer.encode(features, pos)  # (M, hw, d) each
         memory_grid = memory.unflatten(1, features.shape[-2:])  # (M, h, w, d)
-        dense = {"enc_logits": self.encoder_class_head(memory_grid)}
-        if self.cfg.query_selection:
-            dense["enc_boxes"] = self.query_selection.proposals(memory_grid)
-            tgt, query_pos, reference = self.query_selection(memory_grid, dense["enc_logits"],
-                                                             dense["enc_boxes"])
-            return self.transformer.decode(tgt, memory, pos, query_pos), dense, reference
-        query_pos = self.query_embed.weight[None].expand(memory.shape[0], -1, -1)  # (M, N, d)
-        return self.transformer.decode(torch.zeros_like(query_pos), memory, pos, query_pos), dense, None
+        dense = {"enc_logits": self.encoder_class_head(memory_grid),
+                 "enc_boxes": self.query_selection.proposals(memory_grid)}
+        tgt, query_pos, reference = self.query_selection(memory_grid, dense["enc_logits"], dense["enc_boxes"])
+        return self.transformer.decode(tgt, memory, pos, query_pos), dense, reference
 
     @property
     def _state_has_keypoints(self) -> bool:
@@ -152,7 +152,7 @@ class MOTPose(nn.Module):
         its own earlier frames of the window only (as streaming would produce them).
         """
         b, t = self._check_inputs(images, K)
-        hs, dense, reference = self._encode(images.flatten(0, 1))  # (L, B*T, N, d), ..., (B*T, N, 4)
+        hs, dense, reference = self._encode(images.flatten(0, 1), dense_outputs=True)  # (L, B*T, N, d), ...
         hs = hs.unflatten(1, (b, t))  # (L, B, T, N, d)
         if reference is not None:
             reference = reference.unflatten(0, (b, t))  # (B, T, N, 4)
