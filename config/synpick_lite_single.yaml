@@ -8,8 +8,10 @@
 # Data (320x240, as here):
 #   motpose generate --out data/synpick_lite --split train_pick3 train_move3 train_pick_bad \
 #     --sequences 48 --frames 24 --resolution 320x240 --objects 6 --seed 1 --workers 2
-# Train:
-#   motpose train --config config/synpick_lite.yaml
+# Train (the shipped model: this, then a second schedule from its last checkpoint):
+#   motpose train --config config/synpick_lite_single.yaml
+#   motpose train --config config/synpick_lite_single.yaml --init-from runs/synpick_lite_single/last.pt \
+#     --out-dir runs/synpick_lite_single_stage2 --patience 0
 model:
   backbone: resnet18        # DEVIATION: ResNet-50 in the paper
   pretrained: null          # a torchvision ImageNet resnet18 state-dict file helps a lot if you have one
