@@ -221,8 +221,9 @@ class _Client:
         time.sleep(0.2)
         with self._lock:
             got = {k: self.received[k] for k in sent if k in self.received}
-        latencies = [(got[k][0] - sent[k]) * 1e3 for k in sorted(got)]
-        deserialised = [(got[k][1] - sent[k]) * 1e3 for k in sorted(got)]
+        keys = sorted(got)
+        latencies = [(got[k][0] - sent[k]) * 1e3 for k in keys]
+        deserialised = [(got[k][1] - sent[k]) * 1e3 for k in keys]
         arrivals = [a for a, _ in got.values()]
         span = (max(arrivals) - min(arrivals)) if len(got) > 1 else float("nan")
         return {"frames_sent": len(sent), "frames_received": len(got),
