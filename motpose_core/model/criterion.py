@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from motpose_core.geometry import ibb_edges
-from motpose_core.model.geometry import CROSS_RATIO_SQ, cross_ratio_sq
+from motpose_core.model.geometry import CROSS_RATIO_SQ, cell_centres, cross_ratio_sq
 from motpose_core.model.matcher import HungarianMatcher, box_cxcywh_to_xyxy, generalized_box_iou
 
 LOGGED_METRICS = ("class_error",)  # returned with the loss terms, not part of the total
@@ -77,8 +77,7 @@ def cell_assignment(boxes: torch.Tensor, h: int, w: int) -> torch.Tensor:
     out = torch.full((h, w), -1, dtype=torch.int64, device=boxes.device)
     if boxes.numel() == 0:
         return out
-    ys = (torch.arange(h, device=boxes.device, dtype=boxes.dtype) + 0.5) / h
-    xs = (torch.arange(w, device=boxes.device, dtype=boxes.dtype) + 0.5) / w
+    ys, xs = cell_centres(h, w, boxes.device, boxes.dtype)
     x1, y1, x2, y2 = box_cxcywh_to_xyxy(boxes)[:, :, None, None].unbind(1)  # (n, 1, 1) each
     inside = ((xs[None, None] >= x1) & (xs[None, None] <= x2)
               & (ys[None, :, None] >= y1) & (ys[None, :, None] <= y2))  # (n, h, w)
@@ -89,7 +88,11 @@ def cell_assignment(boxes: torch.Tensor, h: int, w: int) -> torch.Tensor:
 
 def cell_labels(boxes: torch.Tensor, labels: torch.Tensor, h: int, w: int, no_object: int) -> torch.Tensor:
     """(h, w) class index per cell: the label of its `cell_assignment` box, `no_object` where none."""
-    index = cell_assignment(boxes, h, w)
+    return assigned_labels(cell_assignment(boxes, h, w), labels, no_object)
+
+
+def assigned_labels(index: torch.Tensor, labels: torch.Tensor, no_object: int) -> torch.Tensor:
+    """The labels (n,) of a `cell_assignment` grid (h, w), `no_object` where it is -1."""
     padded = torch.cat([labels.to(index.device), labels.new_full((1,), no_object).to(index.device)])
     return padded[index]  # index -1 picks the appended no-object label
 
@@ -179,10 +182,15 @@ class SetCriterion(nn.Module):
         if "frame_embeddings" in outputs:
             losses["loss_temporal"] = temporal_consistency_loss(outputs["frame_embeddings"],
                                                                 outputs.get("frame_references"))
-        if "enc_logits" in outputs:
-            losses["loss_enc_cls"] = self.encoder_class_loss(outputs["enc_logits"], [t for _, t in pairs])
-        if "enc_boxes" in outputs:
-            losses.update(self.encoder_box_loss(outputs["enc_boxes"], [t for _, t in pairs]))
+        dense = [key for key in ("enc_logits", "enc_boxes") if key in outputs]
+        if dense:
+            frame_targets = [t for _, t in pairs]
+            h, w = outputs[dense[0]].shape[2:4]
+            cells = [[cell_assignment(t["boxes"], h, w) for t in targets] for targets in frame_targets]
+            if "enc_logits" in outputs:
+                losses["loss_enc_cls"] = self.encoder_class_loss(outputs["enc_logits"], frame_targets, cells)
+            if "enc_boxes" in outputs:
+                losses.update(self.encoder_box_loss(outputs["enc_boxes"], frame_targets, cells))
         losses["loss"] = self.weighted_total(losses)
         return losses
 
@@ -239,31 +247,31 @@ class SetCriterion(nn.Module):
         target_classes[src] = labels
         return F.cross_entropy(logits.float().transpose(1, 2), target_classes, self.empty_weight)
 
-    def encoder_class_loss(self, enc_logits: torch.Tensor,
-                           frame_targets: list[list[dict[str, torch.Tensor]]]) -> torch.Tensor:
+    def encoder_class_loss(self, enc_logits: torch.Tensor, frame_targets: list[list[dict[str, torch.Tensor]]],
+                           cells: list[list[torch.Tensor]]) -> torch.Tensor:
         """Dense class NLL of encoder cells (module docstring): enc_logits (B, T, h, w, C+1), targets of
-        the last F <= T frames of the window (oldest first; one dict per image each)."""
+        the last F <= T frames of the window (oldest first; one dict per image each) and their
+        `cell_assignment` grids (h, w) in the same layout."""
         frames = len(frame_targets)
         logits = enc_logits[:, enc_logits.shape[1] - frames:]  # (B, F, h, w, C+1)
-        h, w = logits.shape[2:4]
-        labels = torch.stack([torch.stack([cell_labels(t["boxes"], t["labels"], h, w, self.num_classes)
-                                           for t in targets]) for targets in frame_targets], dim=1)
+        labels = torch.stack([torch.stack([assigned_labels(c, t["labels"], self.num_classes)
+                                           for t, c in zip(targets, grids, strict=True)])
+                              for targets, grids in zip(frame_targets, cells, strict=True)], dim=1)
         return F.cross_entropy(logits.float().flatten(0, 3), labels.to(logits.device).flatten(),
                                self.empty_weight)
 
-    def encoder_box_loss(self, enc_boxes: torch.Tensor,
-                         frame_targets: list[list[dict[str, torch.Tensor]]]) -> dict[str, torch.Tensor]:
+    def encoder_box_loss(self, enc_boxes: torch.Tensor, frame_targets: list[list[dict[str, torch.Tensor]]],
+                         cells: list[list[torch.Tensor]]) -> dict[str, torch.Tensor]:
         """Dense box L1 and 1 - GIoU of the boxes encoder cells propose, enc_boxes (B, T, h, w, 4),
         against the `cell_assignment` box of every covered cell, averaged over the covered cells of
-        the last F <= T frames (targets as in `encoder_class_loss`); 0 when no cell is covered."""
+        the last F <= T frames (targets and cells as in `encoder_class_loss`); 0 when no cell is covered."""
         frames = len(frame_targets)
         boxes = enc_boxes[:, enc_boxes.shape[1] - frames:].float()  # (B, F, h, w, 4)
-        h, w = boxes.shape[2:4]
         preds, goals = [], []
-        for f, targets in enumerate(frame_targets):
-            for b, target in enumerate(targets):
+        for f, (targets, grids) in enumerate(zip(frame_targets, cells, strict=True)):
+            for b, (target, index) in enumerate(zip(targets, grids, strict=True)):
                 gt = target["boxes"].to(boxes.device).float()
-                index = cell_assignment(gt, h, w)  # (h, w)
+                index = index.to(boxes.device)
                 covered = index >= 0
                 preds.append(boxes[b, f][covered])
                 goals.append(gt[index[covered]])

@@ -83,6 +83,14 @@ def cross_ratio_sq(keypoints: torch.Tensor) -> torch.Tensor:
     return (sq(a, c) * sq(b, d)) / (sq(b, c) * sq(a, d)).clamp(min=1e-12)
 
 
+def cell_centres(h: int, w: int, device: torch.device | None = None,
+                 dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+    """Normalised centres of the cells of an h x w grid over the image: ys (h,), xs (w,)."""
+    ys = (torch.arange(h, device=device, dtype=dtype) + 0.5) / h
+    xs = (torch.arange(w, device=device, dtype=dtype) + 0.5) / w
+    return ys, xs
+
+
 def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
     """logit(x) for x in [0, 1], clamped away from +-inf."""
     x = x.clamp(0.0, 1.0)

@@ -34,12 +34,17 @@ class PositionEmbeddingSine(nn.Module):
         x = torch.arange(1, w + 1, dtype=torch.float32, device=features.device)
         y = y / (h + eps) * self.scale  # (h,)
         x = x / (w + eps) * self.scale  # (w,)
-        i = torch.arange(self.num_pos_feats, dtype=torch.float32, device=features.device)
-        dim_t = self.temperature ** (2 * torch.div(i, 2, rounding_mode="floor") / self.num_pos_feats)
+        dim_t = _wavelengths(self.num_pos_feats, self.temperature, features.device)
         pos_y = _interleave(y[:, None] / dim_t)  # (h, d/2)
         pos_x = _interleave(x[:, None] / dim_t)  # (w, d/2)
         pos = torch.cat([pos_y[:, None, :].expand(h, w, -1), pos_x[None, :, :].expand(h, w, -1)], dim=-1)
         return pos.permute(2, 0, 1)[None].expand(b, -1, -1, -1).to(features.dtype)  # (B, d, h, w)
+
+
+def _wavelengths(count: int, temperature: float, device: torch.device) -> torch.Tensor:
+    """(count,) divisors of the sine encodings: temperature^(2 floor(i / 2) / count), one per feature."""
+    i = torch.arange(count, dtype=torch.float32, device=device)
+    return temperature ** (2 * torch.div(i, 2, rounding_mode="floor") / count)
 
 
 def _interleave(angles: torch.Tensor) -> torch.Tensor:
@@ -61,8 +66,7 @@ def box_sine_encoding(boxes: torch.Tensor, dim: int, temperature: float = 10000.
     if dim % 8:
         raise ValueError(f"the box sine encoding needs a dimension divisible by 8, got {dim}")
     per_value = dim // 4
-    i = torch.arange(per_value, dtype=torch.float32, device=boxes.device)
-    dim_t = temperature ** (2 * torch.div(i, 2, rounding_mode="floor") / per_value)
+    dim_t = _wavelengths(per_value, temperature, boxes.device)
     angles = boxes.float()[..., None] * (2 * math.pi) / dim_t  # (..., 4, dim/4)
     lead = angles.shape[:-2]
     return _interleave(angles.reshape(-1, per_value)).reshape(*lead, dim).to(boxes.dtype)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from motpose_core.model.geometry import inverse_sigmoid
+from motpose_core.model.geometry import cell_centres, inverse_sigmoid
 from motpose_core.model.heads import MLP
 from motpose_core.model.position_encoding import box_sine_encoding
 
@@ -29,9 +29,7 @@ BOX_PRIOR = 0.1  # side of a cell's initial proposal, normalised to the image
 
 def cell_anchors(h: int, w: int, device: torch.device | None = None) -> torch.Tensor:
     """(h, w, 4) cxcywh boxes of side BOX_PRIOR centred on the cells of an h x w grid over the image."""
-    ys = (torch.arange(h, dtype=torch.float32, device=device) + 0.5) / h
-    xs = (torch.arange(w, dtype=torch.float32, device=device) + 0.5) / w
-    cy, cx = torch.meshgrid(ys, xs, indexing="ij")  # (h, w) each
+    cy, cx = torch.meshgrid(*cell_centres(h, w, device), indexing="ij")  # (h, w) each
     size = torch.full_like(cx, BOX_PRIOR)
     return torch.stack([cx, cy, size, size], dim=-1)
 

@@ -42,17 +42,21 @@ def chain_metrics(stages: list[list[dict]]) -> list[dict]:
     chained: list[dict] = []
     step_offset, epoch_offset = 0, 0
     for records in stages:
-        for record in records:
-            moved = dict(record)
-            if "step" in moved:
-                moved["step"] = moved["step"] + step_offset
-            if "epoch" in moved:
-                moved["epoch"] = moved["epoch"] + epoch_offset
-            chained.append(moved)
-        if chained:
-            step_offset = max((r["step"] for r in chained if "step" in r), default=step_offset)
-            epoch_offset = max((r["epoch"] for r in chained if "epoch" in r), default=epoch_offset - 1) + 1
+        moved = [_shifted(r, step_offset, epoch_offset) for r in records]
+        chained += moved
+        step_offset = max((r["step"] for r in moved if "step" in r), default=step_offset)
+        epoch_offset = max((r["epoch"] + 1 for r in moved if "epoch" in r), default=epoch_offset)
     return chained
+
+
+def _shifted(record: dict, steps: int, epochs: int) -> dict:
+    """A copy of a metrics record with `steps` and `epochs` added to its step and epoch."""
+    moved = dict(record)
+    if "step" in moved:
+        moved["step"] += steps
+    if "epoch" in moved:
+        moved["epoch"] += epochs
+    return moved
 
 
 def plot_training_curves(runs: dict[str, list[dict]], out: str | Path) -> Path:
