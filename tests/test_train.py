@@ -48,6 +48,7 @@ def test_shipped_configs(repo_root):
     ("loss", {"weights": {"pose": "heavy"}}, "loss.weights.pose"),
     ("data", {"window": 5}, "data.window"),
     ("data", {"min_visib": 2.0}, "data.min_visib"),
+    ("data", {"val_score_threshold": 1.0}, "data.val_score_threshold"),
     ("model", {"d_model": 33}, "d_model"),
     ("loss", {"weights": {"enc_cls": 1.0}}, "loss.weights.enc_cls"),  # needs model.encoder_class_head
     ("loss", {"weights": {"enc_bbox": 5.0}}, "loss.weights.enc_bbox"),  # needs model.query_selection
@@ -277,3 +278,27 @@ def test_command_line_overrides_config_fields(tmp_path):
     with pytest.raises(ConfigError, match=r"optim\.patience"):
         command.apply_overrides(load_train_config(path), parser.parse_args(["--config", str(path),
                                                                             "--patience", "-1"]))
+
+
+def test_set_overrides_any_field_and_names_a_bad_one(tmp_path):
+    path = tmp_path / "cfg.yaml"
+    path.write_text(yaml.safe_dump(tiny_config(tmp_path)))
+    parser = __import__("argparse").ArgumentParser()
+    command.add_arguments(parser)
+
+    def apply(*sets):
+        argv = ["--config", str(path)] + [arg for item in sets for arg in ("--set", item)]
+        return command.apply_overrides(load_train_config(path), parser.parse_args(argv))
+
+    cfg = apply("data.val_holdout=0.25", "optim.monitor=val_adds_auc", "model.num_queries=4", "seed=3")
+    got = (cfg.data.val_holdout, cfg.optim.monitor, cfg.model.num_queries, cfg.seed)
+    assert got == (0.25, "val_adds_auc", 4, 3)
+    with pytest.raises(ConfigError, match=r"data\.val_holdout"):
+        apply("data.val_holdout=2")  # validated like the file
+    with pytest.raises(ConfigError, match=r"data\.holdout: unknown field"):
+        apply("data.holdout=0.1")
+    with pytest.raises(ConfigError, match=r"--set optim\.lr\.x: optim\.lr is not a config section"):
+        apply("optim.lr.x=1")
+    with pytest.raises(ConfigError, match="expected FIELD=VALUE"):
+        apply("optim.lr")
+

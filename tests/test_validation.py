@@ -40,7 +40,10 @@ def _config(root, out_dir, **optim):
 
 @pytest.mark.slow
 def test_training_logs_pose_metrics_and_can_monitor_them(dataset, tmp_path):
+    from motpose_core.train.engine import split_sequences
+
     cfg = _config(dataset, tmp_path / "run", monitor="val_add_s_auc", monitor_mode="max")
+    cfg.data.val_score_threshold = 0.0
     result = train(cfg, progress=False)
     records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     epoch = next(r for r in records if r.get("type") == "epoch")
@@ -49,6 +52,12 @@ def test_training_logs_pose_metrics_and_can_monitor_them(dataset, tmp_path):
     assert 0.0 <= epoch["val"]["val_add_s_auc"] <= 100.0
     assert epoch["val"]["val_ce"] >= 0.0
     assert result.best_metric == pytest.approx(epoch["val"]["val_add_s_auc"])
+    # the set metrics count the detections above the configured validation threshold
+    catalog = load_catalog()
+    val_seqs = split_sequences(cfg, catalog)[1]
+    at_zero, at_default = (pose_validator(val_seqs, catalog, t)(result.model, cfg, 0) for t in (0.0, 0.5))
+    assert epoch["val"]["val_ce"] == pytest.approx(at_zero["val_ce"])
+    assert at_zero["val_ce"] != pytest.approx(at_default["val_ce"])
 
 
 def test_validator_agrees_with_the_evaluation(dataset, tmp_path):

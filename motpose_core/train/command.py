@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
+
+import yaml
 
 from motpose_core.catalog import CatalogError
 from motpose_core.checkpoint import CheckpointError
@@ -27,6 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--epochs", type=int, help="overrides optim.epochs")
     parser.add_argument("--patience", type=int, help="overrides optim.patience (0: no early stopping)")
     parser.add_argument("--workers", type=int, help="overrides workers")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", dest="set_fields",
+                        help="overrides any config field, VALUE in YAML (e.g. --set data.val_holdout=0.03 "
+                             "--set optim.monitor=val_adds_auc); repeatable")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -45,7 +51,27 @@ def apply_overrides(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
         data["optim"]["patience"] = args.patience
     if args.workers is not None:
         data["workers"] = args.workers
+    for item in args.set_fields:
+        set_field(data, item)
     return train_config_from_dict(data, cfg.source)
+
+
+def set_field(data: dict[str, Any], item: str) -> None:
+    """Apply one `--set section.field=value` to the config mapping `data` (VALUE parsed as YAML)."""
+    name, sep, text = item.partition("=")
+    if not sep or not name:
+        raise ConfigError(f"--set {item!r}: expected FIELD=VALUE, e.g. optim.lr=1e-4")
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--set {name}: VALUE is not valid YAML ({exc})") from exc
+    *sections, key = name.split(".")
+    node = data
+    for depth, section in enumerate(sections):
+        node = node.get(section)
+        if not isinstance(node, dict):
+            raise ConfigError(f"--set {name}: {'.'.join(sections[:depth + 1])} is not a config section")
+    node[key] = value
 
 
 def run(args: argparse.Namespace) -> int:

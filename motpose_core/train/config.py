@@ -49,6 +49,7 @@ class DataConfig:
     # Each epoch, also stream the validation sequences through the model and report ADD-S / ADD(-S)
     # AUC, cardinality error, false negatives and box AP (motpose_core.train.validation).
     val_pose_metrics: bool = True
+    val_score_threshold: float = 0.5  # detections below this score do not count for the pose and set metrics
 
 
 @dataclass
@@ -253,6 +254,8 @@ def _validate(cfg: TrainConfig) -> None:
         _fail(src, "data.train_splits", "must name at least one split folder")
     if not 0.0 <= d.val_holdout < 1.0:
         _fail(src, "data.val_holdout", f"must be in [0, 1), got {d.val_holdout}")
+    if not 0.0 <= d.val_score_threshold < 1.0:
+        _fail(src, "data.val_score_threshold", f"must be in [0, 1), got {d.val_score_threshold}")
     if not 0.0 <= d.min_visib <= 1.0:
         _fail(src, "data.min_visib", f"must be in [0, 1], got {d.min_visib}")
     if not 0.0 < lo.eos_coef <= 1.0:

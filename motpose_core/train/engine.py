@@ -394,7 +394,7 @@ class Trainer:
         if validate_fn is None and cfg.data.val_pose_metrics and val_seqs:
             from motpose_core.train.validation import pose_validator
 
-            validate_fn = pose_validator(val_seqs, catalog)
+            validate_fn = pose_validator(val_seqs, catalog, cfg.data.val_score_threshold)
         self.train_loader = build_loader(train_ds, cfg, self.info, True, self.device, collate_fn)
         self.val_loader = None
         if val_ds is not None:
