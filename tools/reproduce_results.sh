@@ -32,10 +32,8 @@ wait
 # held-out validation sequences by ADD(-S) AUC, never on the test split.
 mkdir -p results
 for c in best last; do
-  .venv/bin/python tools/select_threshold.py config/synpick_lite.yaml runs/synpick_lite_stage2/$c.pt \
-      --out results/threshold_fused_$c.json
-  .venv/bin/python tools/select_threshold.py config/synpick_lite_single.yaml runs/synpick_lite_single_stage2/$c.pt \
-      --out results/threshold_single_$c.json
+  .venv/bin/python tools/select_threshold.py runs/synpick_lite_stage2/$c.pt --out results/threshold_fused_$c.json
+  .venv/bin/python tools/select_threshold.py runs/synpick_lite_single_stage2/$c.pt --out results/threshold_single_$c.json
 done
 $M export runs/synpick_lite_stage2/best.pt models/motpose_lite.pt               # epoch 9: won on validation
 $M export runs/synpick_lite_single_stage2/best.pt models/motpose_lite_single.pt # epoch 2: won on validation

@@ -1,8 +1,9 @@
 """Choose the detection score threshold of a checkpoint on its validation sequences (the ones
-`motpose train` held out), never on the test split: the model runs once, then every candidate
-threshold is scored; prints and saves the table and the threshold with the best ADD(-S) AUC.
+its `motpose train` run held out, read from the training config stored in the checkpoint), never
+on the test split: the model runs once, then every candidate threshold is scored; prints and saves
+the table and the threshold with the best ADD(-S) AUC.
 
-    .venv/bin/python tools/select_threshold.py CONFIG CHECKPOINT --out results/threshold.json
+    .venv/bin/python tools/select_threshold.py runs/synpick_lite/best.pt --out results/threshold.json
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from motpose_core.checkpoint import load_checkpoint
 from motpose_core.eval.evaluator import evaluate_predictions
 from motpose_core.eval.inference import run_model
 from motpose_core.model.streaming import StreamingPredictor
-from motpose_core.train.config import load_train_config
+from motpose_core.train.config import train_config_from_dict
 from motpose_core.train.engine import split_sequences
 from motpose_core.train.validation import pose_summary
 
@@ -25,14 +26,16 @@ CANDIDATES = (0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("config", help="the training config (says which sequences were held out)")
-    parser.add_argument("checkpoint")
+    parser.add_argument("checkpoint", help="a checkpoint written by motpose train (best.pt, last.pt)")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
-    cfg = load_train_config(args.config)
+    model, _, extra = load_checkpoint(args.checkpoint)
+    if "train_config" not in extra:
+        parser.error(f"{args.checkpoint}: holds no training config (an exported model?); "
+                     "give a checkpoint written by motpose train")
+    cfg = train_config_from_dict(extra["train_config"], f"{args.checkpoint} (its training config)")
     catalog = load_catalog(cfg.data.catalog, cfg.data.models_dir)
     _, val_seqs = split_sequences(cfg, catalog)
-    model, _, _ = load_checkpoint(args.checkpoint)
     predictor = StreamingPredictor(model, catalog, score_threshold=min(CANDIDATES))
     predictions = run_model(predictor, val_seqs, informed=False, progress=False)
     rows = []
@@ -48,7 +51,7 @@ def main() -> None:
     best = max(rows, key=lambda r: r["add_s"])
     print(f"best threshold on the validation sequences: {best['threshold']}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"checkpoint": args.checkpoint, "config": args.config,
+    args.out.write_text(json.dumps({"checkpoint": args.checkpoint,
                                     "validation_sequences": [str(s.path) for s in val_seqs],
                                     "rows": rows, "best": best}, indent=2))
 

@@ -2,8 +2,10 @@
 deployed (StreamingPredictor, frame by frame), scored with the evaluation metrics.
 
 `pose_validator(...)` returns the `validate_fn(model, cfg, epoch) -> dict` hook of the training
-engine. Its keys can be watched by early stopping (`optim.monitor`): `val_add_s_auc`,
-`val_adds_auc` (mean over objects, 0..100), `val_ce`, `val_fn` (all splits) and `val_ap` (COCO box AP).
+engine. Its keys can be watched by early stopping (`optim.monitor`): `val_adds_auc` (ADD-S AUC) and
+`val_add_s_auc` (ADD(-S) AUC), both means over objects in 0..100, `val_ce`, `val_fn` (all splits) and
+`val_ap` (COCO box AP). The pose and set metrics count the detections scoring at least
+`data.val_score_threshold`.
 """
 
 from __future__ import annotations
