@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -98,6 +99,9 @@ def test_config_from_dict_round_trip_and_errors():
     with pytest.raises(ValueError, match="'window'"):
         ModelConfig.from_dict({"window": 1})
     assert ModelConfig.from_dict({"window": 1, "temporal_fusion": False}).window == 1
+    with pytest.raises(ValueError, match="'tefm_norm_init'"):
+        ModelConfig.from_dict({"tefm_norm_init": 0})
+    assert ModelConfig.from_dict({"tefm_norm_init": 1}).tefm_norm_init == 1.0
 
 
 # ---- backbone ------------------------------------------------------------------------------------
@@ -415,6 +419,21 @@ def test_tefm_and_tofm_shapes_gradients_and_empty_past():
     assert torch.equal(tofm(cur_p, past_p[:, :0], rfe[:0]), cur_p)
     # Offsets matter: the same past at other distances fuses differently.
     assert not torch.allclose(tefm(cur, past, relative_frame_encoding(offsets + 1, D)), fused)
+
+
+def test_tefm_norm_init_scales_the_initial_fusion_offset():
+    cur, past = torch.randn(2, N, D), torch.randn(2, T - 1, N, D)
+    rfe = relative_frame_encoding(torch.arange(T - 1, 0, -1), D)
+    offsets = []
+    for norm_init in (1.0, 0.1):
+        torch.manual_seed(0)
+        tefm = TEFM(D, 2, 0.0, norm_init)
+        offsets.append(tefm(cur, past, rfe) - cur)
+    torch.testing.assert_close(offsets[1], 0.1 * offsets[0])
+    # LayerNorm output per token has norm sqrt(D) at weight 1
+    torch.testing.assert_close(offsets[0].norm(dim=-1), torch.full((2, N), D ** 0.5), rtol=1e-3, atol=1e-3)
+    cfg = dataclasses.replace(tiny_cfg(), tefm_norm_init=0.25)
+    assert torch.allclose(MOTPose(cfg).tefm.norm.weight, torch.tensor(0.25))
 
 
 def test_cross_attention_equals_multihead_attention():

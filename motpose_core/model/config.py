@@ -52,6 +52,9 @@ class ModelConfig:
     # convergence aid (not in the paper): the decoder's queries are the encoder cells with the highest
     # object probability and their proposed boxes (model.query_selection); needs encoder_class_head
     query_selection: bool = False
+    # convergence aid (not in the paper; LayerScale, CaiT): the initial weight of TEFM's LayerNorm.
+    # Below 1 the fused embeddings start near the single-frame ones instead of at a full-size offset.
+    tefm_norm_init: float = 1.0
     source: str = field(default="<memory>", compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -108,7 +111,7 @@ class ModelConfig:
                   f"got {self.d_model}")
         if self.temporal_fusion and self.window < 2:
             _fail(where, "window", f"must be >= 2 with temporal_fusion, got {self.window}")
-        for name in ("f_train", "depth_prior"):
+        for name in ("f_train", "depth_prior", "tefm_norm_init"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not float(value) > 0:
                 _fail(where, name, f"must be a positive number, got {value!r}")
@@ -124,7 +127,7 @@ class ModelConfig:
                 raise ValueError(f"{source}: unknown model config field '{key}' "
                                  f"(known: {', '.join(sorted(known))})")
         values = dict(data)
-        for name in ("f_train", "depth_prior", "dropout"):
+        for name in ("f_train", "depth_prior", "dropout", "tefm_norm_init"):
             if isinstance(values.get(name), int) and not isinstance(values[name], bool):
                 values[name] = float(values[name])
         return cls(**values, source=source)

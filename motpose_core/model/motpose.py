@@ -62,7 +62,7 @@ class MOTPose(nn.Module):
             self.query_embed = nn.Embedding(cfg.num_queries, d)
         self.heads = DetectionHeads(d, cfg.num_classes)
         self.pose_heads = PoseHeads(d, cfg.depth_prior)
-        self.tefm = TEFM(d, cfg.nheads, cfg.dropout) if cfg.use_tefm else None
+        self.tefm = TEFM(d, cfg.nheads, cfg.dropout, cfg.tefm_norm_init) if cfg.use_tefm else None
         self.tofm_keypoints = TOFM(64, d, cfg.nheads, cfg.dropout) if cfg.use_tofm_keypoints else None
         self.tofm_pose = TOFM(POSE_DIM, d, cfg.nheads, cfg.dropout) if cfg.use_tofm_pose else None
         # RFE of the offsets T-1, ..., 1 (oldest past frame first); P past frames use the last P rows.

@@ -7,7 +7,8 @@ when P = 0 (start of a sequence).
 
 - TEFM: each past embedding is concatenated with its relative frame encoding (RFE) and projected
   back to d; stacked over the past frames they are key and value of a cross-attention whose query
-  is the current embeddings; LayerNorm; added to the current embeddings.
+  is the current embeddings; LayerNorm; added to the current embeddings. The LayerNorm's weight
+  starts at `norm_init` (1 as in PyTorch and the paper; a small value is LayerScale, CaiT).
 - TOFM: a linear projection of each frame's output (P values) to d plus its RFE (offset 0 for the
   current frame), cross-attention, LayerNorm, projection back to P values, added to the current
   output. The back-projection starts small (our choice) so the fused output starts near the
@@ -44,11 +45,12 @@ def cross_attention(attn: nn.MultiheadAttention, query: torch.Tensor, kv: torch.
 class TEFM(nn.Module):
     """Current (B, N, d) + past (B, P, N, d) embeddings with past_rfe (P, d) -> fused (B, N, d)."""
 
-    def __init__(self, d_model: int, nheads: int, dropout: float) -> None:
+    def __init__(self, d_model: int, nheads: int, dropout: float, norm_init: float = 1.0) -> None:
         super().__init__()
         self.frame_proj = nn.Linear(2 * d_model, d_model)
         self.cross_attn = nn.MultiheadAttention(d_model, nheads, dropout=dropout, batch_first=True)
         self.norm = nn.LayerNorm(d_model)
+        nn.init.constant_(self.norm.weight, norm_init)
 
     def forward(self, current: torch.Tensor, past: torch.Tensor, past_rfe: torch.Tensor) -> torch.Tensor:
         b, p, n, d = past.shape
