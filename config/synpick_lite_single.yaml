@@ -8,10 +8,15 @@
 # Data (320x240, as here):
 #   motpose generate --out data/synpick_lite --split train_pick3 train_move3 train_pick_bad \
 #     --sequences 48 --frames 24 --resolution 320x240 --objects 6 --seed 1 --workers 2
-# Train (the shipped model: this, then a second schedule from its last checkpoint):
+# Train (the shipped model: this, a second schedule from its last checkpoint, then a third on 4x the
+# scenes: the same generate command with --out data/synpick_lite_x4 --sequences 192):
 #   motpose train --config config/synpick_lite_single.yaml
 #   motpose train --config config/synpick_lite_single.yaml --init-from runs/synpick_lite_single/last.pt \
 #     --out-dir runs/synpick_lite_single_stage2 --patience 0
+#   motpose train --config config/synpick_lite_single.yaml --init-from runs/synpick_lite_single_stage2/last.pt \
+#     --out-dir runs/synpick_lite_single_stage3 --patience 0 --data-root data/synpick_lite_x4 \
+#     --set data.val_holdout=0.03125 --set data.val_score_threshold=0.05 \
+#     --set optim.monitor=val_add_s_auc --set optim.monitor_mode=max
 model:
   backbone: resnet18        # DEVIATION: ResNet-50 in the paper
   pretrained: null          # a torchvision ImageNet resnet18 state-dict file helps a lot if you have one

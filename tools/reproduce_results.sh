@@ -2,7 +2,7 @@
 # Reproduces the shipped models and the README's results on our SynPick-style benchmark:
 # generate the benchmark split set (fixed seeds), train the lite model with and without temporal
 # fusion under the same budget, evaluate both on the test splits, draw the training curves.
-# About 3 h on 2 CPU cores (two schedules; the two trainings run side by side, one core each).
+# About 4.5 h on 2 CPU cores (three schedules; the two trainings run side by side, one core each).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 M=.venv/bin/motpose
@@ -28,17 +28,33 @@ OMP_NUM_THREADS=1 $M train --config config/synpick_lite_single.yaml --init-from 
     --out-dir runs/synpick_lite_single_stage2 --patience 0 --no-progress &
 wait
 
-# Checkpoint (best.pt by validation loss, or last.pt) and score threshold are chosen on the
-# held-out validation sequences by ADD(-S) AUC, never on the test split.
+# A third schedule on four times the training scenes: the same generator command with 192 instead of
+# 48 sequences per split (its first 48 are the sequences above: a sequence's seed depends only on
+# (seed, split, index)); 6 sequences per split validate (sequences 186-191, unseen by the first
+# two schedules). best.pt now follows the validation ADD(-S) AUC at the deployed score threshold
+# instead of the validation loss, which hardly moved in the second schedule.
+X4=data/synpick_lite_x4
+$M generate --out $X4 --split train_pick3 train_move3 train_pick_bad --sequences 192 --frames 24 \
+    --resolution 320x240 --objects 6 --seed 1 --workers 2
+S3="--data-root $X4 --set data.val_holdout=0.03125 --set data.val_score_threshold=0.05
+    --set optim.monitor=val_add_s_auc --set optim.monitor_mode=max --patience 0 --no-progress"
+OMP_NUM_THREADS=1 $M train --config config/synpick_lite.yaml --init-from runs/synpick_lite_stage2/last.pt \
+    --out-dir runs/synpick_lite_stage3 $S3 &
+OMP_NUM_THREADS=1 $M train --config config/synpick_lite_single.yaml --init-from runs/synpick_lite_single_stage2/last.pt \
+    --out-dir runs/synpick_lite_single_stage3 $S3 &
+wait
+
+# Checkpoint (best.pt or last.pt) and score threshold are chosen on the held-out validation
+# sequences by ADD(-S) AUC, never on the test split.
 mkdir -p results
 for c in best last; do
-  .venv/bin/python tools/select_threshold.py runs/synpick_lite_stage2/$c.pt --out results/threshold_fused_$c.json
-  .venv/bin/python tools/select_threshold.py runs/synpick_lite_single_stage2/$c.pt --out results/threshold_single_$c.json
+  .venv/bin/python tools/select_threshold.py runs/synpick_lite_stage3/$c.pt --out results/threshold_fused_$c.json
+  .venv/bin/python tools/select_threshold.py runs/synpick_lite_single_stage3/$c.pt --out results/threshold_single_$c.json
 done
-$M export runs/synpick_lite_stage2/best.pt models/motpose_lite.pt               # epoch 9: won on validation
-$M export runs/synpick_lite_single_stage2/best.pt models/motpose_lite_single.pt # epoch 2: won on validation
+$M export runs/synpick_lite_stage3/best.pt models/motpose_lite.pt               # epoch 10: won on validation
+$M export runs/synpick_lite_single_stage3/best.pt models/motpose_lite_single.pt # epoch 9: won on validation
 
-THR=0.05  # tied best validation threshold of both models (with 0.02 and 0.1; COCO's detections start at 0.05)
+THR=0.05  # tied best validation threshold of both models (with 0.02; COCO's detections start at 0.05)
 $M evaluate --checkpoint models/motpose_lite.pt --data $TEST --informed --score-threshold $THR \
     --out results/fused.json --no-progress | tee results/fused.txt
 $M evaluate --checkpoint models/motpose_lite_single.pt --data $TEST --informed --score-threshold $THR \
@@ -47,8 +63,11 @@ cp runs/synpick_lite/metrics.jsonl results/train_fused.jsonl
 cp runs/synpick_lite_single/metrics.jsonl results/train_single.jsonl
 cp runs/synpick_lite_stage2/metrics.jsonl results/train_fused_stage2.jsonl
 cp runs/synpick_lite_single_stage2/metrics.jsonl results/train_single_stage2.jsonl
-$M plot-training fused=results/train_fused.jsonl,results/train_fused_stage2.jsonl \
-    single-frame=results/train_single.jsonl,results/train_single_stage2.jsonl --out results/training_curves.png
+cp runs/synpick_lite_stage3/metrics.jsonl results/train_fused_stage3.jsonl
+cp runs/synpick_lite_single_stage3/metrics.jsonl results/train_single_stage3.jsonl
+$M plot-training fused=results/train_fused.jsonl,results/train_fused_stage2.jsonl,results/train_fused_stage3.jsonl \
+    single-frame=results/train_single.jsonl,results/train_single_stage2.jsonl,results/train_single_stage3.jsonl \
+    --out results/training_curves.png
 for split in train_pick3 test_pick3; do  # class error on seen (6 sequences) and unseen (5) frames
   .venv/bin/python tools/class_error.py models/motpose_lite.pt models/motpose_lite_single.pt \
       --data $DATA/$split --sequences 6 --out results/class_error_${split%%_*}.json

@@ -14,7 +14,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-VAL_METRICS = ("val_add_s_auc", "val_adds_auc")
+VAL_METRICS = {"val_add_s_auc": "ADD(-S) AUC", "val_adds_auc": "ADD-S AUC"}  # logged key: plot label
 
 
 def read_metrics(path: str | Path) -> list[dict]:
@@ -62,7 +62,7 @@ def _shifted(record: dict, steps: int, epochs: int) -> dict:
 def plot_training_curves(runs: dict[str, list[dict]], out: str | Path) -> Path:
     """Loss per logged step and validation loss per epoch (left), validation AUCs per epoch (right)."""
     out = Path(out)
-    with_metrics = any(VAL_METRICS[0] in r.get("val", {}) for recs in runs.values() for r in recs)
+    with_metrics = any(VAL_METRICS.keys() & r.get("val", {}).keys() for recs in runs.values() for r in recs)
     columns = 2 if with_metrics else 1
     fig, axes = plt.subplots(1, columns, figsize=(5.5 * columns, 4), squeeze=False)
     loss_ax = axes[0, 0]
@@ -78,7 +78,7 @@ def plot_training_curves(runs: dict[str, list[dict]], out: str | Path) -> Path:
                 points = [(r["epoch"], r["val"][key]) for r in epochs if key in r.get("val", {})]
                 if points:
                     axes[0, 1].plot(*zip(*points, strict=True), style, color=line.get_color(),
-                                    label=f"{name} {key.removeprefix('val_')}")
+                                    label=f"{name} {VAL_METRICS[key]}")
     loss_ax.set(xlabel="step", ylabel="weighted Hungarian loss", title="loss")
     loss_ax.legend(fontsize=8)
     if with_metrics:
