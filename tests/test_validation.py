@@ -78,7 +78,7 @@ def test_validator_agrees_with_the_evaluation(dataset, tmp_path):
     assert metrics["val_add_s_auc"] == pytest.approx(expected["pose"]["mean"]["add_s"])
     assert metrics["val_ce"] == pytest.approx(expected["cardinality"]["all"]["ce"])
     with pytest.raises(ValueError, match="at least one validation sequence"):
-        pose_validator([], catalog)
+        pose_validator([], catalog, 0.5)
 
 
 def test_holdout_takes_the_last_sequences_of_every_split(tmp_path):

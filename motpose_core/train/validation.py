@@ -38,7 +38,7 @@ def pose_summary(result: dict) -> dict[str, float]:
 
 
 def pose_validator(sequences: Sequence[DataSequence], catalog: ObjectCatalog,
-                   score_threshold: float = 0.5) -> Callable[[MOTPose, object, int], dict[str, float]]:
+                   score_threshold: float) -> Callable[[MOTPose, object, int], dict[str, float]]:
     """A validate_fn scoring `sequences` (first T-1 frames of each skipped, as the paper does)."""
     if not sequences:
         raise ValueError("pose validation needs at least one validation sequence")
