@@ -17,7 +17,7 @@ test: setup
 
 # 0.1: the shipped model's score threshold, chosen on its validation sequences (results/threshold_fused_best.json)
 demo: setup
-	$(VENV)/bin/motpose demo --score-threshold 0.05
+	$(VENV)/bin/motpose demo --informed --score-threshold 0.05
 
 bench: setup
 	$(VENV)/bin/motpose bench --out benchmarks/bench.json

@@ -8,12 +8,17 @@ are printed when the bag carries ground truth. From each result bag the recorded
 boxes in the catalogue's class colours, with labels, as the paper's Figure 3) into `<bag>.mp4`
 (mp4v; `<bag>.avi` with MJPG where the mp4v codec is unavailable), and a grid of frames spread
 across all bags into `contact_sheet.png`.
+
+`--informed` runs the paper's bin-picking scenario: each bag's object list (every object of its
+ground truth, repeated as often as it appears at once) is passed to the node as `known_objects`, as
+a grasp planner that knows the bin's contents would; the node then reports at most that many of each.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -60,6 +65,24 @@ def sample_bags() -> list[Path]:
     """Every rosbag2 folder under bags/, sorted by name."""
     return sorted(p for p in SAMPLE_BAGS.iterdir() if (p / "metadata.yaml").is_file()) \
         if SAMPLE_BAGS.is_dir() else []
+
+
+def bag_known_objects(bag: Path, catalog: ObjectCatalog) -> tuple[str, ...]:
+    """A bag's object list from its ground truth: each name as often as it appears in any one frame."""
+    from motpose_ros.bag.reader import GROUND_TRUTH_TOPIC, BagReader
+
+    known: Counter = Counter()
+    with BagReader(bag) as reader:
+        if GROUND_TRUTH_TOPIC in reader.topics:
+            for m in reader.messages([GROUND_TRUTH_TOPIC]):
+                msg = reader.deserialize(m)
+                known |= Counter(catalog.resolve(d.results[0].hypothesis.class_id)
+                                 for d in msg.detections if d.results)
+    if not known:
+        raise DemoError(f"{bag}: --informed takes the object list from the bag's ground truth "
+                        f"({GROUND_TRUTH_TOPIC}), and the bag has none; pass --known-objects NAME ... "
+                        "to motpose replay instead")
+    return tuple(catalog[obj_id].name for obj_id in sorted(known.elements()))
 
 
 # ---- video ------------------------------------------------------------------------------------------
@@ -196,7 +219,7 @@ def write_png(path: Path, image_rgb: np.ndarray) -> None:
 
 
 def run_demo(bags: list[Path], checkpoint: Path, out: Path, through_node: bool, score_threshold: float,
-             device: str, sheet_frames: int, progress: bool) -> dict[str, Path]:
+             device: str, sheet_frames: int, progress: bool, informed: bool = False) -> dict[str, Path]:
     """Replay every bag, then draw the results; returns what was written (name -> path)."""
     from motpose_core.checkpoint import read_checkpoint
     from motpose_core.eval.report import format_report
@@ -206,13 +229,17 @@ def run_demo(bags: list[Path], checkpoint: Path, out: Path, through_node: bool, 
     catalog = load_catalog()
     _, cfg, extra = read_checkpoint(checkpoint)
     fallback = fallback_camera(cfg, extra)
-    settings = ReplaySettings(checkpoint, device=device, score_threshold=score_threshold)
     out.mkdir(parents=True, exist_ok=True)
     mode = "through the node" if through_node else "direct"
     written: dict[str, Path] = {}
     results = []
     for bag in bags:
         name = Path(bag).stem if Path(bag).is_file() else Path(bag).name
+        known = bag_known_objects(Path(bag), catalog) if informed else ()
+        if known:
+            print(f"{name}: informed detection, known_objects {list(known)}")
+        settings = ReplaySettings(checkpoint, device=device, score_threshold=score_threshold,
+                                  known_objects=known)
         res = replay(bag, settings, out=out / f"{name}_result", through_node=through_node, overwrite=True,
                      progress=progress, log=lambda text: print(text, file=sys.stderr))
         print(f"{name}: {res.frames} frames replayed {mode} ({res.skipped} skipped), {res.detections} "
@@ -250,6 +277,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="run the node's processing in this process (same outputs, no DDS)")
     parser.add_argument("--score-threshold", type=float, default=0.5)
     parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    parser.add_argument("--informed", action="store_true",
+                        help="informed detection: pass each bag's object list (from its ground truth) "
+                             "to the node as known_objects, as in the paper's bin-picking scenario")
     parser.add_argument("--sheet-frames", type=int, default=8, metavar="N",
                         help="frames in the contact sheet (default 8)")
     parser.add_argument("--no-progress", action="store_true")
@@ -270,7 +300,7 @@ def run(args: argparse.Namespace) -> int:
         if not bags:
             raise DemoError(f"no bags given and no sample bags under {SAMPLE_BAGS}")
         run_demo(bags, checkpoint, args.out, args.through_node, args.score_threshold, args.device,
-                 args.sheet_frames, not args.no_progress)
+                 args.sheet_frames, not args.no_progress, args.informed)
     except (DemoError, BagError, ReplayError, CheckpointError, ParamError, CatalogError,
             OutputExistsError) as exc:
         print(f"motpose demo: error: {exc}", file=sys.stderr)

@@ -5,7 +5,8 @@
 - `RosTestContext`: an rclpy context + one test node + an executor, with bounded waits.
 - `Collector`: a subscription that keeps what it received (thread-safe, queried by stamp).
 - `NodeProcess`: `motpose_node` started as a separate process with `--ros-args`, its log in a file.
-- Message builders: `stamp_msg`, `image_msg`, `camera_info_msg`.
+- Message builders: `stamp_msg`, `image_msg`, `camera_info_msg`; `foreign_bag` writes a bag that is
+  not ours (sqlite3, other topic names, raw images, no ground truth).
 Every wait here is bounded by a timeout; nothing blocks forever.
 """
 
@@ -506,3 +507,55 @@ class NodeHarness:
             self.node.destroy_subscription(c.subscription)
         for pub in (self.image_pub, self.compressed_pub, self.info_pub):
             self.node.destroy_publisher(pub)
+
+
+def foreign_bag(path: Path, encoding: str = "bgr8", with_info: bool = True, frames: int = 4) -> Path:
+    """A sqlite3 rosbag2 bag with other topic names, raw images and no ground truth."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from motpose_ros.bag.typestore import typestore
+
+    ts = typestore()
+    T = ts.types
+    rng = np.random.default_rng(1)
+    with Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+        img_c = w.add_connection("/cam/image", "sensor_msgs/msg/Image", typestore=ts)
+        info_c = (
+            w.add_connection("/cam/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
+            if with_info
+            else None
+        )
+        for i in range(frames):
+            stamp = T["builtin_interfaces/msg/Time"](sec=100, nanosec=i * 66_666_667)
+            header = T["std_msgs/msg/Header"](stamp=stamp, frame_id="cam_optical")
+            pixels = rng.integers(0, 256, (40, 56, 3), dtype=np.uint8)
+            msg = T["sensor_msgs/msg/Image"](
+                header=header,
+                height=40,
+                width=56,
+                encoding=encoding,
+                is_bigendian=0,
+                step=56 * 3,
+                data=pixels.reshape(-1),
+            )
+            t = 100 * 10**9 + i * 66_666_667
+            w.write(img_c, t, ts.serialize_cdr(msg, "sensor_msgs/msg/Image"))
+            if info_c is not None:
+                roi = T["sensor_msgs/msg/RegionOfInterest"](
+                    x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+                )
+                info = T["sensor_msgs/msg/CameraInfo"](
+                    header=header,
+                    height=40,
+                    width=56,
+                    distortion_model="plumb_bob",
+                    d=np.zeros(5),
+                    k=np.array([70.0, 0, 27.5, 0, 70.0, 19.5, 0, 0, 1]),
+                    r=np.eye(3).reshape(9),
+                    p=np.array([70.0, 0, 27.5, 0, 0, 70.0, 19.5, 0, 0, 0, 1, 0]),
+                    binning_x=0,
+                    binning_y=0,
+                    roi=roi,
+                )
+                w.write(info_c, t, ts.serialize_cdr(info, "sensor_msgs/msg/CameraInfo"))
+    return path

@@ -1,15 +1,17 @@
 """`motpose demo` and the overlay drawing: a direct-mode demo on one sample bag writes a readable video
 with one frame per image, a contact sheet of the expected size and the result bag and CSV; a missing
-shipped checkpoint gives a clear error; the overlay draws a known box where it projects."""
+shipped checkpoint gives a clear error; `--informed` passes each bag's ground-truth object list to
+the node, which then reports only those; the overlay draws a known box where it projects."""
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-from ros_helpers import isolate_ros_env
+from ros_helpers import foreign_bag, isolate_ros_env
 
 from motpose_core.catalog import load_catalog
 from motpose_core.geometry import BOX_EDGES, box_corners, project_model
@@ -63,6 +65,45 @@ def test_demo_direct_on_one_bag(tmp_path, checkpoint, capsys):
     catalog = load_catalog()
     first = detections_from_msg(dets[0], catalog)
     assert first and all(1 <= d.obj_id <= catalog.num_classes and d.track_id is not None for d in first)
+
+
+def _class_counts(bag: Path, topic: str) -> list[Counter]:
+    """Per message of a Detection3DArray topic: object id -> detections of it."""
+    catalog = load_catalog()
+    with BagReader(bag) as reader:
+        msgs = [reader.deserialize(m) for m in reader.messages([topic])]
+    return [Counter(catalog.resolve(d.results[0].hypothesis.class_id) for d in m.detections) for m in msgs]
+
+
+def test_bag_known_objects_is_the_ground_truth_list():
+    catalog = load_catalog()
+    largest: Counter = Counter()
+    for counts in _class_counts(SAMPLE, "/ground_truth/detections"):
+        largest |= counts
+    known = demo.bag_known_objects(SAMPLE, catalog)
+    assert len(known) >= 2 and Counter(catalog.resolve(n) for n in known) == largest
+    assert all(n in catalog.names for n in known)
+
+
+def test_informed_demo_reports_only_the_known_objects(tmp_path, checkpoint, capsys):
+    out = tmp_path / "demo"
+    code = cli_main(["demo", "--checkpoint", str(checkpoint), "--bags", str(SAMPLE), "--out", str(out),
+                     "--direct", "--informed", "--score-threshold", "0.0", "--no-progress"])
+    assert code == 0
+    known = Counter(load_catalog().resolve(n) for n in demo.bag_known_objects(SAMPLE, load_catalog()))
+    assert "pick_targeted: informed detection, known_objects [" in capsys.readouterr().out
+    per_frame = _class_counts(out / "pick_targeted_result", "/motpose/detections")
+    assert len(per_frame) == 30 and any(per_frame)  # threshold 0: every known object is reported
+    assert all(counts <= known for counts in per_frame)
+
+
+def test_informed_demo_needs_ground_truth(tmp_path, checkpoint, capsys):
+    bag = foreign_bag(tmp_path / "foreign")
+    code = cli_main(["demo", "--checkpoint", str(checkpoint), "--bags", str(bag),
+                     "--out", str(tmp_path / "o"), "--direct", "--informed", "--no-progress"])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert str(bag) in err and "ground truth" in err and "Traceback" not in err
 
 
 def test_missing_shipped_checkpoint_is_named(tmp_path, monkeypatch, capsys):

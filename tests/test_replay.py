@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from ros_helpers import isolate_ros_env, message_to_dict, ros_domain_id
+from ros_helpers import foreign_bag, isolate_ros_env, message_to_dict, ros_domain_id
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from motpose_ros.bag.reader import GROUND_TRUTH_TOPIC, BagReader
@@ -167,56 +167,8 @@ def _assert_close(x, y, path: str = "") -> None:
 # ---- any bag ----
 
 
-def _foreign_bag(path: Path, encoding: str = "bgr8", with_info: bool = True, frames: int = 4) -> Path:
-    """A sqlite3 rosbag2 bag with other topic names, raw images and no ground truth."""
-    ts = typestore()
-    T = ts.types
-    rng = np.random.default_rng(1)
-    with Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
-        img_c = w.add_connection("/cam/image", "sensor_msgs/msg/Image", typestore=ts)
-        info_c = (
-            w.add_connection("/cam/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
-            if with_info
-            else None
-        )
-        for i in range(frames):
-            stamp = T["builtin_interfaces/msg/Time"](sec=100, nanosec=i * 66_666_667)
-            header = T["std_msgs/msg/Header"](stamp=stamp, frame_id="cam_optical")
-            pixels = rng.integers(0, 256, (40, 56, 3), dtype=np.uint8)
-            msg = T["sensor_msgs/msg/Image"](
-                header=header,
-                height=40,
-                width=56,
-                encoding=encoding,
-                is_bigendian=0,
-                step=56 * 3,
-                data=pixels.reshape(-1),
-            )
-            t = 100 * 10**9 + i * 66_666_667
-            w.write(img_c, t, ts.serialize_cdr(msg, "sensor_msgs/msg/Image"))
-            if info_c is not None:
-                roi = T["sensor_msgs/msg/RegionOfInterest"](
-                    x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
-                )
-                info = T["sensor_msgs/msg/CameraInfo"](
-                    header=header,
-                    height=40,
-                    width=56,
-                    distortion_model="plumb_bob",
-                    d=np.zeros(5),
-                    k=np.array([70.0, 0, 27.5, 0, 70.0, 19.5, 0, 0, 1]),
-                    r=np.eye(3).reshape(9),
-                    p=np.array([70.0, 0, 27.5, 0, 0, 70.0, 19.5, 0, 0, 0, 1, 0]),
-                    binning_x=0,
-                    binning_y=0,
-                    roi=roi,
-                )
-                w.write(info_c, t, ts.serialize_cdr(info, "sensor_msgs/msg/CameraInfo"))
-    return path
-
-
 def test_replay_any_bag_sqlite3(tmp_path, checkpoint, capsys):
-    bag = _foreign_bag(tmp_path / "foreign")
+    bag = foreign_bag(tmp_path / "foreign")
     res = replay(bag, _settings(checkpoint), progress=False)
     assert res.frames == 4 and res.metrics is None and not res.warnings
     assert res.out == tmp_path / "foreign_replay" and res.csv == tmp_path / "foreign_replay.csv"
@@ -226,7 +178,7 @@ def test_replay_any_bag_sqlite3(tmp_path, checkpoint, capsys):
 
 
 def test_no_camera_info_warns_and_uses_default_camera(tmp_path, checkpoint):
-    bag = _foreign_bag(tmp_path / "noinfo", with_info=False)
+    bag = foreign_bag(tmp_path / "noinfo", with_info=False)
     notes: list[str] = []
     res = replay(bag, _settings(checkpoint), progress=False, log=notes.append)
     assert res.frames == 4
@@ -234,7 +186,7 @@ def test_no_camera_info_warns_and_uses_default_camera(tmp_path, checkpoint):
 
 
 def test_unreadable_encoding(tmp_path, checkpoint, capsys):
-    bag = _foreign_bag(tmp_path / "yuv", encoding="yuv444")
+    bag = foreign_bag(tmp_path / "yuv", encoding="yuv444")
     code = cli_main(["replay", str(bag), "--checkpoint", str(checkpoint), "--no-progress"])
     assert code == 1
     err = capsys.readouterr().err
@@ -245,7 +197,7 @@ def test_unreadable_encoding(tmp_path, checkpoint, capsys):
 def test_ambiguous_image_topic_needs_topic(tmp_path, checkpoint, capsys):
     ts = typestore()
     bag = tmp_path / "two"
-    src = _foreign_bag(tmp_path / "src", frames=2)
+    src = foreign_bag(tmp_path / "src", frames=2)
     with BagReader(src) as r, Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         conns = {
             n: w.add_connection(n, "sensor_msgs/msg/Image", typestore=ts) for n in ("/a/image", "/b/image")
@@ -303,7 +255,7 @@ def test_bad_bags_give_clear_errors_and_no_output(tmp_path, checkpoint, capsys, 
 
 
 def test_existing_results_are_kept(tmp_path, checkpoint, capsys):
-    bag = _foreign_bag(tmp_path / "b", frames=2)
+    bag = foreign_bag(tmp_path / "b", frames=2)
     (tmp_path / "b_replay.csv").write_text("precious\n")
     assert cli_main(["replay", str(bag), "--checkpoint", str(checkpoint), "--no-progress"]) == 1
     assert "exists already" in capsys.readouterr().err
