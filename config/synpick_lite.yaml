@@ -3,7 +3,8 @@
 # deviation from the paper's setting is marked "DEVIATION" below.
 # Data (320x240, as here):
 #   motpose generate --out data/synpick_lite --split train_pick3 train_move3 train_pick_bad \
-#     --sequences 48 --frames 24 --resolution 320x240 --objects 6 --seed 1 --workers 2
+#     --sequences 48 --frames 24 --resolution 320x240 --objects 6 --seed 1 --workers 2 --plain-proxies
+#   (--plain-proxies: the shipped models' data; without it the proxies carry face marks)
 # Train (the shipped model: this, a second schedule from its last checkpoint, then a third on 4x the
 # scenes: the same generate command with --out data/synpick_lite_x4 --sequences 192):
 #   motpose train --config config/synpick_lite.yaml

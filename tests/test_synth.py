@@ -1,7 +1,9 @@
-"""The SynPick-style generator: files, physical sanity, pose/mask consistency, determinism, actions."""
+"""The SynPick-style generator: files, physical sanity, pose/mask consistency, determinism, actions,
+and the marked proxies (closed outward-facing meshes whose marks move with every half turn)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -15,9 +17,17 @@ from motpose_core.synth import SPLITS, GeneratorConfig, generate, generate_seque
 from motpose_core.synth.config import DEPTH_SCALE, GeneratorConfigError, parse_resolution
 from motpose_core.synth.generate import GRIPPER_KEY, _world_pose
 from motpose_core.synth.gripper import GRIPPER_SHAPE, Gripper
+from motpose_core.synth.proxy_mesh import box_obj, cylinder_obj
 from motpose_core.synth.render import Camera, Renderer
-from motpose_core.synth.scene import SETTLE_SPEED, SETTLE_SPIN, PhysicsScene, Tote, choose_objects
-from motpose_core.synth.textures import class_texture
+from motpose_core.synth.scene import (
+    SETTLE_SPEED,
+    SETTLE_SPIN,
+    PhysicsScene,
+    Tote,
+    choose_objects,
+    object_shape,
+)
+from motpose_core.synth.textures import class_texture, proxy_atlas
 
 TINY = GeneratorConfig(resolution=(160, 120), frames=6, objects=4, seed=3)
 CATALOG = load_catalog()
@@ -237,6 +247,93 @@ def test_textures_distinct_and_repeatable() -> None:
     assert not np.array_equal(class_texture(1, (200, 0, 0)) > 100, class_texture(2, (200, 0, 0)) > 100)
 
 
+def _parse_obj(text: str) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int, int]]]:
+    """Vertices (V, 3), texture coordinates (V, 2) and triangles (vertex indices, 0-based) of our OBJ."""
+    lines = [line.split() for line in text.splitlines()]
+    v = np.array([[float(x) for x in w[1:]] for w in lines if w[0] == "v"])
+    vt = np.array([[float(x) for x in w[1:]] for w in lines if w[0] == "vt"])
+    faces = [tuple(int(c.split("/")[0]) - 1 for c in w[1:]) for w in lines if w[0] == "f"]
+    return v, vt, faces
+
+
+@pytest.mark.parametrize("kind", ["box", "cylinder"])
+def test_proxy_meshes_are_the_primitives_facing_outwards(kind: str) -> None:
+    if kind == "box":
+        v, vt, faces = _parse_obj(box_obj(np.array([100.0, 60.0, 40.0])))
+        assert np.allclose(v.min(0), [-50, -30, -20]) and np.allclose(v.max(0), [50, 30, 20])
+    else:
+        v, vt, faces = _parse_obj(cylinder_obj(30.0, 80.0))
+        radius = np.hypot(v[:, 0], v[:, 1])
+        assert np.allclose(np.abs(v[:, 2]), 40.0)  # every vertex on a rim or a cap's centre
+        assert np.allclose(radius[radius > 1e-6], 30.0) and (radius < 1e-6).sum() == 2
+    assert ((vt >= 0) & (vt <= 1)).all()
+    area = np.zeros(3)
+    for a, b, c in faces:
+        normal = np.cross(v[b] - v[a], v[c] - v[a])  # counter-clockwise seen from outside: points out
+        assert normal @ (v[a] + v[b] + v[c]) > 0
+        area += normal / 2.0
+    assert np.allclose(area, 0.0, atol=1e-6 * np.abs(v).max() ** 2)  # closed: the signed areas cancel
+
+
+def _mark_centre(shape, R: np.ndarray, camera: Camera, tote: Tote, position: np.ndarray) -> np.ndarray:
+    """(x, y) pixel centroid of the black mark pixels of a proxy rendered alone at (R, position)."""
+    from scipy.spatial.transform import Rotation
+
+    renderer = Renderer(camera, tote, np.array([0.0, 0.0, 1.0]))
+    try:
+        renderer.sync({1: (shape, position, Rotation.from_matrix(R).as_quat())})
+        frame = renderer.render()
+        dark = (frame.labels == 1) & (frame.rgb.astype(int).sum(-1) < 150)
+        assert dark.sum() > 10
+        rows, cols = np.nonzero(dark)
+        return np.array([cols.mean(), rows.mean()])
+    finally:
+        renderer.close()
+
+
+def _project_world(camera: Camera, point: np.ndarray) -> np.ndarray:
+    x = camera.K @ (camera.R_w2c @ point + camera.t_w2c)
+    return x[:2] / x[2]
+
+
+@pytest.mark.parametrize("kind", ["box", "cylinder"])
+def test_marks_move_with_a_half_turn(tmp_path: Path, kind: str) -> None:
+    """Seen from above, the top face's black mark sits where the atlas puts it and moves to the other
+    side under a half turn about the vertical (the plain proxy would look the same)."""
+    info = dataclasses.replace(CATALOG[12 if kind == "box" else 1], proxy_shape=kind,
+                               proxy_color=(235, 235, 235))  # light: black marks
+    shape = object_shape(info, tmp_path)
+    assert shape.visual_mesh is not None and shape.texture.name.startswith("atlas_")
+    tote = Tote()
+    camera = Camera.above_tote(200, 150, tote, 1.0, 30.0)
+    half = info.size_m / 2.0
+    centre = np.array([0.0, 0.0, tote.floor_z + half[2] + 0.01])
+    # Where the mark is in the model frame: the top face's corner 0 (-x, -y) for a box, the cap's dot
+    # toward +x for a cylinder.
+    mark = np.array([-half[0], -half[1], half[2]]) if kind == "box" else np.array([half[0] / 2, 0.0, half[2]])
+    half_turn = np.diag([-1.0, -1.0, 1.0])
+    for R in (np.eye(3), half_turn):
+        seen = _mark_centre(shape, R, camera, tote, centre)
+        here, there = (_project_world(camera, centre + R @ m) for m in (mark, half_turn @ mark))
+        assert np.linalg.norm(seen - here) < 0.5 * np.linalg.norm(seen - there)
+    plain = object_shape(info, tmp_path, marked=False)
+    assert plain.visual_mesh is None and plain.texture.name.startswith("class_")
+
+
+def test_atlas_marks_every_box_face_in_one_corner() -> None:
+    atlas = proxy_atlas(12, (235, 235, 235), "box").astype(int)
+    n = atlas.shape[0] // 2
+    for face in range(6):
+        row, col = divmod(face, 3)
+        black = atlas[row * n:(row + 1) * n, col * n:(col + 1) * n].sum(-1) < 100  # (n, n)
+        quadrants = [black[:n // 2, :n // 2].sum(), black[:n // 2, n // 2:].sum(),
+                     black[n // 2:, :n // 2].sum(), black[n // 2:, n // 2:].sum()]
+        assert sorted(quadrants)[-2] == 0 < quadrants[int(np.argmax(quadrants))]  # one quadrant only
+    assert np.array_equal(atlas, proxy_atlas(12, (235, 235, 235), "box"))  # repeatable
+    with pytest.raises(ValueError, match="box or cylinder"):
+        proxy_atlas(1, (0, 0, 0), "sphere")
+
+
 def test_config_validation_and_splits() -> None:
     assert set(SPLITS) == {"train_pick3", "train_move3", "train_pick_bad", "test_pick3", "test_move3",
                            "test_pick_bad"}
@@ -256,6 +353,12 @@ def test_command_line(tmp_path: Path, capsys) -> None:
                "--frames", "2", "--resolution", "64x48", "--objects", "2", "--no-progress"])
     assert rc == 0
     assert (tmp_path / "test_move3" / "000000" / "rgb" / "000001.jpg").is_file()
+    assert "proxy_marks=True" in (tmp_path / "test_move3" / "000000" / "log.txt").read_text()
+    plain = tmp_path / "plain"
+    assert main(["generate", "--out", str(plain), "--split", "test_move3", "--sequences", "1",
+                 "--frames", "2", "--resolution", "64x48", "--objects", "2", "--plain-proxies",
+                 "--no-progress"]) == 0
+    assert "proxy_marks=False" in (plain / "test_move3" / "000000" / "log.txt").read_text()
     assert main(["generate", "--out", str(tmp_path), "--resolution", "big"]) == 2
     assert "resolution" in capsys.readouterr().err
     assert main(["generate", "--out", str(tmp_path), "--split", "test_pick3", "--objects", "30"]) == 2

@@ -2,6 +2,7 @@
 # Reproduces the shipped models and the README's results on our SynPick-style benchmark:
 # generate the benchmark split set (fixed seeds), train the lite model with and without temporal
 # fusion under the same budget, evaluate both on the test splits, draw the training curves.
+# The shipped pair's data has plain proxies (`--plain-proxies`: the same class texture on every face).
 # About 4.5 h on 2 CPU cores (three schedules; the two trainings run side by side, one core each).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -10,9 +11,9 @@ DATA=data/synpick_lite
 TEST="$DATA/test_pick3 $DATA/test_move3 $DATA/test_pick_bad"
 
 $M generate --out $DATA --split train_pick3 train_move3 train_pick_bad --sequences 48 --frames 24 \
-    --resolution 320x240 --objects 6 --seed 1 --workers 2
+    --resolution 320x240 --objects 6 --seed 1 --workers 2 --plain-proxies
 $M generate --out $DATA --split test_pick3 test_move3 test_pick_bad --sequences 5 --frames 45 \
-    --resolution 320x240 --objects 6 --seed 2 --workers 2
+    --resolution 320x240 --objects 6 --seed 2 --workers 2 --plain-proxies
 
 OMP_NUM_THREADS=1 $M train --config config/synpick_lite.yaml --no-progress &
 OMP_NUM_THREADS=1 $M train --config config/synpick_lite_single.yaml --no-progress &
@@ -35,7 +36,7 @@ wait
 # instead of the validation loss, which hardly moved in the second schedule.
 X4=data/synpick_lite_x4
 $M generate --out $X4 --split train_pick3 train_move3 train_pick_bad --sequences 192 --frames 24 \
-    --resolution 320x240 --objects 6 --seed 1 --workers 2
+    --resolution 320x240 --objects 6 --seed 1 --workers 2 --plain-proxies
 S3="--data-root $X4 --set data.val_holdout=0.03125 --set data.val_score_threshold=0.05
     --set optim.monitor=val_add_s_auc --set optim.monitor_mode=max --patience 0 --no-progress"
 OMP_NUM_THREADS=1 $M train --config config/synpick_lite.yaml --init-from runs/synpick_lite_stage2/last.pt \

@@ -33,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="camera angle from vertical, degrees")
     parser.add_argument("--models-dir", default=None,
                         help="a BOP models/ folder (models_info.json, obj_NNNNNN.ply): real sizes and meshes")
+    parser.add_argument("--plain-proxies", action="store_true",
+                        help="proxies with the same class texture on every face and no marks (their half "
+                             "turns look alike; the data of the shipped lite models)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -40,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = GeneratorConfig(resolution=parse_resolution(args.resolution), frames=args.frames,
                               objects=args.objects, seed=args.seed, camera_height_m=args.camera_height,
-                              fov_deg=args.fov, camera_tilt_deg=args.camera_tilt, models_dir=args.models_dir)
+                              fov_deg=args.fov, camera_tilt_deg=args.camera_tilt, models_dir=args.models_dir,
+                              proxy_marks=not args.plain_proxies)
         if args.sequences is not None and args.sequences < 1:
             raise GeneratorConfigError(f"sequences: must be >= 1, got {args.sequences}")
         if args.workers < 1:

@@ -51,6 +51,7 @@ class GeneratorConfig:
     camera_tilt_deg: float = 0.0  # viewing angle from vertical, around the tote's x axis
     jpeg_quality: int = 95
     models_dir: str | None = None  # a BOP models/ folder: real meshes and sizes
+    proxy_marks: bool = True  # proxies carry face marks, so their rotation shows (`synth.proxy_mesh`)
 
     def __post_init__(self) -> None:
         w, h = self.resolution

@@ -87,7 +87,7 @@ def generate_sequence(cfg: GeneratorConfig, split: str, index: int, out_root: st
         shutil.rmtree(path)
     catalog = load_catalog(models_dir=cfg.models_dir)
     with tempfile.TemporaryDirectory(prefix="motpose_synth_") as cache:
-        scene = PhysicsScene(catalog, Path(cache))
+        scene = PhysicsScene(catalog, Path(cache), marked=cfg.proxy_marks)
         renderer = None
         try:
             ids = choose_objects(catalog, rng, cfg.objects, cfg.fill_litres, unique=action != "move")
@@ -99,7 +99,7 @@ def generate_sequence(cfg: GeneratorConfig, split: str, index: int, out_root: st
             light = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 1.0])
             renderer = Renderer(camera, tote, light)
             writer = SequenceWriter(path, camera, DEPTH_SCALE, cfg.jpeg_quality)
-            writer.log(0, f"split={split} action={action} seed={seed} objects="
+            writer.log(0, f"split={split} action={action} seed={seed} proxy_marks={cfg.proxy_marks} objects="
                           + ",".join(str(o.obj_id) for o in scene.objects)
                           + f" settled: max speed {lin:.4f} m/s {ang:.4f} rad/s")
             frame_no = [0]

@@ -15,7 +15,8 @@ import pybullet as p
 
 from motpose_core.catalog import ObjectCatalog, ObjectInfo
 from motpose_core.synth.config import PHYSICS_HZ
-from motpose_core.synth.textures import write_class_texture
+from motpose_core.synth.proxy_mesh import write_proxy_obj
+from motpose_core.synth.textures import write_class_texture, write_proxy_atlas
 
 DENSITY = 400.0  # kg / m^3 of the proxies' box volume (a mix of full and hollow objects)
 SETTLE_SPEED = 0.005  # m/s: the pile counts as at rest below this ...
@@ -70,11 +71,15 @@ class ShapeSpec:
     rgba: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     texture: Path | None = None
     mesh_file: Path | None = None  # an OBJ in millimetres for kind "mesh"
+    visual_mesh: Path | None = None  # a box / cylinder drawn as this OBJ (mm; marked proxy), same shape
 
     def collision(self, client: int) -> int:
         return self._create(p.createCollisionShape, client)
 
     def visual(self, client: int) -> int:
+        if self.visual_mesh is not None:
+            return p.createVisualShape(p.GEOM_MESH, fileName=str(self.visual_mesh), meshScale=[1e-3] * 3,
+                                       rgbaColor=list(self.rgba), physicsClientId=client)
         return self._create(p.createVisualShape, client, rgbaColor=list(self.rgba))
 
     def _create(self, fn, client: int, **kw) -> int:
@@ -89,13 +94,23 @@ class ShapeSpec:
         return fn(p.GEOM_MESH, fileName=str(self.mesh_file), meshScale=[1e-3] * 3, **kw)
 
 
-def object_shape(info: ObjectInfo, cache_dir: Path) -> ShapeSpec:
-    """The shape of a catalogue object: its BOP mesh when given, else its proxy; textured per class."""
-    texture = write_class_texture(info.obj_id, info.proxy_color, cache_dir)
+def object_shape(info: ObjectInfo, cache_dir: Path, marked: bool = True) -> ShapeSpec:
+    """The shape of a catalogue object: its BOP mesh when given, else its proxy; textured per class.
+
+    `marked`: the proxy is drawn as a mesh whose faces carry marks (`proxy_mesh`), so its pose can be
+    seen; otherwise as pybullet's primitive with the plain class texture on every face.
+    """
     if info.mesh_path is not None:
         mesh = _mesh_as_obj(info.mesh_path, cache_dir)
+        texture = write_class_texture(info.obj_id, info.proxy_color, cache_dir)
         return ShapeSpec("mesh", info.size_m, texture=texture, mesh_file=mesh)
-    return ShapeSpec(info.proxy_shape, info.size_m, texture=texture)
+    if not marked:
+        texture = write_class_texture(info.obj_id, info.proxy_color, cache_dir)
+        return ShapeSpec(info.proxy_shape, info.size_m, texture=texture)
+    kind = info.proxy_shape
+    atlas = write_proxy_atlas(info.obj_id, info.proxy_color, kind, cache_dir)
+    visual = write_proxy_obj(kind, info.size_m, Path(cache_dir) / f"proxy_{kind}_{info.obj_id:02d}.obj")
+    return ShapeSpec(kind, info.size_m, texture=atlas, visual_mesh=visual)
 
 
 def _mesh_as_obj(mesh_path: Path, cache_dir: Path) -> Path:
@@ -151,9 +166,11 @@ def choose_objects(catalog: ObjectCatalog, rng: np.random.Generator, count: int 
 class PhysicsScene:
     """A pybullet DIRECT client with the tote and the object bodies."""
 
-    def __init__(self, catalog: ObjectCatalog, cache_dir: Path, tote: Tote | None = None) -> None:
+    def __init__(self, catalog: ObjectCatalog, cache_dir: Path, tote: Tote | None = None,
+                 marked: bool = True) -> None:
         self.catalog = catalog
         self.cache_dir = Path(cache_dir)
+        self.marked = marked  # proxies drawn with face marks (`object_shape`)
         self.tote = tote or Tote()
         self.client = p.connect(p.DIRECT)
         p.setGravity(0.0, 0.0, -9.81, physicsClientId=self.client)
@@ -175,7 +192,7 @@ class PhysicsScene:
         p.disconnect(self.client)
 
     def add_object(self, obj_id: int, position, orientation) -> SceneObject:
-        shape = object_shape(self.catalog[obj_id], self.cache_dir)
+        shape = object_shape(self.catalog[obj_id], self.cache_dir, self.marked)
         mass = max(0.05, DENSITY * float(np.prod(shape.extents)))
         body = p.createMultiBody(mass, shape.collision(self.client), basePosition=list(position),
                                  baseOrientation=list(orientation), physicsClientId=self.client)
