@@ -69,7 +69,7 @@ cp runs/synpick_lite_single_stage3/metrics.jsonl results/train_single_stage3.jso
 $M plot-training fused=results/train_fused.jsonl,results/train_fused_stage2.jsonl,results/train_fused_stage3.jsonl \
     single-frame=results/train_single.jsonl,results/train_single_stage2.jsonl,results/train_single_stage3.jsonl \
     --out results/training_curves.png
-for split in train_pick3 test_pick3; do  # class error on seen (6 sequences) and unseen (5) frames
-  .venv/bin/python tools/class_error.py models/motpose_lite.pt models/motpose_lite_single.pt \
-      --data $DATA/$split --sequences 6 --out results/class_error_${split%%_*}.json
+for split in train_pick3 test_pick3; do  # matched-query errors on seen (6 sequences) and unseen (5) frames
+  .venv/bin/python tools/query_errors.py models/motpose_lite.pt models/motpose_lite_single.pt \
+      --data $DATA/$split --sequences 6 --out results/query_errors_${split%%_*}.json
 done

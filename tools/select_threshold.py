@@ -1,7 +1,8 @@
 """Choose the detection score threshold of a checkpoint on its validation sequences (the ones
 its `motpose train` run held out, read from the training config stored in the checkpoint), never
 on the test split: the model runs once, then every candidate threshold is scored; prints and saves
-the table and the threshold with the best ADD(-S) AUC.
+the table and the threshold with the best ADD(-S) AUC. `--pose-source pnp` scores the poses from
+PnP on the predicted keypoints instead of the pose head.
 
     .venv/bin/python tools/select_threshold.py runs/synpick_lite/best.pt --out results/threshold.json
 """
@@ -16,7 +17,7 @@ from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import load_checkpoint
 from motpose_core.eval.evaluator import evaluate_predictions
 from motpose_core.eval.inference import run_model
-from motpose_core.model.streaming import StreamingPredictor
+from motpose_core.model.streaming import POSE_SOURCES, StreamingPredictor
 from motpose_core.train.config import train_config_from_dict
 from motpose_core.train.engine import split_sequences
 from motpose_core.train.validation import pose_summary
@@ -28,6 +29,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint", help="a checkpoint written by motpose train (best.pt, last.pt)")
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--pose-source", choices=POSE_SOURCES, default="regressed")
     args = parser.parse_args()
     model, _, extra = load_checkpoint(args.checkpoint)
     if "train_config" not in extra:
@@ -36,7 +38,8 @@ def main() -> None:
     cfg = train_config_from_dict(extra["train_config"], f"{args.checkpoint} (its training config)")
     catalog = load_catalog(cfg.data.catalog, cfg.data.models_dir)
     _, val_seqs = split_sequences(cfg, catalog)
-    predictor = StreamingPredictor(model, catalog, score_threshold=min(CANDIDATES))
+    predictor = StreamingPredictor(model, catalog, score_threshold=min(CANDIDATES),
+                                   pose_source=args.pose_source)
     predictions = run_model(predictor, val_seqs, informed=False, progress=False)
     rows = []
     for threshold in CANDIDATES:
@@ -51,7 +54,7 @@ def main() -> None:
     best = max(rows, key=lambda r: r["add_s"])
     print(f"best threshold on the validation sequences: {best['threshold']}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"checkpoint": args.checkpoint,
+    args.out.write_text(json.dumps({"checkpoint": args.checkpoint, "pose_source": args.pose_source,
                                     "validation_sequences": [str(s.path) for s in val_seqs],
                                     "rows": rows, "best": best}, indent=2))
 

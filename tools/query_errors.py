@@ -1,0 +1,98 @@
+"""What a checkpoint gets wrong on the queries that Hungarian matching pairs with ground truth (as in
+training, no score threshold), over the frames of a data folder: DETR's class_error (% of matched
+queries whose top class, no-object included, is wrong), the IBB keypoints' mean distance in pixels
+and their spread (mean distance from their centroid) relative to the ground truth's, the rotation
+error in degrees (also modulo a box's half turns) and the translation error in centimetres
+(medians over the matched queries). A spread far below 1 means the keypoints have collapsed
+towards the object's centre: the model cannot tell the object's orientation.
+
+    .venv/bin/python tools/query_errors.py models/motpose_lite.pt --data data/synpick_lite/train_pick3 \\
+        --sequences 6 --out results/query_errors_train.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from motpose_core.catalog import load_catalog
+from motpose_core.checkpoint import load_checkpoint
+from motpose_core.data.dataset import WindowDataset
+from motpose_core.data.reader import find_sequences, read_sequence
+from motpose_core.model.criterion import class_error
+from motpose_core.model.matcher import HungarianMatcher
+
+HALF_TURNS = np.stack([np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
+                       np.diag([-1.0, -1.0, 1.0])])  # (4, 3, 3) a box's rotational symmetries
+
+
+def rotation_error_deg(R: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
+    """(M, 3, 3) x (M, 3, 3) -> (M,) geodesic angle between the rotations, degrees."""
+    cos = (np.einsum("mij,mij->m", R, R_gt) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def spread(points: np.ndarray) -> np.ndarray:
+    """(M, 32, 2) -> (M,) mean distance of the points from their centroid."""
+    return np.linalg.norm(points - points.mean(axis=1, keepdims=True), axis=-1).mean(axis=-1)
+
+
+@torch.no_grad()
+def query_errors(path: str, sequences: list, stride: int) -> dict:
+    """The errors of one checkpoint's matched queries over the windows of `sequences`."""
+    model, cfg, _ = load_checkpoint(path)
+    model = model.float().eval()
+    w, h = cfg.image_size
+    data = WindowDataset(sequences, window=cfg.window, stride=stride, image_size=cfg.image_size,
+                         catalog=load_catalog(), min_visib=0.3)
+    matcher, errors, rows = HungarianMatcher(), [], []
+    for i in range(len(data)):
+        images, targets = data[i]
+        K = torch.stack([t["K"] for t in targets])[None]  # (1, T, 3, 3)
+        out = model(images[None], K, aux=False)
+        target = targets[-1]
+        ((src, tgt),) = matcher(out, [target])
+        errors.append(class_error(out["pred_logits"][0, src], target["labels"][tgt]).item())
+        scale = np.array([w, h], dtype=np.float64)
+        kp = out["pred_keypoints"][0, src].double().numpy() * scale  # (M, 32, 2) pixels
+        kp_gt = target["keypoints"][tgt].double().numpy() * scale
+        R, R_gt = out["pred_R"][0, src].double().numpy(), target["R"][tgt].double().numpy()
+        t, t_gt = out["pred_t"][0, src].double().numpy(), target["t"][tgt].double().numpy()
+        modulo = np.min([rotation_error_deg(R, R_gt @ s) for s in HALF_TURNS], axis=0)
+        rows.append(np.stack([np.linalg.norm(kp - kp_gt, axis=-1).mean(-1), spread(kp) / spread(kp_gt),
+                              rotation_error_deg(R, R_gt), modulo, np.linalg.norm(t - t_gt, axis=-1) * 100.0],
+                             axis=-1))
+    a = np.median(np.concatenate(rows), axis=0)
+    return {"checkpoint": path, "windows": len(data), "class_error": float(np.mean(errors)),
+            "keypoint_px": float(a[0]), "keypoint_spread_ratio": float(a[1]), "rotation_deg": float(a[2]),
+            "rotation_deg_modulo_half_turns": float(a[3]), "translation_cm": float(a[4])}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoints", nargs="+")
+    parser.add_argument("--data", required=True, help="a split folder (or one sequence)")
+    parser.add_argument("--sequences", type=int, default=6, help="the first N sequences")
+    parser.add_argument("--stride", type=int, default=8, help="every N-th window start")
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+    catalog = load_catalog()
+    sequences = [read_sequence(p, catalog=catalog) for p in find_sequences(args.data)[:args.sequences]]
+    rows = [query_errors(c, sequences, args.stride) for c in args.checkpoints]
+    for r in rows:
+        print(f"{r['checkpoint']}: class_error {r['class_error']:.1f} %, keypoints {r['keypoint_px']:.1f} px "
+              f"(spread x{r['keypoint_spread_ratio']:.2f}), rotation {r['rotation_deg']:.0f} deg "
+              f"({r['rotation_deg_modulo_half_turns']:.0f} modulo half turns), "
+              f"translation {r['translation_cm']:.1f} cm, over {r['windows']} windows")
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps({"data": args.data, "sequences": [str(s.path) for s in sequences],
+                                        "rows": rows}, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
