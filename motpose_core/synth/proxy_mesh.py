@@ -113,7 +113,5 @@ def write_proxy_obj(kind: str, extents_m: np.ndarray, path: Path) -> Path:
             text = cylinder_obj((extents_mm[0] + extents_mm[1]) / 4.0, float(extents_mm[2]))
         else:
             raise ValueError(f"proxy shape must be box or cylinder, got {kind!r}")
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(text)
-        tmp.replace(path)  # workers share the cache folder: never expose a half-written file
+        path.write_text(text)
     return path

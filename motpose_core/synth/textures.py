@@ -119,7 +119,5 @@ def write_proxy_atlas(obj_id: int, color: tuple[int, int, int], kind: str, folde
     """Write the atlas of `obj_id`'s marked proxy as a PNG under `folder` (once)."""
     path = Path(folder) / f"atlas_{kind}_{obj_id:02d}.png"
     if not path.is_file():
-        tmp = path.with_suffix(".tmp.png")
-        cv2.imwrite(str(tmp), cv2.cvtColor(proxy_atlas(obj_id, color, kind), cv2.COLOR_RGB2BGR))
-        tmp.replace(path)
+        cv2.imwrite(str(path), cv2.cvtColor(proxy_atlas(obj_id, color, kind), cv2.COLOR_RGB2BGR))
     return path
