@@ -301,6 +301,24 @@ def test_heads_refine_reference_boxes_and_centre_keypoints_on_them():
     assert torch.allclose(heads(torch.randn(2, N, D))["pred_keypoints"], torch.full((2, N, 32, 2), 0.5))
 
 
+def test_keypoints_in_box_follow_the_predicted_box():
+    heads = DetectionHeads(D, 21, keypoints_in_box=True)
+    emb = torch.randn(2, N, D)
+    out = heads(emb)
+    offsets = heads.keypoint_embed(emb).unflatten(-1, (32, 2))
+    box = out["pred_boxes"][..., None, :]  # (2, N, 1, 4)
+    assert torch.allclose(out["pred_keypoints"], box[..., :2] + box[..., 2:] * offsets, atol=1e-6)
+    assert torch.allclose(heads.keypoints(emb), out["pred_keypoints"])  # the frame-state path agrees
+    heads.keypoint_embed.zero_last()
+    assert torch.allclose(heads(emb)["pred_keypoints"], box[..., :2].expand(2, N, 32, 2))
+    with pytest.raises(ValueError, match="'keypoints_in_box'"):
+        ModelConfig.from_dict({"keypoints_in_box": "yes"})
+    model = MOTPose(tiny_cfg(keypoints_in_box=True)).train()
+    perturb_zero_init(model)
+    weighted_sum(output_tensors(model(torch.rand(1, T, 3, H, W), camera(1)))).backward()
+    assert_all_grads(model)
+
+
 def test_query_selection_model_outputs_and_every_parameter_trains():
     cfg = tiny_cfg(**QS)
     model = MOTPose(cfg).train()

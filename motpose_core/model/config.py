@@ -55,6 +55,9 @@ class ModelConfig:
     # convergence aid (not in the paper; LayerScale, CaiT): the initial weight of TEFM's LayerNorm.
     # Below 1 the fused embeddings start near the single-frame ones instead of at a full-size offset.
     tefm_norm_init: float = 1.0
+    # convergence aid (not in the paper): the keypoints are offsets from the centre of the query's
+    # predicted box in units of its size, so their extent follows the box from the start
+    keypoints_in_box: bool = False
     source: str = field(default="<memory>", compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -101,7 +104,7 @@ class ModelConfig:
         if not isinstance(self.dropout, int | float) or not 0.0 <= float(self.dropout) < 1.0:
             _fail(where, "dropout", f"must be in [0, 1), got {self.dropout!r}")
         for name in ("freeze_stem", "temporal_fusion", "tefm", "tofm_keypoints", "tofm_pose",
-                     "encoder_class_head", "query_selection"):
+                     "encoder_class_head", "query_selection", "keypoints_in_box"):
             if not isinstance(getattr(self, name), bool):
                 _fail(where, name, f"must be true or false, got {getattr(self, name)!r}")
         if self.query_selection and not self.encoder_class_head:

@@ -4,6 +4,8 @@ Per object embedding (d): class logits (C+1, last = no object), 2-D box (cx, cy,
 sigmoid), 32 IBB keypoints (normalised image coordinates, unbounded so points may leave the image).
 With query selection each object also has a reference box: the box head then corrects it in logit
 space and the keypoints are offsets from its centre (`motpose_core.model.query_selection`).
+With `keypoints_in_box` (a convergence aid, not the paper's) the keypoints are offsets from the
+predicted box's centre in units of its width and height.
 From the flattened 64 keypoint values: rotation (6-D, Zhou et al.) and translation parameters.
 
 Pose parameters, the 9 values per object that TOFM2 fuses: [a1 (3), a2 (3), u, v, log z_raw]
@@ -53,8 +55,9 @@ class MLP(nn.Module):
 class DetectionHeads(nn.Module):
     """Embeddings (..., N, d) -> logits (..., N, C+1), boxes (..., N, 4), keypoints (..., N, 32, 2)."""
 
-    def __init__(self, d_model: int, num_classes: int) -> None:
+    def __init__(self, d_model: int, num_classes: int, keypoints_in_box: bool = False) -> None:
         super().__init__()
+        self.keypoints_in_box = keypoints_in_box
         self.class_embed = nn.Linear(d_model, num_classes + 1)
         self.bbox_embed = MLP(d_model, d_model, 4, 3)
         self.keypoint_embed = MLP(d_model, d_model, NUM_KEYPOINTS * 2, 3)
@@ -64,21 +67,32 @@ class DetectionHeads(nn.Module):
         with torch.no_grad():
             self.class_embed.bias[-1] = math.log(1.0 - prior * num_classes)
 
-    def keypoints(self, emb: torch.Tensor, reference: torch.Tensor | None = None) -> torch.Tensor:
-        """(..., N, d) -> (..., N, 32, 2) normalised keypoints, offsets from the image centre or
-        from the centres of reference boxes (..., N, 4)."""
-        centre = 0.5 if reference is None else reference[..., None, :2]  # (..., N, 1, 2)
-        return centre + self.keypoint_embed(emb).unflatten(-1, (NUM_KEYPOINTS, 2))
-
-    def forward(self, emb: torch.Tensor, reference: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """Embeddings (..., N, d), with query selection their reference boxes (..., N, 4) cxcywh."""
+    def boxes(self, emb: torch.Tensor, reference: torch.Tensor | None = None) -> torch.Tensor:
+        """(..., N, d) -> (..., N, 4) normalised cxcywh boxes, refining the reference boxes if given."""
         delta = self.bbox_embed(emb)  # (..., N, 4)
         if reference is not None:
             delta = delta + geometry.inverse_sigmoid(reference)
+        return delta.sigmoid()
+
+    def keypoints(self, emb: torch.Tensor, reference: torch.Tensor | None = None,
+                  boxes: torch.Tensor | None = None) -> torch.Tensor:
+        """(..., N, d) -> (..., N, 32, 2) normalised keypoints: offsets from the image centre or from
+        the centres of reference boxes (..., N, 4); with `keypoints_in_box`, from the centre of the
+        predicted box (`boxes`, computed when not given) in units of its width and height."""
+        offsets = self.keypoint_embed(emb).unflatten(-1, (NUM_KEYPOINTS, 2))  # (..., N, 32, 2)
+        if self.keypoints_in_box:
+            boxes = self.boxes(emb, reference) if boxes is None else boxes
+            return boxes[..., None, :2] + boxes[..., None, 2:] * offsets
+        centre = 0.5 if reference is None else reference[..., None, :2]  # (..., N, 1, 2)
+        return centre + offsets
+
+    def forward(self, emb: torch.Tensor, reference: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Embeddings (..., N, d), with query selection their reference boxes (..., N, 4) cxcywh."""
+        boxes = self.boxes(emb, reference)
         return {
             "pred_logits": self.class_embed(emb),
-            "pred_boxes": delta.sigmoid(),
-            "pred_keypoints": self.keypoints(emb, reference),
+            "pred_boxes": boxes,
+            "pred_keypoints": self.keypoints(emb, reference, boxes),
         }
 
 
