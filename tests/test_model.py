@@ -319,6 +319,24 @@ def test_keypoints_in_box_follow_the_predicted_box():
     assert_all_grads(model)
 
 
+def test_rotation_from_embedding_reads_the_embedding_and_everything_trains():
+    pose_heads = PoseHeads(D, depth_prior=1.0, rotation_from_embedding=True)
+    perturb_zero_init(pose_heads)
+    keypoints, emb = torch.rand(2, N, 32, 2), torch.randn(2, N, D)
+    pose, other = pose_heads(keypoints, emb), pose_heads(keypoints, emb + 1.0)
+    assert not torch.allclose(pose[..., :6], other[..., :6])  # the rotation sees the embedding
+    assert torch.allclose(pose[..., 6:], other[..., 6:])  # the translation does not
+    with pytest.raises(ValueError, match="embeddings"):
+        pose_heads(keypoints)
+    with pytest.raises(ValueError, match="'rotation_from_embedding'"):
+        ModelConfig.from_dict({"rotation_from_embedding": 1})
+    model = MOTPose(tiny_cfg(rotation_from_embedding=True)).train()
+    perturb_zero_init(model)
+    out = model(torch.rand(1, T, 3, H, W), camera(1))
+    weighted_sum(output_tensors(out)).backward()
+    assert_all_grads(model)
+
+
 def test_query_selection_model_outputs_and_every_parameter_trains():
     cfg = tiny_cfg(**QS)
     model = MOTPose(cfg).train()

@@ -51,10 +51,11 @@ def frames(count: int) -> list[np.ndarray]:
 
 
 QS = {"encoder_class_head": True, "query_selection": True, "backbone_stages": 3}
+AIDS = {"keypoints_in_box": True, "rotation_from_embedding": True}
 
 
 @pytest.mark.parametrize("overrides", [{}, {"tefm": False}, {"tofm_keypoints": False}, {"tofm_pose": False},
-                                       {"temporal_fusion": False}, QS])
+                                       {"temporal_fusion": False}, QS, AIDS])
 def test_streaming_equals_windowed_forward(catalog, overrides):
     model = random_model(tiny_cfg(**overrides))
     stream = StreamingPredictor(model, catalog)
@@ -80,7 +81,7 @@ def test_streaming_equals_windowed_forward(catalog, overrides):
 
 
 @pytest.mark.parametrize("overrides", [{}, {"tefm": False}, {"tofm_keypoints": False}, {"tofm_pose": False},
-                                       QS])
+                                       QS, AIDS])
 def test_predict_with_state_equals_frame_state(overrides):
     model = random_model(tiny_cfg(**overrides))
     emb = torch.randn(2, T, N, 32)

@@ -58,6 +58,9 @@ class ModelConfig:
     # convergence aid (not in the paper): the keypoints are offsets from the centre of the query's
     # predicted box in units of its size, so their extent follows the box from the start
     keypoints_in_box: bool = False
+    # not in the paper (a variant of the authors' prototype): the rotation MLP reads the object
+    # embedding as well as the keypoints
+    rotation_from_embedding: bool = False
     source: str = field(default="<memory>", compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -104,7 +107,8 @@ class ModelConfig:
         if not isinstance(self.dropout, int | float) or not 0.0 <= float(self.dropout) < 1.0:
             _fail(where, "dropout", f"must be in [0, 1), got {self.dropout!r}")
         for name in ("freeze_stem", "temporal_fusion", "tefm", "tofm_keypoints", "tofm_pose",
-                     "encoder_class_head", "query_selection", "keypoints_in_box"):
+                     "encoder_class_head", "query_selection", "keypoints_in_box",
+                     "rotation_from_embedding"):
             if not isinstance(getattr(self, name), bool):
                 _fail(where, name, f"must be true or false, got {getattr(self, name)!r}")
         if self.query_selection and not self.encoder_class_head:

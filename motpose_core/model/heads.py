@@ -97,20 +97,34 @@ class DetectionHeads(nn.Module):
 
 
 class PoseHeads(nn.Module):
-    """Keypoints (..., N, 32, 2) normalised -> pose parameters (..., N, 9) (see the module docstring)."""
+    """Keypoints (..., N, 32, 2) normalised -> pose parameters (..., N, 9) (see the module docstring).
 
-    def __init__(self, d_model: int, depth_prior: float) -> None:
+    `rotation_from_embedding` (not the paper's; a variant of the authors' prototype): the rotation
+    MLP reads the object embedding (..., N, d) next to the keypoints, so it sees the image features
+    and not only the 64 keypoint values.
+    """
+
+    def __init__(self, d_model: int, depth_prior: float, rotation_from_embedding: bool = False) -> None:
         super().__init__()
-        self.rotation_embed = MLP(NUM_KEYPOINTS * 2, d_model, 6, 3)
+        self.rotation_from_embedding = rotation_from_embedding
+        rotation_in = NUM_KEYPOINTS * 2 + (d_model if rotation_from_embedding else 0)
+        self.rotation_embed = MLP(rotation_in, d_model, 6, 3)
         self.translation_embed = MLP(NUM_KEYPOINTS * 2, d_model, 3, 3)
         self.rotation_embed.zero_last()
         self.translation_embed.zero_last()
         self.register_buffer("rot6d_offset", torch.tensor(geometry.IDENTITY_6D), persistent=False)
         self.log_depth_prior = math.log(depth_prior)
 
-    def forward(self, keypoints: torch.Tensor) -> torch.Tensor:
+    def forward(self, keypoints: torch.Tensor, emb: torch.Tensor | None = None) -> torch.Tensor:
+        """Keypoints (..., N, 32, 2) and the object embeddings (..., N, d), read only with
+        `rotation_from_embedding` -> pose parameters (..., N, 9)."""
         flat = keypoints.flatten(-2)  # (..., N, 64)
-        rot6d = self.rotation_embed(flat) + self.rot6d_offset  # (..., N, 6)
+        if self.rotation_from_embedding:
+            if emb is None:
+                raise ValueError("rotation_from_embedding: the pose heads need the object embeddings")
+            rot6d = self.rotation_embed(torch.cat([flat, emb], dim=-1)) + self.rot6d_offset  # (..., N, 6)
+        else:
+            rot6d = self.rotation_embed(flat) + self.rot6d_offset
         delta = self.translation_embed(flat)  # (..., N, 3)
         uv = keypoints.mean(dim=-2) + delta[..., :2]  # (..., N, 2)
         log_z = self.log_depth_prior + delta[..., 2:]  # (..., N, 1)

@@ -61,7 +61,7 @@ class MOTPose(nn.Module):
         else:
             self.query_embed = nn.Embedding(cfg.num_queries, d)
         self.heads = DetectionHeads(d, cfg.num_classes, cfg.keypoints_in_box)
-        self.pose_heads = PoseHeads(d, cfg.depth_prior)
+        self.pose_heads = PoseHeads(d, cfg.depth_prior, cfg.rotation_from_embedding)
         self.tefm = TEFM(d, cfg.nheads, cfg.dropout, cfg.tefm_norm_init) if cfg.use_tefm else None
         self.tofm_keypoints = TOFM(64, d, cfg.nheads, cfg.dropout) if cfg.use_tofm_keypoints else None
         self.tofm_pose = TOFM(POSE_DIM, d, cfg.nheads, cfg.dropout) if cfg.use_tofm_pose else None
@@ -110,7 +110,7 @@ class MOTPose(nn.Module):
             keypoints = self.heads.keypoints(embeddings, reference)
             state["keypoints"] = keypoints
             if self.tofm_pose is not None:
-                state["pose"] = self.pose_heads(keypoints)
+                state["pose"] = self.pose_heads(keypoints, embeddings)
         return state
 
     # ---- fusion and outputs for the current frame ----------------------------------------------
@@ -133,7 +133,8 @@ class MOTPose(nn.Module):
             flat = self.tofm_keypoints(keypoints.flatten(-2), past["keypoints"].flatten(-2), rfe)
             keypoints = flat.unflatten(-1, (32, 2))
         own_kp = own["pred_keypoints"] if own is not None else None
-        pose, own_pose = _paired(self.pose_heads, keypoints, own_kp if self.tofm_pose is not None else None)
+        own_in = (own_kp, emb) if own_kp is not None and self.tofm_pose is not None else None
+        pose, own_pose = _paired(self.pose_heads, (keypoints, fused), own_in)
         if self.tofm_pose is not None and p:
             pose = self.tofm_pose(pose, past["pose"], rfe)
         out["pred_keypoints"] = keypoints
@@ -197,16 +198,20 @@ class MOTPose(nn.Module):
         return b, t
 
 
-def _paired(fn, x: torch.Tensor, extra: torch.Tensor | None, *shared: torch.Tensor | None):
-    """(fn(x, *shared), fn(extra, *shared)) with one call on both stacked along the batch (None for a
-    missing extra; one call when they are the same tensor). fn returns a tensor or a dict of tensors."""
+def _paired(fn, x, extra, *shared: torch.Tensor | None):
+    """(fn(*x, *shared), fn(*extra, *shared)) with one call on both stacked along the batch (None for
+    a missing extra; one call when they are the same tensors). x and extra are tensors or tuples of
+    tensors; fn returns a tensor or a dict of tensors."""
+    xs = x if isinstance(x, tuple) else (x,)
     if extra is None:
-        return fn(x, *shared), None
-    if extra is x:
-        y = fn(x, *shared)
+        return fn(*xs, *shared), None
+    es = extra if isinstance(extra, tuple) else (extra,)
+    if all(a is e for a, e in zip(xs, es, strict=True)):
+        y = fn(*xs, *shared)
         return y, y
-    b = x.shape[0]
-    y = fn(torch.cat([x, extra]), *(None if s is None else torch.cat([s, s]) for s in shared))  # (2B, ...)
+    b = xs[0].shape[0]
+    stacked = (torch.cat([a, e]) for a, e in zip(xs, es, strict=True))  # (2B, ...)
+    y = fn(*stacked, *(None if s is None else torch.cat([s, s]) for s in shared))
     if isinstance(y, dict):
         return {k: v[:b] for k, v in y.items()}, {k: v[b:] for k, v in y.items()}
     return y[:b], y[b:]
