@@ -103,6 +103,11 @@ def test_backbone_gets_its_own_lr(tmp_path):
     small = next(g for g in opt.param_groups if g["lr"] == 1e-5)
     assert {id(p) for p in small["params"]} == trunk
     assert any(n.startswith("backbone.input_proj") for n, _ in model.named_parameters())
+    assert all(g["eps"] == 1e-8 for g in opt.param_groups)
+    small_eps = train_config_from_dict(tiny_config(tmp_path, optim={"eps": 1e-12}))
+    assert all(g["eps"] == 1e-12 for g in build_optimizer(model, small_eps).param_groups)
+    with pytest.raises(ConfigError, match=r"optim\.eps"):
+        train_config_from_dict(tiny_config(tmp_path, optim={"eps": 0.0}))
 
 
 # ---- checkpoints and resume ----------------------------------------------------------------------
@@ -290,9 +295,10 @@ def test_set_overrides_any_field_and_names_a_bad_one(tmp_path):
         argv = ["--config", str(path)] + [arg for item in sets for arg in ("--set", item)]
         return command.apply_overrides(load_train_config(path), parser.parse_args(argv))
 
-    cfg = apply("data.val_holdout=0.25", "optim.monitor=val_adds_auc", "model.num_queries=4", "seed=3")
-    got = (cfg.data.val_holdout, cfg.optim.monitor, cfg.model.num_queries, cfg.seed)
-    assert got == (0.25, "val_adds_auc", 4, 3)
+    cfg = apply("data.val_holdout=0.25", "optim.monitor=val_adds_auc", "model.num_queries=4", "seed=3",
+                "optim.eps=1e-12")  # YAML 1.1 reads 1e-12 as a string; it is still a number here
+    got = (cfg.data.val_holdout, cfg.optim.monitor, cfg.model.num_queries, cfg.seed, cfg.optim.eps)
+    assert got == (0.25, "val_adds_auc", 4, 3, 1e-12)
     with pytest.raises(ConfigError, match=r"data\.val_holdout"):
         apply("data.val_holdout=2")  # validated like the file
     with pytest.raises(ConfigError, match=r"data\.holdout: unknown field"):

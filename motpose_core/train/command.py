@@ -7,6 +7,7 @@ the batch size in the config is per process). Command-line options override sing
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from typing import Any
 
@@ -56,6 +57,9 @@ def apply_overrides(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
     return train_config_from_dict(data, cfg.source)
 
 
+EXPONENT_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
 def set_field(data: dict[str, Any], item: str) -> None:
     """Apply one `--set section.field=value` to the config mapping `data` (VALUE parsed as YAML)."""
     name, sep, text = item.partition("=")
@@ -65,6 +69,8 @@ def set_field(data: dict[str, Any], item: str) -> None:
         value = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ConfigError(f"--set {name}: VALUE is not valid YAML ({exc})") from exc
+    if isinstance(value, str) and EXPONENT_NUMBER.fullmatch(value):  # YAML 1.1 reads 1e-4 as a string
+        value = float(value)
     *sections, key = name.split(".")
     node = data
     for depth, section in enumerate(sections):

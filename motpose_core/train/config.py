@@ -62,6 +62,9 @@ class OptimConfig:
     epochs: int = 150
     batch_size: int = 4  # windows per step and per process; frames per step = batch_size * window
     clip: float = 0.1  # max gradient norm; 0 disables clipping
+    # AdamW's eps (PyTorch's and DETR's 1e-8). After clipping, the gradients of the pose heads (their
+    # loss is tiny in metres) can fall below it, which then damps their updates far below the lr.
+    eps: float = 1e-8
     schedule: str = "step"  # step | cosine | none
     lr_drop: int = 100  # step schedule: epoch at which lr is multiplied by gamma
     gamma: float = 0.1
@@ -228,7 +231,7 @@ def _validate(cfg: TrainConfig) -> None:
                         d.max_val_windows), ("optim.steps_per_epoch", o.steps_per_epoch)):
         if value is not None and value < 1:
             _fail(src, name, f"must be >= 1 or null, got {value}")
-    for name, value in (("optim.lr", o.lr), ("optim.gamma", o.gamma)):
+    for name, value in (("optim.lr", o.lr), ("optim.gamma", o.gamma), ("optim.eps", o.eps)):
         if not value > 0:
             _fail(src, name, f"must be a positive number, got {value}")
     for name, value in (("optim.lr_backbone", o.lr_backbone), ("optim.weight_decay", o.weight_decay),
