@@ -40,6 +40,8 @@ def _config(root, out_dir, **optim):
 
 @pytest.mark.slow
 def test_training_logs_pose_metrics_and_can_monitor_them(dataset, tmp_path):
+    import torch
+
     from motpose_core.train.engine import split_sequences
 
     cfg = _config(dataset, tmp_path / "run", monitor="val_add_s_auc", monitor_mode="max")
@@ -55,9 +57,17 @@ def test_training_logs_pose_metrics_and_can_monitor_them(dataset, tmp_path):
     # the set metrics count the detections above the configured validation threshold
     catalog = load_catalog()
     val_seqs = split_sequences(cfg, catalog)[1]
-    at_zero, at_default = (pose_validator(val_seqs, catalog, t)(result.model, cfg, 0) for t in (0.0, 0.5))
+    at_zero = pose_validator(val_seqs, catalog, 0.0)(result.model, cfg, 0)
     assert epoch["val"]["val_ce"] == pytest.approx(at_zero["val_ce"])
-    assert at_zero["val_ce"] != pytest.approx(at_default["val_ce"])
+    # Every query detects class 1 or 2 at a score of about 0.35: all count at 0.0, none at 0.5.
+    head = result.model.heads.class_embed
+    with torch.no_grad():
+        head.weight.zero_()
+        head.bias.fill_(-20.0)
+        head.bias[:2] = 1.0
+        head.bias[-1] = 0.9
+    forced = [pose_validator(val_seqs, catalog, t)(result.model, cfg, 0) for t in (0.0, 0.5)]
+    assert forced[0]["val_ce"] != pytest.approx(forced[1]["val_ce"])
 
 
 def test_validator_agrees_with_the_evaluation(dataset, tmp_path):
