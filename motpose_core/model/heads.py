@@ -119,12 +119,12 @@ class PoseHeads(nn.Module):
         """Keypoints (..., N, 32, 2) and the object embeddings (..., N, d), read only with
         `rotation_from_embedding` -> pose parameters (..., N, 9)."""
         flat = keypoints.flatten(-2)  # (..., N, 64)
+        rotation_in = flat
         if self.rotation_from_embedding:
             if emb is None:
                 raise ValueError("rotation_from_embedding: the pose heads need the object embeddings")
-            rot6d = self.rotation_embed(torch.cat([flat, emb], dim=-1)) + self.rot6d_offset  # (..., N, 6)
-        else:
-            rot6d = self.rotation_embed(flat) + self.rot6d_offset
+            rotation_in = torch.cat([flat, emb], dim=-1)  # (..., N, 64 + d)
+        rot6d = self.rotation_embed(rotation_in) + self.rot6d_offset  # (..., N, 6)
         delta = self.translation_embed(flat)  # (..., N, 3)
         uv = keypoints.mean(dim=-2) + delta[..., :2]  # (..., N, 2)
         log_z = self.log_depth_prior + delta[..., 2:]  # (..., N, 1)

@@ -133,8 +133,13 @@ class MOTPose(nn.Module):
             flat = self.tofm_keypoints(keypoints.flatten(-2), past["keypoints"].flatten(-2), rfe)
             keypoints = flat.unflatten(-1, (32, 2))
         own_kp = own["pred_keypoints"] if own is not None else None
-        own_in = (own_kp, emb) if own_kp is not None and self.tofm_pose is not None else None
-        pose, own_pose = _paired(self.pose_heads, (keypoints, fused), own_in)
+        # The embeddings go to the pose heads only when their rotation reads them (no needless copy).
+        with_emb = self.cfg.rotation_from_embedding
+        pose_in = (keypoints, fused) if with_emb else keypoints
+        own_in = None
+        if own_kp is not None and self.tofm_pose is not None:
+            own_in = (own_kp, emb) if with_emb else own_kp
+        pose, own_pose = _paired(self.pose_heads, pose_in, own_in)
         if self.tofm_pose is not None and p:
             pose = self.tofm_pose(pose, past["pose"], rfe)
         out["pred_keypoints"] = keypoints

@@ -77,13 +77,12 @@ class ShapeSpec:
         return self._create(p.createCollisionShape, client)
 
     def visual(self, client: int) -> int:
-        if self.visual_mesh is not None:
-            return p.createVisualShape(p.GEOM_MESH, fileName=str(self.visual_mesh), meshScale=[1e-3] * 3,
-                                       rgbaColor=list(self.rgba), physicsClientId=client)
         return self._create(p.createVisualShape, client, rgbaColor=list(self.rgba))
 
     def _create(self, fn, client: int, **kw) -> int:
         kw["physicsClientId"] = client
+        if fn is p.createVisualShape and self.visual_mesh is not None:
+            return fn(p.GEOM_MESH, fileName=str(self.visual_mesh), meshScale=[1e-3] * 3, **kw)
         if self.kind == "box":
             return fn(p.GEOM_BOX, halfExtents=(self.extents / 2.0).tolist(), **kw)
         if self.kind == "cylinder":
@@ -100,17 +99,16 @@ def object_shape(info: ObjectInfo, cache_dir: Path, marked: bool = True) -> Shap
     `marked`: the proxy is drawn as a mesh whose faces carry marks (`proxy_mesh`), so its pose can be
     seen; otherwise as pybullet's primitive with the plain class texture on every face.
     """
+    kind = info.proxy_shape
+    if info.mesh_path is None and marked:
+        atlas = write_proxy_atlas(info.obj_id, info.proxy_color, kind, cache_dir)
+        visual = write_proxy_obj(kind, info.size_m, Path(cache_dir) / f"proxy_{kind}_{info.obj_id:02d}.obj")
+        return ShapeSpec(kind, info.size_m, texture=atlas, visual_mesh=visual)
+    texture = write_class_texture(info.obj_id, info.proxy_color, cache_dir)
     if info.mesh_path is not None:
         mesh = _mesh_as_obj(info.mesh_path, cache_dir)
-        texture = write_class_texture(info.obj_id, info.proxy_color, cache_dir)
         return ShapeSpec("mesh", info.size_m, texture=texture, mesh_file=mesh)
-    if not marked:
-        texture = write_class_texture(info.obj_id, info.proxy_color, cache_dir)
-        return ShapeSpec(info.proxy_shape, info.size_m, texture=texture)
-    kind = info.proxy_shape
-    atlas = write_proxy_atlas(info.obj_id, info.proxy_color, kind, cache_dir)
-    visual = write_proxy_obj(kind, info.size_m, Path(cache_dir) / f"proxy_{kind}_{info.obj_id:02d}.obj")
-    return ShapeSpec(kind, info.size_m, texture=atlas, visual_mesh=visual)
+    return ShapeSpec(kind, info.size_m, texture=texture)
 
 
 def _mesh_as_obj(mesh_path: Path, cache_dir: Path) -> Path:

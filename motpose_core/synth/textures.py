@@ -74,16 +74,11 @@ def mark_tones(color: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
     return (black, white) if np.mean(color) > 110 else (white, black)
 
 
-def _paint(region: np.ndarray, mask: np.ndarray, inner: np.ndarray, tones) -> None:
-    """Paint a mark: `mask` in the outer tone, `inner` (a part of it) in the inner tone."""
-    region[mask] = tones[0]
+def _paint(region: np.ndarray, outer, inner, tones) -> None:
+    """Paint a mark: the `outer` index (slices or a mask) in the outer tone, `inner` (a part of it) in
+    the inner tone."""
+    region[outer] = tones[0]
     region[inner] = tones[1]
-
-
-def _rect(n_rows: int, n_cols: int, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
-    mask = np.zeros((n_rows, n_cols), dtype=bool)
-    mask[r0:r1, c0:c1] = True
-    return mask
 
 
 def proxy_atlas(obj_id: int, color: tuple[int, int, int], kind: str) -> np.ndarray:
@@ -99,14 +94,10 @@ def proxy_atlas(obj_id: int, color: tuple[int, int, int], kind: str) -> np.ndarr
             s, r = CORNERS[corner]
             y0 = row * n + (0 if r else n - m)  # image rows run down, r up
             x0 = col * n + (n - m if s else 0)
-            shape = atlas.shape[:2]
-            _paint(atlas, _rect(*shape, y0, y0 + m, x0, x0 + m),
-                   _rect(*shape, y0 + q, y0 + m - q, x0 + q, x0 + m - q), tones)
+            _paint(atlas, np.s_[y0:y0 + m, x0:x0 + m], np.s_[y0 + q:y0 + m - q, x0 + q:x0 + m - q], tones)
     elif kind == "cylinder":
-        side = atlas[:n]  # side: azimuth 0..30 degrees, upper 60 %
-        w, h = round(ATLAS_COLUMNS * n / 12), round(0.6 * n)
-        width = ATLAS_COLUMNS * n
-        _paint(side, _rect(n, width, 0, h, 0, w), _rect(n, width, 0, h, w // 4, w - w // 4), tones)
+        w, h = round(ATLAS_COLUMNS * n / 12), round(0.6 * n)  # side: azimuth 0..30 degrees, upper 60 %
+        _paint(atlas, np.s_[:h, :w], np.s_[:h, w // 4:w - w // 4], tones)
         yy, xx = np.mgrid[0:n, 0:n]
         d2 = (xx - 0.75 * n) ** 2 + (yy - 0.5 * n) ** 2  # top cap (cell 3): a dot toward +x
         _paint(atlas[n:2 * n, 0:n], d2 < (0.15 * n) ** 2, d2 < (0.07 * n) ** 2, tones)
