@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import yaml
 
 from motpose_core.catalog import CatalogError, load_catalog
 from motpose_core.yamlfile import read_yaml
@@ -110,3 +111,12 @@ def test_read_yaml_names_the_file_and_raises_the_callers_error(tmp_path):
         assert str(err.value).startswith(str(path))
     with pytest.raises(CatalogError, match="file not found"):
         load_catalog(tmp_path / "missing.yaml")
+
+
+def test_yaml_reads_exponent_numbers_without_a_dot_as_floats(tmp_path):
+    path = tmp_path / "cfg.yaml"
+    path.write_text("lr: 1e-4\nbig: -2.5E+3\neps: 1.0e-12\nn: 12\nname: 1e-4x\nquoted: '1e-4'\n"
+                    "version: 1.2.3\n")
+    assert read_yaml(path) == {"lr": 1e-4, "big": -2500.0, "eps": 1e-12, "n": 12, "name": "1e-4x",
+                               "quoted": "1e-4", "version": "1.2.3"}
+    assert yaml.safe_load("lr: 1e-4") == {"lr": "1e-4"}  # what plain PyYAML (YAML 1.1) does

@@ -296,7 +296,7 @@ def test_set_overrides_any_field_and_names_a_bad_one(tmp_path):
         return command.apply_overrides(load_train_config(path), parser.parse_args(argv))
 
     cfg = apply("data.val_holdout=0.25", "optim.monitor=val_adds_auc", "model.num_queries=4", "seed=3",
-                "optim.eps=1e-12")  # YAML 1.1 reads 1e-12 as a string; it is still a number here
+                "optim.eps=1e-12")  # YAML 1.1 reads 1e-12 as a string; motpose's loader, a number
     got = (cfg.data.val_holdout, cfg.optim.monitor, cfg.model.num_queries, cfg.seed, cfg.optim.eps)
     assert got == (0.25, "val_adds_auc", 4, 3, 1e-12)
     with pytest.raises(ConfigError, match=r"data\.val_holdout"):

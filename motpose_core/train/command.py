@@ -7,7 +7,6 @@ the batch size in the config is per process). Command-line options override sing
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from typing import Any
 
@@ -17,6 +16,7 @@ from motpose_core.catalog import CatalogError
 from motpose_core.checkpoint import CheckpointError
 from motpose_core.train.config import ConfigError, TrainConfig, load_train_config, train_config_from_dict
 from motpose_core.train.distributed import env_dist_info
+from motpose_core.yamlfile import load_yaml
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -57,20 +57,15 @@ def apply_overrides(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
     return train_config_from_dict(data, cfg.source)
 
 
-EXPONENT_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
-
-
 def set_field(data: dict[str, Any], item: str) -> None:
     """Apply one `--set section.field=value` to the config mapping `data` (VALUE parsed as YAML)."""
     name, sep, text = item.partition("=")
     if not sep or not name:
         raise ConfigError(f"--set {item!r}: expected FIELD=VALUE, e.g. optim.lr=1e-4")
     try:
-        value = yaml.safe_load(text)
+        value = load_yaml(text)
     except yaml.YAMLError as exc:
         raise ConfigError(f"--set {name}: VALUE is not valid YAML ({exc})") from exc
-    if isinstance(value, str) and EXPONENT_NUMBER.fullmatch(value):  # YAML 1.1 reads 1e-4 as a string
-        value = float(value)
     *sections, key = name.split(".")
     node = data
     for depth, section in enumerate(sections):

@@ -1,6 +1,6 @@
 """The training configuration: a dataclass tree read from YAML and validated on load.
 
-`load_train_config(path)` reads `config/synpick_*.yaml` style files with `yaml.safe_load`; sections
+`load_train_config(path)` reads `config/synpick_*.yaml` style files with `yamlfile.read_yaml`; sections
 `model` (a `ModelConfig`), `data`, `optim`, `loss` and top-level run settings. Unknown keys and bad values
 raise `ConfigError` naming the file and the dotted field, e.g. `synpick_lite.yaml: optim.lr: must be a
 positive number, got -1`. Defaults are the paper's setting (Implementation Details).
