@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import cv2
 import numpy as np
 
 from motpose_core.catalog import CatalogError, ObjectCatalog, load_catalog
+from motpose_core.eval.informed import frames_known_objects
 
 REPO = Path(__file__).resolve().parent.parent
 SAMPLE_BAGS = REPO / "bags"
@@ -71,13 +71,11 @@ def bag_known_objects(bag: Path, catalog: ObjectCatalog) -> tuple[str, ...]:
     """A bag's object list from its ground truth: each name as often as it appears in any one frame."""
     from motpose_ros.bag.reader import GROUND_TRUTH_TOPIC, BagReader
 
-    known: Counter = Counter()
     with BagReader(bag) as reader:
-        if GROUND_TRUTH_TOPIC in reader.topics:
-            for m in reader.messages([GROUND_TRUTH_TOPIC]):
-                msg = reader.deserialize(m)
-                known |= Counter(catalog.resolve(d.results[0].hypothesis.class_id)
-                                 for d in msg.detections if d.results)
+        messages = reader.messages([GROUND_TRUTH_TOPIC]) if GROUND_TRUTH_TOPIC in reader.topics else []
+        known = frames_known_objects(
+            (catalog.resolve(d.results[0].hypothesis.class_id) for d in reader.deserialize(m).detections
+             if d.results) for m in messages)
     if not known:
         raise DemoError(f"{bag}: --informed takes the object list from the bag's ground truth "
                         f"({GROUND_TRUTH_TOPIC}), and the bag has none; pass --known-objects NAME ... "
