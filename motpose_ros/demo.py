@@ -71,11 +71,14 @@ def bag_known_objects(bag: Path, catalog: ObjectCatalog) -> tuple[str, ...]:
     """A bag's object list from its ground truth: each name as often as it appears in any one frame."""
     from motpose_ros.bag.reader import GROUND_TRUTH_TOPIC, BagReader
 
+    def frame_ids(message) -> list[int]:
+        """The object ids of one ground-truth Detection2DArray."""
+        return [catalog.resolve(d.results[0].hypothesis.class_id)
+                for d in reader.deserialize(message).detections if d.results]
+
     with BagReader(bag) as reader:
         messages = reader.messages([GROUND_TRUTH_TOPIC]) if GROUND_TRUTH_TOPIC in reader.topics else []
-        known = frames_known_objects(
-            (catalog.resolve(d.results[0].hypothesis.class_id) for d in reader.deserialize(m).detections
-             if d.results) for m in messages)
+        known = frames_known_objects(frame_ids(m) for m in messages)
     if not known:
         raise DemoError(f"{bag}: --informed takes the object list from the bag's ground truth "
                         f"({GROUND_TRUTH_TOPIC}), and the bag has none; pass --known-objects NAME ... "

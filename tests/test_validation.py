@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 
 from motpose_core.catalog import load_catalog
 from motpose_core.data.reader import find_sequences, read_sequence
@@ -40,8 +41,6 @@ def _config(root, out_dir, **optim):
 
 @pytest.mark.slow
 def test_training_logs_pose_metrics_and_can_monitor_them(dataset, tmp_path):
-    import torch
-
     from motpose_core.train.engine import split_sequences
 
     cfg = _config(dataset, tmp_path / "run", monitor="val_add_s_auc", monitor_mode="max")
