@@ -15,7 +15,7 @@ test: setup
 	$(PY) -m ruff check .
 	$(PY) -m pytest -q
 
-# 0.1: the shipped model's score threshold, chosen on its validation sequences (results/threshold_fused_best.json)
+# 0.05: the shipped model's score threshold, chosen on its validation sequences (results/threshold_fused_best.json)
 demo: setup
 	$(VENV)/bin/motpose demo --informed --score-threshold 0.05
 

@@ -1,19 +1,11 @@
-# MOTPose "lite": a CPU-sized version of synpick_paper.yaml that trains on 2 CPU cores in about an
-# hour on generated SynPick-style data. Same method, losses and loss weights as the paper; every
-# deviation from the paper's setting is marked "DEVIATION" below.
-# Data (320x240, as here):
-#   motpose generate --out data/synpick_lite --split train_pick3 train_move3 train_pick_bad \
-#     --sequences 48 --frames 24 --resolution 320x240 --objects 6 --seed 1 --workers 2 --plain-proxies
-#   (--plain-proxies: the shipped models' data; without it the proxies carry face marks)
-# Train (the shipped model: this, a second schedule from its last checkpoint, then a third on 4x the
-# scenes: the same generate command with --out data/synpick_lite_x4 --sequences 192):
-#   motpose train --config config/synpick_lite.yaml
-#   motpose train --config config/synpick_lite.yaml --init-from runs/synpick_lite/last.pt \
-#     --out-dir runs/synpick_lite_stage2 --patience 0
-#   motpose train --config config/synpick_lite.yaml --init-from runs/synpick_lite_stage2/last.pt \
-#     --out-dir runs/synpick_lite_stage3 --patience 0 --data-root data/synpick_lite_x4 \
-#     --set data.val_holdout=0.03125 --set data.val_score_threshold=0.05 \
-#     --set optim.monitor=val_add_s_auc --set optim.monitor_mode=max
+# MOTPose "lite": a CPU-sized version of synpick_paper.yaml that trains on 2 CPU cores in about
+# 80 minutes on generated SynPick-style data. Same method, losses and loss weights as the paper;
+# every deviation from the paper's setting is marked "DEVIATION" below.
+# Data (320x240, as here; face marks on every proxy, the generator's default):
+#   motpose generate --out data/synpick_lite_marked_x4 --split train_pick3 train_move3 train_pick_bad \
+#     --sequences 192 --frames 24 --resolution 320x240 --objects 6 --seed 1 --workers 2
+# Train (the shipped model, one schedule from scratch):
+#   OMP_NUM_THREADS=2 motpose train --config config/synpick_lite.yaml
 model:
   backbone: resnet18        # DEVIATION: ResNet-50 in the paper
   pretrained: null          # a torchvision ImageNet resnet18 state-dict file helps a lot if you have one
@@ -31,7 +23,8 @@ model:
   num_queries: 15           # DEVIATION: 30 (DETR convergence aid: fewer queries; scenes hold <= 6 objects)
   num_classes: 21
   image_size: [320, 240]    # DEVIATION: 640x480
-  window: 4                 # DEVIATION: T = 8 (the paper's ablation also runs T = 4)
+  window: 2                 # DEVIATION: T = 8 (short windows: more distinct scenes per step,
+                            # results/ab_fused_windows/)
   temporal_fusion: true
   tefm: true
   tofm_keypoints: true
@@ -39,33 +32,41 @@ model:
   f_train: 907.4            # (fx + fy) / 2 at 320x240 of the generator's camera (20 deg FOV)
   depth_prior: 1.9          # metres: the camera is about 2 m above the tote floor
   encoder_class_head: true  # DEVIATION (convergence aid): a class per encoder cell, trained by loss enc_cls
+  keypoints_in_box: true    # DEVIATION (convergence aid): keypoints as offsets from the predicted box's
+                            # centre in units of its size (results/ab_keypoints_in_box/)
+  rotation_from_embedding: true  # DEVIATION: the rotation MLP also reads the object embedding (a variant
+                            # of the authors' prototype; the paper's reads the 64 keypoint values only)
 
 data:
-  root: data/synpick_lite
+  root: data/synpick_lite_marked_x4
   train_splits: [train_pick3, train_move3, train_pick_bad]
   val_splits: []
-  val_holdout: 0.0625       # the last 3 of the 48 sequences of each split validate
+  val_holdout: 0.03125      # the last 6 of the 192 sequences of each split validate
   catalog: null
   models_dir: null
-  stride: 2                 # DEVIATION: 1 (neighbouring windows are nearly identical)
+  stride: 1
   val_stride: 8
   min_visib: 0.3
   augment: true             # DEVIATION: photometric jitter (small data set)
   max_val_windows: 24       # DEVIATION: validate on a subset to keep epochs short
+  val_score_threshold: 0.05 # the validation AUCs count detections scoring at least this (as deployed)
 
 optim:
   lr: 2.0e-4                # DEVIATION: 1e-4 (DETR convergence aid: higher lr)
   lr_backbone: 2.0e-4       # DEVIATION: 1e-5 (no ImageNet weights: the backbone learns from scratch)
   weight_decay: 1.0e-4
-  epochs: 14                # DEVIATION: 150 (14 x 150 steps ~ 1 h at ~1.6 s per step on one core)
-  batch_size: 2             # DEVIATION: 4 windows (2 windows x 4 frames = 8 images per step)
+  epochs: 22                # DEVIATION: 150 (22 x 150 = 3,300 steps, about 80 min on 2 cores)
+  batch_size: 8             # DEVIATION: 4 windows (8 windows of 2 frames, the last of each supervised:
+                            # 8 scenes and 8 supervised images per step, as the single-frame baseline)
   clip: 0.1
+  eps: 1.0e-12              # DEVIATION: 1e-8 (after clipping the rotation head's gradients fall below
+                            # 1e-8, tools/grad_scales.py)
   schedule: cosine          # DEVIATION: step (a short schedule decays smoothly)
   warmup_steps: 50          # DEVIATION: none
-  patience: 3               # DEVIATION: 20 (fewer epochs)
+  patience: 0               # DEVIATION: 20 (no early stopping: the whole short schedule runs)
   steps_per_epoch: 150      # DEVIATION: a full pass (an "epoch" is 150 steps here)
-  monitor: loss
-  monitor_mode: min
+  monitor: val_add_s_auc    # best.pt follows the validation ADD(-S) AUC (the validation loss hardly moves)
+  monitor_mode: max
   amp: auto
 
 loss:
@@ -74,8 +75,7 @@ loss:
   eos_coef: 0.1
   model_points: 300         # a few hundred points for PLoss / SLoss
   cr_min_edge: 0.1
-  all_frames: true          # DEVIATION: supervise every frame of the window (each fused with its
-                            # earlier frames), not only the last: 4x the supervision per image encoded
+  all_frames: false         # the paper's: only the last frame of each window is supervised
 
 device: cpu
 workers: 1

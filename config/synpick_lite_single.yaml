@@ -1,23 +1,16 @@
 # MOTPose "lite", single-frame baseline: synpick_lite.yaml with temporal fusion off (the paper's
-# "without temporal fusion" row), trained on the same data with the same budget: the same steps
-# and the same 8 supervised images per step (8 single frames instead of 2 windows of 4).
+# "without temporal fusion" row), trained on the same data with the same budget: the same steps,
+# and the same 8 scenes and 8 supervised images per step (8 single frames instead of the last frames
+# of 8 windows of 2).
 #
-# MOTPose "lite": a CPU-sized version of synpick_paper.yaml that trains on 2 CPU cores in about an
-# hour on generated SynPick-style data. Same method, losses and loss weights as the paper; every
-# deviation from the paper's setting is marked "DEVIATION" below.
-# Data (320x240, as here):
-#   motpose generate --out data/synpick_lite --split train_pick3 train_move3 train_pick_bad \
-#     --sequences 48 --frames 24 --resolution 320x240 --objects 6 --seed 1 --workers 2 --plain-proxies
-#   (--plain-proxies: the shipped models' data; without it the proxies carry face marks)
-# Train (the shipped model: this, a second schedule from its last checkpoint, then a third on 4x the
-# scenes: the same generate command with --out data/synpick_lite_x4 --sequences 192):
-#   motpose train --config config/synpick_lite_single.yaml
-#   motpose train --config config/synpick_lite_single.yaml --init-from runs/synpick_lite_single/last.pt \
-#     --out-dir runs/synpick_lite_single_stage2 --patience 0
-#   motpose train --config config/synpick_lite_single.yaml --init-from runs/synpick_lite_single_stage2/last.pt \
-#     --out-dir runs/synpick_lite_single_stage3 --patience 0 --data-root data/synpick_lite_x4 \
-#     --set data.val_holdout=0.03125 --set data.val_score_threshold=0.05 \
-#     --set optim.monitor=val_add_s_auc --set optim.monitor_mode=max
+# MOTPose "lite": a CPU-sized version of synpick_paper.yaml that trains on 2 CPU cores on generated
+# SynPick-style data. Same method, losses and loss weights as the paper; every deviation from the
+# paper's setting is marked "DEVIATION" below.
+# Data (320x240, as here; face marks on every proxy, the generator's default):
+#   motpose generate --out data/synpick_lite_marked_x4 --split train_pick3 train_move3 train_pick_bad \
+#     --sequences 192 --frames 24 --resolution 320x240 --objects 6 --seed 1 --workers 2
+# Train (the shipped model, one schedule from scratch):
+#   OMP_NUM_THREADS=2 motpose train --config config/synpick_lite_single.yaml
 model:
   backbone: resnet18        # DEVIATION: ResNet-50 in the paper
   pretrained: null          # a torchvision ImageNet resnet18 state-dict file helps a lot if you have one
@@ -43,12 +36,16 @@ model:
   f_train: 907.4            # (fx + fy) / 2 at 320x240 of the generator's camera (20 deg FOV)
   depth_prior: 1.9          # metres: the camera is about 2 m above the tote floor
   encoder_class_head: true  # DEVIATION (convergence aid): a class per encoder cell, trained by loss enc_cls
+  keypoints_in_box: true    # DEVIATION (convergence aid): keypoints as offsets from the predicted box's
+                            # centre in units of its size (results/ab_keypoints_in_box/)
+  rotation_from_embedding: true  # DEVIATION: the rotation MLP also reads the object embedding (a variant
+                            # of the authors' prototype; the paper's reads the 64 keypoint values only)
 
 data:
-  root: data/synpick_lite
+  root: data/synpick_lite_marked_x4
   train_splits: [train_pick3, train_move3, train_pick_bad]
   val_splits: []
-  val_holdout: 0.0625       # the last 3 of the 48 sequences of each split validate
+  val_holdout: 0.03125      # the last 6 of the 192 sequences of each split validate
   catalog: null
   models_dir: null
   stride: 1                 # every frame, as the fused model's windows cover
@@ -56,20 +53,23 @@ data:
   min_visib: 0.3
   augment: true             # DEVIATION: photometric jitter (small data set)
   max_val_windows: 24       # DEVIATION: validate on a subset to keep epochs short
+  val_score_threshold: 0.05 # the validation AUCs count detections scoring at least this (as deployed)
 
 optim:
   lr: 2.0e-4                # DEVIATION: 1e-4 (DETR convergence aid: higher lr)
   lr_backbone: 2.0e-4       # DEVIATION: 1e-5 (no ImageNet weights: the backbone learns from scratch)
   weight_decay: 1.0e-4
-  epochs: 14                # DEVIATION: 150 (14 x 150 steps ~ 1 h at ~1.6 s per step on one core)
-  batch_size: 8             # 8 single frames = the fused model's 2 windows x 4 frames
+  epochs: 22                # DEVIATION: 150 (22 x 150 = 3,300 steps)
+  batch_size: 8             # 8 single frames = the last frames of the fused model's 8 windows
   clip: 0.1
+  eps: 1.0e-12              # DEVIATION: 1e-8 (after clipping the rotation head's gradients fall below
+                            # 1e-8, tools/grad_scales.py)
   schedule: cosine          # DEVIATION: step (a short schedule decays smoothly)
   warmup_steps: 50          # DEVIATION: none
-  patience: 3               # DEVIATION: 20 (fewer epochs)
+  patience: 0               # DEVIATION: 20 (no early stopping: the whole short schedule runs)
   steps_per_epoch: 150      # DEVIATION: a full pass (an "epoch" is 150 steps here)
-  monitor: loss
-  monitor_mode: min
+  monitor: val_add_s_auc    # best.pt follows the validation ADD(-S) AUC (the validation loss hardly moves)
+  monitor_mode: max
   amp: auto
 
 loss:

@@ -2,74 +2,50 @@
 # Reproduces the shipped models and the README's results on our SynPick-style benchmark:
 # generate the benchmark split set (fixed seeds), train the lite model with and without temporal
 # fusion under the same budget, evaluate both on the test splits, draw the training curves.
-# The shipped pair's data has plain proxies (`--plain-proxies`: the same class texture on every face).
-# About 4.5 h on 2 CPU cores (three schedules; the two trainings run side by side, one core each).
+# The data has face marks on every proxy (the generator's default). About 3 h on 2 CPU cores:
+# the two trainings run one after the other with 2 threads each (about 1.6x the throughput of
+# running them side by side on one core each, results/ab_fused_windows/threads.json).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 M=.venv/bin/motpose
-DATA=data/synpick_lite
+TRAIN=data/synpick_lite_marked_x4
+DATA=data/synpick_lite_marked
 TEST="$DATA/test_pick3 $DATA/test_move3 $DATA/test_pick_bad"
 
-$M generate --out $DATA --split train_pick3 train_move3 train_pick_bad --sequences 48 --frames 24 \
-    --resolution 320x240 --objects 6 --seed 1 --workers 2 --plain-proxies
+$M generate --out $TRAIN --split train_pick3 train_move3 train_pick_bad --sequences 192 --frames 24 \
+    --resolution 320x240 --objects 6 --seed 1 --workers 2
 $M generate --out $DATA --split test_pick3 test_move3 test_pick_bad --sequences 5 --frames 45 \
-    --resolution 320x240 --objects 6 --seed 2 --workers 2 --plain-proxies
+    --resolution 320x240 --objects 6 --seed 2 --workers 2
 
-OMP_NUM_THREADS=1 $M train --config config/synpick_lite.yaml --no-progress &
-OMP_NUM_THREADS=1 $M train --config config/synpick_lite_single.yaml --no-progress &
-wait
-# A second schedule with the same budget for both: a new run (fresh optimiser, warm-up and cosine
-# decay) from the last checkpoint of each first run, all 14 epochs (no early stopping: on the noisy
-# 24-window validation loss it stopped the single-frame run after 6 epochs while its validation
-# ADD-S was rising; the fused run was stopped after 13 and resumed with --patience 0, which gives
-# the same weights as this command).
-OMP_NUM_THREADS=1 $M train --config config/synpick_lite.yaml --init-from runs/synpick_lite/last.pt \
-    --out-dir runs/synpick_lite_stage2 --patience 0 --no-progress &
-OMP_NUM_THREADS=1 $M train --config config/synpick_lite_single.yaml --init-from runs/synpick_lite_single/last.pt \
-    --out-dir runs/synpick_lite_single_stage2 --patience 0 --no-progress &
-wait
-
-# A third schedule on four times the training scenes: the same generator command with 192 instead of
-# 48 sequences per split (its first 48 are the sequences above: a sequence's seed depends only on
-# (seed, split, index)); 6 sequences per split validate (sequences 186-191, unseen by the first
-# two schedules). best.pt now follows the validation ADD(-S) AUC at the deployed score threshold
-# instead of the validation loss, which hardly moved in the second schedule.
-X4=data/synpick_lite_x4
-$M generate --out $X4 --split train_pick3 train_move3 train_pick_bad --sequences 192 --frames 24 \
-    --resolution 320x240 --objects 6 --seed 1 --workers 2 --plain-proxies
-S3="--data-root $X4 --set data.val_holdout=0.03125 --set data.val_score_threshold=0.05
-    --set optim.monitor=val_add_s_auc --set optim.monitor_mode=max --patience 0 --no-progress"
-OMP_NUM_THREADS=1 $M train --config config/synpick_lite.yaml --init-from runs/synpick_lite_stage2/last.pt \
-    --out-dir runs/synpick_lite_stage3 $S3 &
-OMP_NUM_THREADS=1 $M train --config config/synpick_lite_single.yaml --init-from runs/synpick_lite_single_stage2/last.pt \
-    --out-dir runs/synpick_lite_single_stage3 $S3 &
-wait
+# One schedule from scratch each, 22 x 150 = 3,300 steps, 8 scenes and 8 supervised images per step.
+# (The shipped single-frame model was trained beside another run with OMP_NUM_THREADS=1, as
+# runs/v5_single in results/v5_marked/; thread settings change the floating-point sums, not the recipe.)
+OMP_NUM_THREADS=2 $M train --config config/synpick_lite.yaml --no-progress
+OMP_NUM_THREADS=2 $M train --config config/synpick_lite_single.yaml --no-progress
 
 # Checkpoint (best.pt or last.pt) and score threshold are chosen on the held-out validation
 # sequences by ADD(-S) AUC, never on the test split.
 mkdir -p results
 for c in best last; do
-  .venv/bin/python tools/select_threshold.py runs/synpick_lite_stage3/$c.pt --out results/threshold_fused_$c.json
-  .venv/bin/python tools/select_threshold.py runs/synpick_lite_single_stage3/$c.pt --out results/threshold_single_$c.json
+  .venv/bin/python tools/select_threshold.py runs/synpick_lite/$c.pt --out results/threshold_fused_$c.json
+  .venv/bin/python tools/select_threshold.py runs/synpick_lite_single/$c.pt --out results/threshold_single_$c.json
 done
-$M export runs/synpick_lite_stage3/best.pt models/motpose_lite.pt               # epoch 10: won on validation
-$M export runs/synpick_lite_single_stage3/best.pt models/motpose_lite_single.pt # epoch 9: won on validation
+$M export runs/synpick_lite/best.pt models/motpose_lite.pt         # epoch 17: won on validation (threshold_fused_*.json)
+$M export runs/synpick_lite_single/last.pt models/motpose_lite_single.pt  # last.pt: the v5 run's best.pt was not kept
 
-THR=0.05  # tied best validation threshold of both models (with 0.02; COCO's detections start at 0.05)
+THR=0.05  # the best validation threshold of both models, tied with 0.02 (COCO's detections start at 0.05)
 $M evaluate --checkpoint models/motpose_lite.pt --data $TEST --informed --score-threshold $THR \
-    --out results/fused.json --no-progress | tee results/fused.txt
+    --skip-first 3 --out results/fused.json --no-progress | tee results/fused.txt
 $M evaluate --checkpoint models/motpose_lite_single.pt --data $TEST --informed --score-threshold $THR \
-    --skip-first 3 --out results/single.json --no-progress | tee results/single.txt  # the fused T-1
+    --skip-first 3 --out results/single.json --no-progress | tee results/single.txt
+$M evaluate --checkpoint runs/synpick_lite/last.pt --data $TEST --informed --score-threshold $THR \
+    --skip-first 3 --out results/fused_last.json --no-progress | tee results/fused_last.txt  # last vs last
 cp runs/synpick_lite/metrics.jsonl results/train_fused.jsonl
 cp runs/synpick_lite_single/metrics.jsonl results/train_single.jsonl
-cp runs/synpick_lite_stage2/metrics.jsonl results/train_fused_stage2.jsonl
-cp runs/synpick_lite_single_stage2/metrics.jsonl results/train_single_stage2.jsonl
-cp runs/synpick_lite_stage3/metrics.jsonl results/train_fused_stage3.jsonl
-cp runs/synpick_lite_single_stage3/metrics.jsonl results/train_single_stage3.jsonl
-$M plot-training fused=results/train_fused.jsonl,results/train_fused_stage2.jsonl,results/train_fused_stage3.jsonl \
-    single-frame=results/train_single.jsonl,results/train_single_stage2.jsonl,results/train_single_stage3.jsonl \
+$M plot-training fused=results/train_fused.jsonl single-frame=results/train_single.jsonl \
     --out results/training_curves.png
-for split in train_pick3 test_pick3; do  # matched-query errors on seen (6 sequences) and unseen (5) frames
+for split in $TRAIN/train_pick3 $DATA/test_pick3; do  # matched-query errors on seen (6 sequences) and unseen (5) frames
+  name=$(basename "$split")
   .venv/bin/python tools/query_errors.py models/motpose_lite.pt models/motpose_lite_single.pt \
-      --data $DATA/$split --sequences 6 --out results/query_errors_${split%%_*}.json
+      --data "$split" --sequences 6 --out results/query_errors_${name%%_*}.json
 done
