@@ -30,7 +30,7 @@ for c in best last; do
   .venv/bin/python tools/select_threshold.py runs/synpick_lite/$c.pt --out results/threshold_fused_$c.json
   .venv/bin/python tools/select_threshold.py runs/synpick_lite_single/$c.pt --out results/threshold_single_$c.json
 done
-$M export runs/synpick_lite/best.pt models/motpose_lite.pt         # epoch 17: won on validation (threshold_fused_*.json)
+$M export runs/synpick_lite/best.pt models/motpose_lite.pt         # epoch 17 (2,700 steps): won on validation (threshold_fused_*.json)
 $M export runs/synpick_lite_single/last.pt models/motpose_lite_single.pt  # last.pt: the v5 run's best.pt was not kept
 
 THR=0.05  # the best validation threshold of both models, tied with 0.02 (COCO's detections start at 0.05)
