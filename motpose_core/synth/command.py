@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a BOP models/ folder (models_info.json, obj_NNNNNN.ply): real sizes and meshes")
     parser.add_argument("--plain-proxies", action="store_true",
                         help="proxies with the same class texture on every face and no marks (their half "
-                             "turns look alike; the data of the shipped lite models)")
+                             "turns look alike; the data of the lite models shipped before the marked pair)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
