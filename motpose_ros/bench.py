@@ -80,19 +80,14 @@ class ModelSource:
     random: bool
 
 
-def shipped_checkpoint() -> Path:
-    from motpose_core.checkpoint import SHIPPED_CHECKPOINT
-
-    return SHIPPED_CHECKPOINT
-
-
 def model_source(checkpoint: Path | None, tmp: Path) -> ModelSource:
     """The given checkpoint, else the shipped one, else a random lite model saved under `tmp`."""
+    from motpose_core import checkpoint as ckpt
     from motpose_core.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
     from motpose_core.model.bench import load_model_config
     from motpose_core.model.motpose import MOTPose
 
-    path = checkpoint if checkpoint is not None else shipped_checkpoint()
+    path = checkpoint if checkpoint is not None else ckpt.SHIPPED_CHECKPOINT
     if checkpoint is not None or path.is_file():
         try:
             _, cfg, _ = read_checkpoint(path)

@@ -40,19 +40,15 @@ class DemoError(RuntimeError):
     """The demo cannot run (missing checkpoint, no bags, no video codec); the message says why."""
 
 
-def shipped_checkpoint() -> Path:
-    from motpose_core.checkpoint import SHIPPED_CHECKPOINT
-
-    return SHIPPED_CHECKPOINT
-
-
 def resolve_checkpoint(path: Path | None) -> Path:
     """The given checkpoint or the shipped one; a clear error naming the file when it is missing."""
+    from motpose_core import checkpoint
+
     if path is not None:
         if not path.is_file():
             raise DemoError(f"{path}: checkpoint not found")
         return path
-    shipped = shipped_checkpoint()
+    shipped = checkpoint.SHIPPED_CHECKPOINT
     if not shipped.is_file():
         raise DemoError(
             f"the shipped checkpoint {shipped} does not exist: it comes with the repository (update your "

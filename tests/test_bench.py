@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from motpose_core import checkpoint as checkpoint_module
 from motpose_core.checkpoint import save_checkpoint
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.motpose import MOTPose
@@ -79,7 +80,7 @@ def test_flop_count_grows_with_the_image(checkpoint, tmp_path):
 
 
 def test_random_lite_model_without_checkpoint(tmp_path, monkeypatch):
-    monkeypatch.setattr(bench, "shipped_checkpoint", lambda: tmp_path / "models" / "motpose_lite.pt")
+    monkeypatch.setattr(checkpoint_module, "SHIPPED_CHECKPOINT", tmp_path / "models" / "motpose_lite.pt")
     src = bench.model_source(None, tmp_path)
     assert src.random and src.checkpoint.is_file()
     assert "randomly initialised" in src.description and "synpick_lite.yaml" in src.description

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from ros_helpers import foreign_bag, isolate_ros_env
 
+from motpose_core import checkpoint as checkpoint_module
 from motpose_core.catalog import load_catalog
 from motpose_core.geometry import BOX_EDGES, box_corners, project_model
 from motpose_ros import demo
@@ -108,7 +109,7 @@ def test_informed_demo_needs_ground_truth(tmp_path, checkpoint, capsys):
 
 def test_missing_shipped_checkpoint_is_named(tmp_path, monkeypatch, capsys):
     missing = tmp_path / "models" / "motpose_lite.pt"
-    monkeypatch.setattr(demo, "shipped_checkpoint", lambda: missing)
+    monkeypatch.setattr(checkpoint_module, "SHIPPED_CHECKPOINT", missing)
     assert cli_main(["demo", "--out", str(tmp_path / "out"), "--direct"]) == 1
     err = capsys.readouterr().err
     assert str(missing) in err and "motpose train --config config/synpick_lite.yaml" in err
