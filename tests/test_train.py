@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -61,6 +62,42 @@ def test_config_errors_name_file_and_field(tmp_path, section, values, field):
     with pytest.raises(ConfigError) as err:
         load_train_config(path)
     assert str(path) in str(err.value) and field in str(err.value)
+
+
+def test_config_base_file(tmp_path):
+    base = tiny_config(tmp_path)
+    (tmp_path / "configs").mkdir()
+    (tmp_path / "configs" / "base.yaml").write_text(yaml.safe_dump(base))
+    child = tmp_path / "configs" / "child.yaml"
+    child.write_text(yaml.safe_dump({"base": "base.yaml", "model": {"num_queries": 9},
+                                     "data": {"train_splits": ["train_move3"]}, "seed": 7}))
+    cfg = load_train_config(child)
+    assert (cfg.model.num_queries, cfg.data.train_splits, cfg.seed) == (9, ["train_move3"], 7)
+    assert cfg.model.d_model == base["model"]["d_model"]  # a mapping merges key by key
+    assert cfg.optim.epochs == base["optim"]["epochs"]
+
+
+def test_repo_single_frame_config_is_the_lite_one_without_fusion(repo_root):
+    fused = load_train_config(repo_root / "config" / "synpick_lite.yaml")
+    single = load_train_config(repo_root / "config" / "synpick_lite_single.yaml")
+    assert (single.model.window, single.model.temporal_fusion) == (1, False)
+    assert single.out_dir != fused.out_dir
+    same = {f: getattr(fused, f) for f in ("data", "optim", "loss", "seed", "device")}
+    assert same == {f: getattr(single, f) for f in same}
+    assert dataclasses.replace(single.model, window=2, temporal_fusion=True) == fused.model
+
+
+@pytest.mark.parametrize(("base", "message"), [
+    ("missing.yaml", "missing.yaml: file not found"),
+    ("child.yaml", "comes back to this file"),
+    (3, "base: must be the path of a YAML file"),
+])
+def test_config_base_errors(tmp_path, base, message):
+    child = tmp_path / "child.yaml"
+    child.write_text(yaml.safe_dump({"base": base, "seed": 1}))
+    with pytest.raises(ConfigError) as err:
+        load_train_config(child)
+    assert str(child) in str(err.value) and message in str(err.value)
 
 
 def test_config_not_yaml(tmp_path):

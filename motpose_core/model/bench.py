@@ -29,7 +29,7 @@ from motpose_core.model.config import ModelConfig
 from motpose_core.model.motpose import MOTPose
 from motpose_core.model.preprocess import prepare_image
 from motpose_core.model.streaming import StreamingPredictor
-from motpose_core.yamlfile import read_yaml
+from motpose_core.yamlfile import read_config_yaml
 
 # The lite model used when no config file is given (ResNet-18, small transformer, 320x240).
 LITE_FALLBACK = dict(backbone="resnet18", d_model=128, nheads=8, enc_layers=3, dec_layers=3,
@@ -110,7 +110,7 @@ def load_model_config(path: str | Path | None) -> ModelConfig:
     """The `model:` section of a YAML config, or the lite fallback when `path` is None."""
     if path is None:
         return ModelConfig(**LITE_FALLBACK, source="bench lite fallback")
-    data = read_yaml(path)
+    data = read_config_yaml(path)
     if not isinstance(data, dict) or not isinstance(data.get("model"), dict):
         raise ValueError(f"{path}: no 'model' mapping")
     return ModelConfig.from_dict(data["model"], source=f"{path} (model)")

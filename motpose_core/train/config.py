@@ -1,6 +1,7 @@
 """The training configuration: a dataclass tree read from YAML and validated on load.
 
-`load_train_config(path)` reads `config/synpick_*.yaml` style files with `yamlfile.read_yaml`; sections
+`load_train_config(path)` reads `config/synpick_*.yaml` style files with `yamlfile.read_config_yaml` (a
+file may start from another with `base: other.yaml`); sections
 `model` (a `ModelConfig`), `data`, `optim`, `loss` and top-level run settings. Unknown keys and bad values
 raise `ConfigError` naming the file and the dotted field, e.g. `synpick_lite.yaml: optim.lr: must be a
 positive number, got -1`. Defaults are the paper's setting (Implementation Details).
@@ -17,7 +18,7 @@ from typing import Any
 
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.criterion import LossWeights
-from motpose_core.yamlfile import read_yaml
+from motpose_core.yamlfile import read_config_yaml
 
 SCHEDULES = ("step", "cosine", "none")
 AMP_MODES = ("auto", "bf16", "fp16", "off")
@@ -136,7 +137,7 @@ def _plain(obj: Any) -> Any:
 
 def load_train_config(path: str | Path) -> TrainConfig:
     """Read and validate a training YAML; errors name the file and the field."""
-    data = read_yaml(path, ConfigError)
+    data = read_config_yaml(path, ConfigError)
     return train_config_from_dict(data if data is not None else {}, str(path))
 
 
