@@ -61,6 +61,10 @@ class ModelConfig:
     # not in the paper (a variant of the authors' prototype): the rotation MLP reads the object
     # embedding as well as the keypoints
     rotation_from_embedding: bool = False
+    # length of the identity 6-D vectors the zero-initialised rotation head starts from (1 in the
+    # method notes). The rotation is the Gram-Schmidt direction of the 6-D output, so a shorter start
+    # turns further for the same change of the head's output: a convergence aid below 1
+    rotation_init_norm: float = 1.0
     source: str = field(default="<memory>", compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -118,7 +122,7 @@ class ModelConfig:
                   f"got {self.d_model}")
         if self.temporal_fusion and self.window < 2:
             _fail(where, "window", f"must be >= 2 with temporal_fusion, got {self.window}")
-        for name in ("f_train", "depth_prior", "tefm_norm_init"):
+        for name in ("f_train", "depth_prior", "tefm_norm_init", "rotation_init_norm"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not float(value) > 0:
                 _fail(where, name, f"must be a positive number, got {value!r}")

@@ -101,10 +101,12 @@ class PoseHeads(nn.Module):
 
     `rotation_from_embedding` (not the paper's; a variant of the authors' prototype): the rotation
     MLP reads the object embedding (..., N, d) next to the keypoints, so it sees the image features
-    and not only the 64 keypoint values.
+    and not only the 64 keypoint values. The rotation MLP's output is added to the identity 6-D
+    vectors scaled to `rotation_init_norm`.
     """
 
-    def __init__(self, d_model: int, depth_prior: float, rotation_from_embedding: bool = False) -> None:
+    def __init__(self, d_model: int, depth_prior: float, rotation_from_embedding: bool = False,
+                 rotation_init_norm: float = 1.0) -> None:
         super().__init__()
         self.rotation_from_embedding = rotation_from_embedding
         rotation_in = NUM_KEYPOINTS * 2 + (d_model if rotation_from_embedding else 0)
@@ -112,7 +114,8 @@ class PoseHeads(nn.Module):
         self.translation_embed = MLP(NUM_KEYPOINTS * 2, d_model, 3, 3)
         self.rotation_embed.zero_last()
         self.translation_embed.zero_last()
-        self.register_buffer("rot6d_offset", torch.tensor(geometry.IDENTITY_6D), persistent=False)
+        offset = torch.tensor(geometry.IDENTITY_6D) * rotation_init_norm  # (6,)
+        self.register_buffer("rot6d_offset", offset, persistent=False)
         self.log_depth_prior = math.log(depth_prior)
 
     def forward(self, keypoints: torch.Tensor, emb: torch.Tensor | None = None) -> torch.Tensor:

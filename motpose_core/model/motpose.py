@@ -61,7 +61,7 @@ class MOTPose(nn.Module):
         else:
             self.query_embed = nn.Embedding(cfg.num_queries, d)
         self.heads = DetectionHeads(d, cfg.num_classes, cfg.keypoints_in_box)
-        self.pose_heads = PoseHeads(d, cfg.depth_prior, cfg.rotation_from_embedding)
+        self.pose_heads = PoseHeads(d, cfg.depth_prior, cfg.rotation_from_embedding, cfg.rotation_init_norm)
         self.tefm = TEFM(d, cfg.nheads, cfg.dropout, cfg.tefm_norm_init) if cfg.use_tefm else None
         self.tofm_keypoints = TOFM(64, d, cfg.nheads, cfg.dropout) if cfg.use_tofm_keypoints else None
         self.tofm_pose = TOFM(POSE_DIM, d, cfg.nheads, cfg.dropout) if cfg.use_tofm_pose else None
