@@ -2,8 +2,9 @@
 training, no score threshold), over the frames of a data folder: DETR's class_error (% of matched
 queries whose top class, no-object included, is wrong), the IBB keypoints' mean distance in pixels
 and their spread (mean distance from their centroid) relative to the ground truth's, the rotation
-error in degrees (also modulo a box's half turns) and the translation error in centimetres
-(medians over the matched queries). A spread far below 1 means the keypoints have collapsed
+error in degrees (also modulo a box's half turns), the spread of the predicted rotations (their median
+angle from their mean, next to the ground truth's) and the translation error in centimetres (medians
+over the matched queries). A spread far below 1 means the keypoints have collapsed
 towards the object's centre: the model cannot tell the object's orientation.
 
     .venv/bin/python tools/query_errors.py models/motpose_lite.pt --data data/synpick_lite/train_pick3 \\
@@ -41,6 +42,14 @@ def spread(points: np.ndarray) -> np.ndarray:
     return np.linalg.norm(points - points.mean(axis=1, keepdims=True), axis=-1).mean(axis=-1)
 
 
+def rotation_spread_deg(R: np.ndarray) -> float:
+    """(M, 3, 3) -> median angle (degrees) of the rotations from their chordal mean: near 0 when a
+    model predicts about the same rotation for every object."""
+    U, _, Vt = np.linalg.svd(R.mean(axis=0))
+    mean = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return float(np.median(rotation_error_deg(R, np.broadcast_to(mean, R.shape))))
+
+
 @torch.no_grad()
 def query_errors(path: str, sequences: list, stride: int) -> dict:
     """The errors of one checkpoint's matched queries over the windows of `sequences`."""
@@ -49,7 +58,7 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
     w, h = cfg.image_size
     data = WindowDataset(sequences, window=cfg.window, stride=stride, image_size=cfg.image_size,
                          catalog=load_catalog(), min_visib=0.3)
-    matcher, errors, rows = HungarianMatcher(), [], []
+    matcher, errors, rows, rotations, rotations_gt = HungarianMatcher(), [], [], [], []
     for i in range(len(data)):
         images, targets = data[i]
         K = torch.stack([t["K"] for t in targets])[None]  # (1, T, 3, 3)
@@ -66,10 +75,14 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
         rows.append(np.stack([np.linalg.norm(kp - kp_gt, axis=-1).mean(-1), spread(kp) / spread(kp_gt),
                               rotation_error_deg(R, R_gt), modulo, np.linalg.norm(t - t_gt, axis=-1) * 100.0],
                              axis=-1))
+        rotations.append(R)
+        rotations_gt.append(R_gt)
     a = np.median(np.concatenate(rows), axis=0)
     return {"checkpoint": path, "windows": len(data), "class_error": float(np.mean(errors)),
             "keypoint_px": float(a[0]), "keypoint_spread_ratio": float(a[1]), "rotation_deg": float(a[2]),
-            "rotation_deg_modulo_half_turns": float(a[3]), "translation_cm": float(a[4])}
+            "rotation_deg_modulo_half_turns": float(a[3]), "translation_cm": float(a[4]),
+            "rotation_spread_deg": rotation_spread_deg(np.concatenate(rotations)),
+            "rotation_spread_gt_deg": rotation_spread_deg(np.concatenate(rotations_gt))}
 
 
 def main() -> None:
@@ -86,7 +99,8 @@ def main() -> None:
     for r in rows:
         print(f"{r['checkpoint']}: class_error {r['class_error']:.1f} %, keypoints {r['keypoint_px']:.1f} px "
               f"(spread x{r['keypoint_spread_ratio']:.2f}), rotation {r['rotation_deg']:.0f} deg "
-              f"({r['rotation_deg_modulo_half_turns']:.0f} modulo half turns), "
+              f"({r['rotation_deg_modulo_half_turns']:.0f} modulo half turns; spread "
+              f"{r['rotation_spread_deg']:.0f}, ground truth {r['rotation_spread_gt_deg']:.0f}), "
               f"translation {r['translation_cm']:.1f} cm, over {r['windows']} windows")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
