@@ -83,20 +83,19 @@ class ModelSource:
 def model_source(checkpoint: Path | None, tmp: Path) -> ModelSource:
     """The given checkpoint, else the shipped one, else a random lite model saved under `tmp`."""
     from motpose_core import checkpoint as ckpt
-    from motpose_core.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
     from motpose_core.model.bench import load_model_config
     from motpose_core.model.motpose import MOTPose
 
     path = checkpoint if checkpoint is not None else ckpt.SHIPPED_CHECKPOINT
     if checkpoint is not None or path.is_file():
         try:
-            _, cfg, _ = read_checkpoint(path)
-        except CheckpointError as exc:
+            _, cfg, _ = ckpt.read_checkpoint(path)
+        except ckpt.CheckpointError as exc:
             raise BenchError(str(exc)) from exc
         return ModelSource(cfg, path, str(path), False)
     cfg = dataclasses.replace(load_model_config(LITE_CONFIG), pretrained=None)
     torch.manual_seed(0)
-    saved = save_checkpoint(tmp / "random_lite.pt", MOTPose(cfg, load_pretrained=False), cfg)
+    saved = ckpt.save_checkpoint(tmp / "random_lite.pt", MOTPose(cfg, load_pretrained=False), cfg)
     note = (f"randomly initialised model of {LITE_CONFIG.relative_to(REPO)} (model section): {path} does "
             "not exist and no --checkpoint was given; speed does not depend on the weights")
     return ModelSource(cfg, saved, note, True)

@@ -347,7 +347,6 @@ def test_rotation_init_norm_starts_at_identity_and_turns_further():
         assert torch.allclose(start, torch.eye(3).expand(2, N, 3, 3), atol=1e-6)
         with torch.no_grad():  # the same small change of the head's output for both
             pose_heads.rotation_embed.layers[-1].bias.copy_(torch.tensor([0.0, 0.05, 0.0, 0.0, 0.0, 0.0]))
-        with torch.no_grad():
             R = decode_pose(pose_heads(keypoints), K, (W, H), f_train=60.0)["pred_R"][0, 0]
         angles.append(math.degrees(math.acos((float(torch.trace(R)) - 1.0) / 2.0)))
     assert angles[0] == pytest.approx(math.degrees(math.atan(0.05)), abs=1e-3)
