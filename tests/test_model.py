@@ -21,6 +21,7 @@ from motpose_core.model.position_encoding import (
     relative_frame_encoding,
 )
 from motpose_core.model.query_selection import BOX_PRIOR, QuerySelection, cell_anchors
+from motpose_core.model.roi import CONTEXT, GRID, REDUCED_CHANNELS, RoIFeatures
 from motpose_core.model.temporal import TEFM, TOFM, cross_attention
 from motpose_core.model.transformer import Transformer
 
@@ -611,3 +612,47 @@ def test_all_frames_outputs_equal_the_causal_windows():
             assert len(frame_out["aux_outputs"]) == len(causal["aux_outputs"])
         last = model(images, K)
     assert torch.allclose(out["pred_t"], last["pred_t"], atol=1e-6)
+
+
+def test_roi_features_sample_the_enlarged_box_on_the_stride_8_map():
+    roi = RoIFeatures(in_channels=2, d_model=D)
+    with torch.no_grad():  # reduced channels 0, 1 = the input's x and y ramps
+        roi.reduce.weight.zero_()
+        roi.reduce.bias.zero_()
+        roi.reduce.weight[0, 0] = 1.0
+        roi.reduce.weight[1, 1] = 1.0
+    h8, w8 = 6, 8
+    xs = ((torch.arange(w8) + 0.5) / w8).expand(h8, w8)
+    ys = ((torch.arange(h8) + 0.5) / h8)[:, None].expand(h8, w8)
+    fine = torch.stack([xs, ys])[None]  # (1, 2, h8, w8): normalised pixel-centre coordinates
+    box = torch.tensor([0.5, 0.45, 0.4, 0.3])  # inside the ramps' linear range after enlargement
+    patches = roi.sample(fine, box.expand(2, 1, 3, 4))  # (L=2, M=1, N=3, R, S, S)
+    assert patches.shape == (2, 1, 3, REDUCED_CHANNELS, GRID, GRID)
+    steps = (torch.arange(GRID) + 0.5) / GRID - 0.5
+    x_expected = 0.5 + steps * 0.4 * CONTEXT
+    y_expected = 0.45 + steps * 0.3 * CONTEXT
+    assert torch.allclose(patches[0, 0, 0, 0], x_expected.expand(GRID, GRID), atol=1e-5)  # x along columns
+    assert torch.allclose(patches[1, 0, 2, 1], y_expected[:, None].expand(GRID, GRID), atol=1e-5)
+    assert torch.all(patches[:, :, :, 2:] == 0)
+
+
+def test_roi_features_start_as_the_model_without_and_every_parameter_trains():
+    model = MOTPose(tiny_cfg(roi_features=True)).eval()
+    images, K = torch.rand(1, T, 3, H, W), camera(1)
+    with torch.no_grad():
+        with_roi = model(images, K)["pred_R"]
+        roi, model.roi = model.roi, None
+        without = model(images, K)["pred_R"]
+        model.roi = roi
+    assert torch.equal(with_roi, without)  # the RoI MLP's last layer starts at zero
+    model.train()
+    perturb_zero_init(model)
+    with torch.no_grad():
+        hs = model.encode_frames(images[0])[0]
+        roi, model.roi = model.roi, None
+        assert not torch.allclose(hs, model.encode_frames(images[0])[0])  # trained, the RoI path counts
+        model.roi = roi
+    weighted_sum(output_tensors(model(images, K))).backward()
+    assert_all_grads(model)
+    with pytest.raises(ValueError, match="'roi_features'"):
+        ModelConfig.from_dict({"roi_features": "yes"})

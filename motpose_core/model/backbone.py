@@ -6,7 +6,9 @@ key matching (its classifier `fc.*` is dropped, `num_batches_tracked` is ignored
 frozen (`FrozenBatchNorm2d`: fixed statistics and affine terms, DETR) and the stem and layer1 do not
 train. The output is the last stage (stride 32) projected to d by a 1x1 convolution; `stages=3` stops
 after layer3 (stride 16, no layer4 parameters: ResNet-18 keeps 2.8 M of its 11.2 M), a twice finer
-feature map, as DETR's dilated-C5 variant, at a quarter of the parameters.
+feature map, as DETR's dilated-C5 variant, at a quarter of the parameters. `forward_with_stride8`
+also returns layer2's stride-8 map, which the optional per-object RoI features sample
+(`motpose_core.model.roi`).
 
 Frozen BatchNorm only makes sense with ImageNet weights: frozen at its initial values it is the
 identity, so a backbone trained from scratch would have no normalisation at all. For training from
@@ -143,6 +145,7 @@ class ResNet(nn.Module):
         self.layer4 = self._make_layer(block, 512, blocks[3], 2) if stages == 4 else nn.Identity()
         self.stages = stages
         self.num_channels = (512 if stages == 4 else 256) * block.expansion
+        self.stride8_channels = 128 * block.expansion
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
@@ -158,10 +161,15 @@ class ResNet(nn.Module):
         return nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.forward_with_stride8(x)[0]
+
+    def forward_with_stride8(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, 3, H, W) -> the last stage's map and layer2's (B, C2, H/8, W/8) (C2 = 128 * expansion)."""
         x = self.relu(self.bn1(self.conv1(x)))  # (B, 64, H/2, W/2)
         # The same pooling, several times faster on CPU in channels-last memory than in NCHW.
         x = self.maxpool(x.contiguous(memory_format=torch.channels_last)).contiguous()
-        return self.layer4(self.layer3(self.layer2(self.layer1(x))))
+        fine = self.layer2(self.layer1(x))  # (B, C2, H/8, W/8)
+        return self.layer4(self.layer3(fine)), fine
 
 
 def load_torchvision_weights(resnet: ResNet, path: str | Path) -> None:
@@ -217,3 +225,8 @@ class Backbone(nn.Module):
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         return self.input_proj(self.body(images))
+
+    def forward_with_stride8(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, 3, H, W) -> the projected map (B, d, H/s, W/s) and layer2's (B, C2, H/8, W/8)."""
+        last, fine = self.body.forward_with_stride8(images)
+        return self.input_proj(last), fine

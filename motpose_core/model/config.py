@@ -65,6 +65,9 @@ class ModelConfig:
     # method notes). The rotation is the Gram-Schmidt direction of the 6-D output, so a shorter start
     # turns further for the same change of the head's output: a convergence aid below 1
     rotation_init_norm: float = 1.0
+    # convergence aid (not in the paper): every query's embedding also reads a grid sampled from the
+    # stride-8 map inside its box (model.roi), the layout inside the object that attention pools away
+    roi_features: bool = False
     source: str = field(default="<memory>", compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -112,7 +115,7 @@ class ModelConfig:
             _fail(where, "dropout", f"must be in [0, 1), got {self.dropout!r}")
         for name in ("freeze_stem", "temporal_fusion", "tefm", "tofm_keypoints", "tofm_pose",
                      "encoder_class_head", "query_selection", "keypoints_in_box",
-                     "rotation_from_embedding"):
+                     "rotation_from_embedding", "roi_features"):
             if not isinstance(getattr(self, name), bool):
                 _fail(where, name, f"must be true or false, got {getattr(self, name)!r}")
         if self.query_selection and not self.encoder_class_head:
@@ -138,7 +141,7 @@ class ModelConfig:
                 raise ValueError(f"{source}: unknown model config field '{key}' "
                                  f"(known: {', '.join(sorted(known))})")
         values = dict(data)
-        for name in ("f_train", "depth_prior", "dropout", "tefm_norm_init"):
+        for name in ("f_train", "depth_prior", "dropout", "tefm_norm_init", "rotation_init_norm"):
             if isinstance(values.get(name), int) and not isinstance(values[name], bool):
                 values[name] = float(values[name])
         return cls(**values, source=source)

@@ -1,7 +1,8 @@
 """The MOTPose network: YOLOPose single-frame path + temporal fusion (TEFM, TOFM1, TOFM2).
 
 Single-frame path, per frame: image -> ResNet -> 1x1 projection + sine position -> DETR
-encoder / decoder with N object queries -> embeddings (N, d) -> class, box, keypoints ->
+encoder / decoder with N object queries -> embeddings (N, d) (with `roi_features` plus the RoI
+features of each query's box, `motpose_core.model.roi`) -> class, box, keypoints ->
 pose parameters (rotation, translation) from the keypoints.
 
 Fused path for the current (last) frame of a window, with the P = T-1 earlier frames contributing
@@ -37,6 +38,7 @@ from motpose_core.model.heads import POSE_DIM, DetectionHeads, PoseHeads, decode
 from motpose_core.model.position_encoding import PositionEmbeddingSine, relative_frame_encoding
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.query_selection import QuerySelection
+from motpose_core.model.roi import RoIFeatures
 from motpose_core.model.temporal import TEFM, TOFM
 from motpose_core.model.transformer import Transformer
 
@@ -62,6 +64,7 @@ class MOTPose(nn.Module):
             self.query_embed = nn.Embedding(cfg.num_queries, d)
         self.heads = DetectionHeads(d, cfg.num_classes, cfg.keypoints_in_box)
         self.pose_heads = PoseHeads(d, cfg.depth_prior, cfg.rotation_from_embedding, cfg.rotation_init_norm)
+        self.roi = RoIFeatures(self.backbone.body.stride8_channels, d) if cfg.roi_features else None
         self.tefm = TEFM(d, cfg.nheads, cfg.dropout, cfg.tefm_norm_init) if cfg.use_tefm else None
         self.tofm_keypoints = TOFM(64, d, cfg.nheads, cfg.dropout) if cfg.use_tofm_keypoints else None
         self.tofm_pose = TOFM(POSE_DIM, d, cfg.nheads, cfg.dropout) if cfg.use_tofm_pose else None
@@ -82,20 +85,33 @@ class MOTPose(nn.Module):
         (M, h, w, C+1), with query selection "enc_boxes" (M, h, w, 4); empty without the encoder
         class head, and without `dense_outputs` unless query selection needs them) and the
         reference boxes (M, N, 4) or None."""
-        features = self.backbone(normalize_images(images))  # (M, d, h, w)
+        normalized = normalize_images(images)
+        if self.roi is None:
+            features, fine = self.backbone(normalized), None  # (M, d, h, w)
+        else:
+            features, fine = self.backbone.forward_with_stride8(normalized)  # ..., (M, C2, h8, w8)
         pos = self.position(features)
         if not self.cfg.query_selection:
             hs, memory = self.transformer(features, pos, self.query_embed.weight)  # learned queries
             dense = {}
             if dense_outputs and self.encoder_class_head is not None:
                 dense["enc_logits"] = self.encoder_class_head(memory.unflatten(1, features.shape[-2:]))
-            return hs, dense, None
+            return self._add_roi(hs, fine, None), dense, None
         memory, pos = self.transformer.encode(features, pos)  # (M, hw, d) each
         memory_grid = memory.unflatten(1, features.shape[-2:])  # (M, h, w, d)
         dense = {"enc_logits": self.encoder_class_head(memory_grid),
                  "enc_boxes": self.query_selection.proposals(memory_grid)}
         tgt, query_pos, reference = self.query_selection(memory_grid, dense["enc_logits"], dense["enc_boxes"])
-        return self.transformer.decode(tgt, memory, pos, query_pos), dense, reference
+        hs = self.transformer.decode(tgt, memory, pos, query_pos)
+        return self._add_roi(hs, fine, reference), dense, reference
+
+    def _add_roi(self, hs: torch.Tensor, fine: torch.Tensor | None,
+                 reference: torch.Tensor | None) -> torch.Tensor:
+        """Decoder outputs (L, M, N, d) plus, with `roi_features`, the RoI features of the boxes
+        they predict on the stride-8 map (M, C2, h8, w8)."""
+        if self.roi is None:
+            return hs
+        return hs + self.roi(fine, self.heads.boxes(hs, reference))
 
     @property
     def _state_has_keypoints(self) -> bool:
