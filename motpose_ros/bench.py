@@ -85,9 +85,10 @@ def model_source(checkpoint: Path | None, tmp: Path) -> ModelSource:
     from motpose_core import checkpoint as ckpt
     from motpose_core.model.bench import load_model_config
     from motpose_core.model.motpose import MOTPose
+    from motpose_ros.pipeline import find_shipped_checkpoint
 
-    path = checkpoint if checkpoint is not None else ckpt.SHIPPED_CHECKPOINT
-    if checkpoint is not None or path.is_file():
+    path = checkpoint if checkpoint is not None else find_shipped_checkpoint()
+    if path is not None:
         try:
             _, cfg, _ = ckpt.read_checkpoint(path)
         except ckpt.CheckpointError as exc:
@@ -96,8 +97,9 @@ def model_source(checkpoint: Path | None, tmp: Path) -> ModelSource:
     cfg = dataclasses.replace(load_model_config(LITE_CONFIG), pretrained=None)
     torch.manual_seed(0)
     saved = ckpt.save_checkpoint(tmp / "random_lite.pt", MOTPose(cfg, load_pretrained=False), cfg)
-    note = (f"randomly initialised model of {LITE_CONFIG.relative_to(REPO)} (model section): {path} does "
-            "not exist and no --checkpoint was given; speed does not depend on the weights")
+    note = (f"randomly initialised model of {LITE_CONFIG.relative_to(REPO)} (model section): "
+            f"{ckpt.SHIPPED_CHECKPOINT} does not exist and no --checkpoint was given; speed does not "
+            "depend on the weights")
     return ModelSource(cfg, saved, note, True)
 
 

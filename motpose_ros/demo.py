@@ -43,17 +43,19 @@ class DemoError(RuntimeError):
 def resolve_checkpoint(path: Path | None) -> Path:
     """The given checkpoint or the shipped one; a clear error naming the file when it is missing."""
     from motpose_core import checkpoint
+    from motpose_ros.pipeline import find_shipped_checkpoint
 
     if path is not None:
         if not path.is_file():
             raise DemoError(f"{path}: checkpoint not found")
         return path
-    shipped = checkpoint.SHIPPED_CHECKPOINT
-    if not shipped.is_file():
+    shipped = find_shipped_checkpoint()
+    if shipped is None:
+        expected = checkpoint.SHIPPED_CHECKPOINT
         raise DemoError(
-            f"the shipped checkpoint {shipped} does not exist: it comes with the repository (update your "
+            f"the shipped checkpoint {expected} does not exist: it comes with the repository (update your "
             "clone), or train one with `motpose train --config config/synpick_lite.yaml` and copy "
-            f"runs/synpick_lite/best.pt to {shipped}; or pass --checkpoint FILE")
+            f"runs/synpick_lite/best.pt to {expected}; or pass --checkpoint FILE")
     return shipped
 
 

@@ -73,8 +73,9 @@ class FrameResult:
     model_ms: float
 
 
-def shipped_checkpoint() -> Path:
-    """The shipped model: beside the sources (checkout, pip -e) or in the package's share folder (colcon)."""
+def find_shipped_checkpoint() -> Path | None:
+    """The shipped model beside the sources (checkout, pip -e), else in the package's share folder
+    (colcon install); None when neither exists."""
     from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 
     from motpose_core.checkpoint import SHIPPED_CHECKPOINT
@@ -84,11 +85,19 @@ def shipped_checkpoint() -> Path:
     try:
         installed = Path(get_package_share_directory("motpose")) / "models" / SHIPPED_CHECKPOINT.name
     except (PackageNotFoundError, OSError):  # not installed, or no ament prefix (AMENT_PREFIX_PATH unset)
-        installed = None
-    if installed is None or not installed.is_file():
+        return None
+    return installed if installed.is_file() else None
+
+
+def shipped_checkpoint() -> Path:
+    """`find_shipped_checkpoint()`, or a ValueError naming the missing file."""
+    from motpose_core.checkpoint import SHIPPED_CHECKPOINT
+
+    found = find_shipped_checkpoint()
+    if found is None:
         raise ValueError(f"parameter 'checkpoint' is empty and the shipped model {SHIPPED_CHECKPOINT} is "
                          "missing: give the path of a MOTPose checkpoint")
-    return installed
+    return found
 
 
 class FramePipeline:

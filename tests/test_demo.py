@@ -5,6 +5,7 @@ the node, which then reports only those; the overlay draws a known box where it 
 
 from __future__ import annotations
 
+import shutil
 from collections import Counter
 from pathlib import Path
 
@@ -158,3 +159,30 @@ def test_video_falls_back_to_mjpg_avi(tmp_path, monkeypatch):
     cap = cv2.VideoCapture(str(path))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 3
     cap.release()
+
+
+def test_shipped_checkpoint_is_found_in_a_colcon_install(tmp_path, checkpoint, monkeypatch):
+    """Without the model beside the sources, the node, replay, demo and bench take the one that
+    `colcon build` installed into the package's share folder (found through the ament index)."""
+    from motpose_ros import bench
+    from motpose_ros.demo import resolve_checkpoint
+    from motpose_ros.pipeline import find_shipped_checkpoint, shipped_checkpoint
+
+    beside_sources = tmp_path / "src" / "models" / "motpose_lite.pt"
+    monkeypatch.setattr(checkpoint_module, "SHIPPED_CHECKPOINT", beside_sources)
+    prefix = tmp_path / "install" / "motpose"
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(prefix))
+    assert find_shipped_checkpoint() is None
+    marker = prefix / "share" / "ament_index" / "resource_index" / "packages" / "motpose"
+    marker.parent.mkdir(parents=True)
+    marker.touch()
+    installed = prefix / "share" / "motpose" / "models" / "motpose_lite.pt"
+    installed.parent.mkdir(parents=True)
+    assert find_shipped_checkpoint() is None  # installed package, but no model in its share folder
+    with pytest.raises(ValueError, match="shipped model"):
+        shipped_checkpoint()
+    shutil.copy(checkpoint, installed)
+    assert find_shipped_checkpoint() == installed
+    assert shipped_checkpoint() == installed
+    assert resolve_checkpoint(None) == installed
+    assert bench.model_source(None, tmp_path).checkpoint == installed
