@@ -4,9 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from motpose_core.catalog import load_catalog
 from motpose_core.eval.metrics import accuracy_curve, add, add_s_or_add, adds, vocap_auc
+from motpose_core.eval.rotation import (
+    rotation_error_deg,
+    rotation_error_modulo_half_turns_deg,
+    rotation_spread_deg,
+)
 
 
 def _rot_z(angle: float) -> np.ndarray:
@@ -142,3 +148,19 @@ def test_vocap_rejects_nan_and_bad_threshold():
 def test_accuracy_curve_counts_misses_as_failures():
     curve = accuracy_curve([0.01, 0.03, np.inf, 0.2], np.array([0.0, 0.01, 0.05, 0.1]))
     assert curve.tolist() == [0.0, 0.25, 0.5, 0.5]
+
+
+def test_rotation_errors_and_spread():
+    deg = np.radians
+    R_gt = np.stack([np.eye(3), _rot_z(deg(30.0))])
+    R = np.stack([_rot_z(deg(90.0)), _rot_z(deg(30.0)) @ np.diag([-1.0, -1.0, 1.0]) @ _rot_z(deg(10.0))])
+    assert rotation_error_deg(R, R_gt) == pytest.approx([90.0, 170.0])
+    # modulo a box's half turns: 90 deg about z stays 90; a half turn about z plus 10 deg is 10
+    assert rotation_error_modulo_half_turns_deg(R, R_gt) == pytest.approx([90.0, 10.0])
+    assert rotation_spread_deg(np.stack([_rot_z(deg(40.0))] * 3)) == pytest.approx(0.0, abs=1e-6)
+    fan = np.stack([_rot_z(deg(a)) for a in (-30.0, -10.0, 10.0, 30.0)])  # mean 0: 30, 10, 10, 30 deg away
+    assert rotation_spread_deg(fan) == pytest.approx(20.0)
+    # the reference the reports quote: a uniformly random rotation's median error modulo half turns
+    random = Rotation.random(20000, random_state=0).as_matrix()
+    errors = rotation_error_modulo_half_turns_deg(random, np.broadcast_to(np.eye(3), random.shape))
+    assert np.median(errors) == pytest.approx(79.0, abs=1.0)

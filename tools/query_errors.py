@@ -24,30 +24,18 @@ from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import load_checkpoint
 from motpose_core.data.dataset import WindowDataset
 from motpose_core.data.reader import find_sequences, read_sequence
+from motpose_core.eval.rotation import (
+    rotation_error_deg,
+    rotation_error_modulo_half_turns_deg,
+    rotation_spread_deg,
+)
 from motpose_core.model.criterion import class_error
 from motpose_core.model.matcher import HungarianMatcher
-
-HALF_TURNS = np.stack([np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
-                       np.diag([-1.0, -1.0, 1.0])])  # (4, 3, 3) a box's rotational symmetries
-
-
-def rotation_error_deg(R: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
-    """(M, 3, 3) x (M, 3, 3) -> (M,) geodesic angle between the rotations, degrees."""
-    cos = (np.einsum("mij,mij->m", R, R_gt) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
 def spread(points: np.ndarray) -> np.ndarray:
     """(M, 32, 2) -> (M,) mean distance of the points from their centroid."""
     return np.linalg.norm(points - points.mean(axis=1, keepdims=True), axis=-1).mean(axis=-1)
-
-
-def rotation_spread_deg(R: np.ndarray) -> float:
-    """(M, 3, 3) -> median angle (degrees) of the rotations from their chordal mean: near 0 when a
-    model predicts about the same rotation for every object."""
-    U, _, Vt = np.linalg.svd(R.mean(axis=0))
-    mean = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-    return float(np.median(rotation_error_deg(R, np.broadcast_to(mean, R.shape))))
 
 
 @torch.no_grad()
@@ -71,7 +59,7 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
         kp_gt = target["keypoints"][tgt].double().numpy() * scale
         R, R_gt = out["pred_R"][0, src].double().numpy(), target["R"][tgt].double().numpy()
         t, t_gt = out["pred_t"][0, src].double().numpy(), target["t"][tgt].double().numpy()
-        modulo = np.min([rotation_error_deg(R, R_gt @ s) for s in HALF_TURNS], axis=0)
+        modulo = rotation_error_modulo_half_turns_deg(R, R_gt)
         rows.append(np.stack([np.linalg.norm(kp - kp_gt, axis=-1).mean(-1), spread(kp) / spread(kp_gt),
                               rotation_error_deg(R, R_gt), modulo, np.linalg.norm(t - t_gt, axis=-1) * 100.0],
                              axis=-1))
