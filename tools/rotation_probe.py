@@ -1,15 +1,17 @@
 """Can the rotation be learned from what an object looks like? A probe outside the MOTPose model.
 
-A small CNN reads the ground-truth box of every object (enlarged 1.25x, resampled to 48x48, as
-`motpose_core.model.roi` samples its boxes) and its class, and is trained from scratch with the
-model's own rotation loss (PLoss, ShapeMatch-Loss for symmetric classes, `SetCriterion.pose_losses`)
-to give the 6-D rotation. The same probe with blank crops (the class alone) is the baseline: the
-best a model does that cannot see the object's orientation. Printed and saved: the median rotation
+A small CNN reads a square crop about the ground-truth box of every object (its longer side enlarged
+1.25x, resampled to 48x48) and its class, and is trained from scratch with the model's own rotation
+loss (PLoss, ShapeMatch-Loss for symmetric classes, `SetCriterion.pose_losses`) to give the 6-D
+rotation. Three runs: plain; with every training crop turned by a random angle about the optical
+axis and its rotation turned with it (the in-plane augmentation of pose estimators: more distinct
+rotations from the same images); and with blank crops (the class alone), the baseline that cannot
+see the object's orientation. Printed and saved: the median rotation
 error (also modulo a box's half turns, as `tools/query_errors.py`), the spread of the predicted
 rotations and the mean rotation loss, on the training crops and on unseen test crops.
 
     .venv/bin/python tools/rotation_probe.py --train data/synpick_lite_marked_x4/train_pick3 \\
-        --test data/synpick_lite_marked/test_pick3 --out results/rotation_probe.json
+        --test data/synpick_lite_marked/test_pick3 --out results/rotation_probe/one_split.json
 """
 
 from __future__ import annotations
@@ -37,33 +39,63 @@ from motpose_core.model.criterion import SetCriterion
 from motpose_core.model.matcher import HungarianMatcher
 
 CROP = 48  # pixels per crop side
-CONTEXT = 1.25  # the crop is the box enlarged by this factor about its centre
+CONTEXT = 1.25  # the crop is the square around the box's longer side enlarged by this factor
+RUNS = {"plain": ("crop + class", False, False),  # name: (what the probe reads, blank crops, turned crops)
+        "turned": ("crop + class, crops turned about the optical axis", False, True),
+        "blank": ("class only (blank crops)", True, False)}
+WIDE = 68  # stored crops are sqrt(2) wider (about CROP * sqrt(2)), so every turned crop fits inside
 
 
-def crops(images: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
-    """Image (3, H, W) in [0, 1], boxes (M, 4) cxcywh normalised -> (M, 3, CROP, CROP) bilinear crops."""
-    steps = (torch.arange(CROP, dtype=torch.float32) + 0.5) / CROP - 0.5  # (S,)
-    ys, xs = torch.meshgrid(steps, steps, indexing="ij")
-    offsets = torch.stack([xs, ys], dim=-1)  # (S, S, 2)
-    centre, size = boxes[:, None, None, :2], boxes[:, None, None, 2:] * CONTEXT  # (M, 1, 1, 2)
-    grid = 2.0 * (centre + offsets * size) - 1.0  # (M, S, S, 2)
-    return F.grid_sample(images.expand(len(boxes), -1, -1, -1), grid, align_corners=False)
+def _steps(n: int) -> torch.Tensor:
+    return (torch.arange(n, dtype=torch.float32) + 0.5) / n - 0.5  # (n,) in (-0.5, 0.5)
 
 
-def collect(split: str, sequences: int, stride: int, catalog) -> dict[str, torch.Tensor]:
-    """Every object of every `stride`-th frame of the first `sequences` of a split (visibility >= 30 %)."""
-    seqs = [read_sequence(p, catalog=catalog) for p in find_sequences(split)[:sequences]]
+def wide_crops(image: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+    """Image (3, H, W) in [0, 1], boxes (M, 4) cxcywh normalised -> (M, 3, WIDE, WIDE): squares in
+    pixels about the boxes' centres, sqrt(2) x CONTEXT x the longer box side wide."""
+    h, w = image.shape[-2:]
+    ys, xs = torch.meshgrid(_steps(WIDE), _steps(WIDE), indexing="ij")
+    side = torch.maximum(boxes[:, 2] * w, boxes[:, 3] * h) * CONTEXT * 2.0 ** 0.5  # (M,) pixels
+    gx = boxes[:, None, None, 0] + xs * side[:, None, None] / w  # (M, S, S) normalised image x
+    gy = boxes[:, None, None, 1] + ys * side[:, None, None] / h
+    grid = 2.0 * torch.stack([gx, gy], dim=-1) - 1.0  # (M, S, S, 2)
+    return F.grid_sample(image.expand(len(boxes), -1, -1, -1), grid, align_corners=False)
+
+
+def turned_crops(wide: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    """Wide crops (M, 3, WIDE, WIDE) -> their central CROP x CROP squares (M, 3, CROP, CROP), the image
+    content turned by `angle` (M,) radians about the crop centre (x right, y down: the view of a
+    camera turned by -angle about its optical axis, so the object's rotation becomes Rz(angle) R)."""
+    ys, xs = torch.meshgrid(_steps(CROP), _steps(CROP), indexing="ij")
+    out = torch.stack([xs, ys], dim=-1) / 2.0 ** 0.5  # (S, S, 2) offsets in wide-crop units
+    c, s = torch.cos(angle)[:, None, None], torch.sin(angle)[:, None, None]  # (M, 1, 1)
+    src_x = c * out[..., 0] + s * out[..., 1]  # the source of each output pixel: turned back by -angle
+    src_y = -s * out[..., 0] + c * out[..., 1]
+    return F.grid_sample(wide, 2.0 * torch.stack([src_x, src_y], dim=-1), align_corners=False)
+
+
+def about_z(angle: torch.Tensor) -> torch.Tensor:
+    """(M,) radians -> (M, 3, 3) rotations about the camera's optical axis."""
+    c, s, zero, one = torch.cos(angle), torch.sin(angle), torch.zeros_like(angle), torch.ones_like(angle)
+    return torch.stack([c, -s, zero, s, c, zero, zero, zero, one], dim=-1).unflatten(-1, (3, 3))
+
+
+def collect(splits: list[str], sequences: int, stride: int, catalog) -> dict[str, torch.Tensor]:
+    """Every object of every `stride`-th frame of the first `sequences` of each split (visibility >= 30 %)."""
+    seqs = [read_sequence(p, catalog=catalog) for split in splits for p in find_sequences(split)[:sequences]]
     data = WindowDataset(seqs, window=1, stride=stride, image_size=(320, 240), catalog=catalog, min_visib=0.3)
-    parts: dict[str, list[torch.Tensor]] = {"crops": [], "labels": [], "R": []}
+    parts: dict[str, list[torch.Tensor]] = {"wide": [], "labels": [], "R": []}
     for i in range(len(data)):
         images, targets = data[i]
         target = targets[-1]
         if len(target["labels"]) == 0:
             continue
-        parts["crops"].append(crops(images[-1], target["boxes"]))
+        parts["wide"].append(wide_crops(images[-1], target["boxes"]))
         parts["labels"].append(target["labels"])
         parts["R"].append(target["R"].float())
-    return {key: torch.cat(value) for key, value in parts.items()}
+    out = {key: torch.cat(value) for key, value in parts.items()}
+    out["crops"] = turned_crops(out["wide"], torch.zeros(len(out["labels"])))
+    return out
 
 
 class Probe(nn.Module):
@@ -112,17 +144,20 @@ def scores(probe: Probe, criterion: SetCriterion, data: dict[str, torch.Tensor],
 
 
 def train_probe(train: dict[str, torch.Tensor], criterion: SetCriterion, num_classes: int, steps: int,
-                batch: int, lr: float, blank: bool, seed: int) -> Probe:
+                batch: int, lr: float, blank: bool, turn: bool, seed: int) -> Probe:
+    """`turn`: every training crop turned by a random angle about the optical axis, its rotation with it."""
     torch.manual_seed(seed)
     probe = Probe(num_classes)
     optimizer = torch.optim.AdamW(probe.parameters(), lr=lr, weight_decay=1e-4)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, steps)
     for _ in range(steps):
         pick = torch.randint(len(train["labels"]), (batch,))
-        x = train["crops"][pick]
+        x, R_gt, labels = train["crops"][pick], train["R"][pick], train["labels"][pick]
+        if turn:
+            angle = (torch.rand(batch) * 2.0 - 1.0) * torch.pi
+            x, R_gt = turned_crops(train["wide"][pick], angle), about_z(angle) @ R_gt
         x = torch.zeros_like(x) if blank else x
-        labels = train["labels"][pick]
-        loss = rotation_loss(criterion, probe(x, labels), labels, train["R"][pick])
+        loss = rotation_loss(criterion, probe(x, labels), labels, R_gt)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
@@ -138,11 +173,13 @@ def summary(part: str, r: dict[str, float]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--train", required=True, help="a training split folder")
-    parser.add_argument("--test", required=True, help="a test split folder")
-    parser.add_argument("--train-sequences", type=int, default=96)
-    parser.add_argument("--test-sequences", type=int, default=5)
-    parser.add_argument("--stride", type=int, default=2, help="every N-th frame")
+    parser.add_argument("--train", nargs="+", required=True, help="training split folders")
+    parser.add_argument("--test", nargs="+", required=True, help="test split folders")
+    parser.add_argument("--train-sequences", type=int, default=96, help="the first N of each training split")
+    parser.add_argument("--test-sequences", type=int, default=5, help="the first N of each test split")
+    parser.add_argument("--stride", type=int, default=2, help="every N-th training frame")
+    parser.add_argument("--test-stride", type=int, default=2, help="every N-th test frame")
+    parser.add_argument("--runs", nargs="+", choices=list(RUNS), default=list(RUNS))
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--lr", type=float, default=1e-3)
@@ -152,14 +189,15 @@ def main() -> None:
     catalog = load_catalog()
     criterion = SetCriterion.from_catalog(catalog, HungarianMatcher(), num_points=300)
     train = collect(args.train, args.train_sequences, args.stride, catalog)
-    test = collect(args.test, args.test_sequences, args.stride, catalog)
+    test = collect(args.test, args.test_sequences, args.test_stride, catalog)
     print(f"{len(train['labels'])} training crops, {len(test['labels'])} test crops")
     rows = []
-    for blank in (False, True):
+    for run in args.runs:
+        name, blank, turn = RUNS[run]
         start = time.perf_counter()
         probe = train_probe(train, criterion, catalog.num_classes, args.steps, args.batch, args.lr, blank,
-                            args.seed)
-        row = {"input": "class only (blank crops)" if blank else "crop + class",
+                            turn, args.seed)
+        row = {"input": name,
                "train_s": time.perf_counter() - start,
                "train": scores(probe, criterion, train, blank), "test": scores(probe, criterion, test, blank)}
         rows.append(row)
