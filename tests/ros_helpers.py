@@ -343,16 +343,28 @@ def make_tiny_checkpoint(path: str | Path, seed: int = 0, **overrides: Any) -> P
     return save_checkpoint(path, model, cfg, {"camera_K": TINY_K, "image_size": list(cfg.image_size)})
 
 
-def call_service(node, srv_type, name: str, request, timeout: float = 10.0):
-    """Call a service from `node` (spun elsewhere) and return the response, None on timeout."""
+def call_service(node, srv_type, name: str, request, timeout: float = 10.0, retry: bool = True,
+                 attempt_s: float = 1.0):
+    """Call a service from `node` (spun elsewhere) and return the response, None on timeout.
+
+    The server can drop a response when it has not yet discovered this client's reply reader
+    (Fast DDS: "failed to send response (timeout)"); that is likelier on a loaded machine. With
+    `retry`, the request is sent again on the same client every `attempt_s` until `timeout`, by
+    when discovery has caught up. Only idempotent requests may be retried.
+    """
+    deadline = time.monotonic() + timeout
     client = node.create_client(srv_type, name)
     try:
         if not client.wait_for_service(timeout_sec=timeout):
             return None
-        future = client.call_async(request)
-        if not wait_until(future.done, timeout):
-            return None
-        return future.result()
+        while True:
+            remaining = deadline - time.monotonic()
+            future = client.call_async(request)
+            if wait_until(future.done, min(attempt_s, remaining) if retry else remaining):
+                return future.result()
+            client.remove_pending_request(future)
+            if not retry or time.monotonic() >= deadline:
+                return None
     finally:
         node.destroy_client(client)
 
@@ -377,15 +389,29 @@ def get_parameter(node, target: str, name: str, timeout: float = 10.0):
     return None if response is None else parameter_value_to_python(response.values[0])
 
 
+LIFECYCLE_GOALS = {"configure": "inactive", "activate": "active", "deactivate": "inactive",
+                   "cleanup": "unconfigured"}
+
+
 def change_state(node, target: str, transition: str, timeout: float = 30.0) -> bool:
-    """Trigger a lifecycle transition ('configure', 'activate', 'deactivate', 'cleanup') on `target`."""
+    """Trigger a lifecycle transition ('configure', 'activate', 'deactivate', 'cleanup') on `target`.
+
+    A transition is not idempotent, so it is sent once; when its response is lost (see
+    `call_service`), success means that `target` reached the transition's goal state.
+    """
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
 
+    deadline = time.monotonic() + timeout
     transition_id = getattr(Transition, f"TRANSITION_{transition.upper()}")
     request = ChangeState.Request(transition=Transition(id=transition_id))
-    response = call_service(node, ChangeState, f"{target}/change_state", request, timeout)
-    return bool(response is not None and response.success)
+    response = call_service(node, ChangeState, f"{target}/change_state", request, min(timeout, 5.0),
+                            retry=False)
+    if response is not None:
+        return bool(response.success)
+    goal = LIFECYCLE_GOALS[transition]
+    left = max(deadline - time.monotonic(), 0.0)
+    return wait_until(lambda: lifecycle_state(node, target, 5.0) == goal, left)
 
 
 def lifecycle_state(node, target: str, timeout: float = 10.0) -> str | None:

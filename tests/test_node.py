@@ -407,16 +407,22 @@ def _compressed(img: np.ndarray, stamp: float, frame_id: str) -> CompressedImage
     return msg
 
 
+LC_NODE = "/motpose_lifecycle"
+
+
 def test_lifecycle_lossless_compressed(ros, checkpoint, tmp_path):
     params = {"checkpoint": str(checkpoint), "score_threshold": 0.0, "autostart": False, "lossless": True,
               "compressed": True, "qos_reliability": "reliable", "qos_depth": 100}
+    # own node name and image topic: the module's live node (the same lifecycle services) still runs
+    remaps = {"__node": LC_NODE[1:], "image": "lifecycle/image"}
     with running_node(ros, tmp_path / "node.log", params, ready=False, reliable_input=True,
-                      input_depth=100) as (proc, h):
-        assert wait_until(lambda: lifecycle_state(h.node, NODE, 2.0) == "unconfigured", STARTUP_S), proc.log()
+                      input_depth=100, remaps=remaps, node_name=LC_NODE[1:],
+                      image_topic="lifecycle/image") as (proc, h):
+        assert lifecycle_state(h.node, LC_NODE, STARTUP_S) == "unconfigured", proc.log()
         assert h.compressed_pub.get_subscription_count() == 0  # not subscribed before activation
-        assert change_state(h.node, NODE, "configure"), proc.log()
-        assert lifecycle_state(h.node, NODE) == "inactive"
-        assert change_state(h.node, NODE, "activate"), proc.log()
+        assert change_state(h.node, LC_NODE, "configure"), proc.log()
+        assert lifecycle_state(h.node, LC_NODE) == "inactive"
+        assert change_state(h.node, LC_NODE, "activate"), proc.log()
         assert h.wait_ready(STARTUP_S, compressed=True), proc.log()
 
         imgs = _images(5)
@@ -430,21 +436,21 @@ def test_lifecycle_lossless_compressed(ros, checkpoint, tmp_path):
         _assert_same_as_model(h.outputs_for(keys[3]), expected[3])
         assert proc.log().count("no camera_info on") == 1
 
-        assert change_state(h.node, NODE, "deactivate")
-        assert lifecycle_state(h.node, NODE) == "inactive"
+        assert change_state(h.node, LC_NODE, "deactivate")
+        assert lifecycle_state(h.node, LC_NODE) == "inactive"
         assert wait_until(lambda: h.compressed_pub.get_subscription_count() == 0, OUTPUT_S)
         # configured (inactive): the loaded pipeline keeps its catalogue, so a new one is refused
-        [res] = set_parameters(h.node, NODE, {"catalog": "/tmp/other_catalog.yaml"})
+        [res] = set_parameters(h.node, LC_NODE, {"catalog": "/tmp/other_catalog.yaml"})
         assert not res.successful and "unconfigured" in res.reason, res.reason
-        assert change_state(h.node, NODE, "activate")
+        assert change_state(h.node, LC_NODE, "activate")
         assert h.wait_ready(OUTPUT_S, compressed=True)
         key = h.send(msg=_compressed(imgs[0], 200.0, "cam_lossless"))
         assert h.wait_outputs(key, OUTPUT_S) is not None, proc.log()
-        assert change_state(h.node, NODE, "deactivate") and change_state(h.node, NODE, "cleanup")
-        assert lifecycle_state(h.node, NODE) == "unconfigured"
+        assert change_state(h.node, LC_NODE, "deactivate") and change_state(h.node, LC_NODE, "cleanup")
+        assert lifecycle_state(h.node, LC_NODE) == "unconfigured"
         assert proc.alive()
         # After a new activation the first image waits for a camera_info published just after it.
-        assert change_state(h.node, NODE, "configure") and change_state(h.node, NODE, "activate")
+        assert change_state(h.node, LC_NODE, "configure") and change_state(h.node, LC_NODE, "activate")
         assert h.wait_ready(STARTUP_S, compressed=True), proc.log()
         late_K = K * np.array([[1.3], [1.3], [1.0]])  # not the training camera the fallback would use
         fallbacks = proc.log().count("no camera_info on")
