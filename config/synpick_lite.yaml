@@ -1,9 +1,10 @@
 # MOTPose "lite": a CPU-sized version of synpick_paper.yaml that trains on 2 CPU cores in about
-# 80 minutes on generated SynPick-style data. Same method, losses and loss weights as the paper;
+# 70 minutes on generated SynPick-style data. Same method, losses and loss weights as the paper;
 # every deviation from the paper's setting is marked "DEVIATION" below.
 # Data (320x240, as here; face marks on every proxy, the generator's default):
-#   motpose generate --out data/synpick_lite_marked_x4 --split train_pick3 train_move3 train_pick_bad \
-#     --sequences 192 --frames 24 --resolution 320x240 --objects 6 --seed 1 --workers 2
+#   motpose generate --out data/synpick_lite_marked_d4 --split train_pick3 train_move3 train_pick_bad \
+#     --sequences 768 --frames 6 --resolution 320x240 --objects 6 --seed 3 --workers 2
+#   (many short sequences: distinct scenes are what the rotation needs, results/rotation_probe/)
 # Train (the shipped model, one schedule from scratch):
 #   OMP_NUM_THREADS=2 motpose train --config config/synpick_lite.yaml
 model:
@@ -38,10 +39,10 @@ model:
                             # of the authors' prototype; the paper's reads the 64 keypoint values only)
 
 data:
-  root: data/synpick_lite_marked_x4
+  root: data/synpick_lite_marked_d4
   train_splits: [train_pick3, train_move3, train_pick_bad]
   val_splits: []
-  val_holdout: 0.03125      # the last 6 of the 192 sequences of each split validate
+  val_holdout: 0.03125      # the last 24 of the 768 sequences of each split validate
   catalog: null
   models_dir: null
   stride: 1
@@ -55,7 +56,7 @@ optim:
   lr: 2.0e-4                # DEVIATION: 1e-4 (DETR convergence aid: higher lr)
   lr_backbone: 2.0e-4       # DEVIATION: 1e-5 (no ImageNet weights: the backbone learns from scratch)
   weight_decay: 1.0e-4
-  epochs: 22                # DEVIATION: 150 (22 x 150 = 3,300 steps, about 80 min on 2 cores)
+  epochs: 22                # DEVIATION: 150 (22 x 150 = 3,300 steps, about 70 min on 2 cores)
   batch_size: 8             # DEVIATION: 4 windows (8 windows of 2 frames, the last of each supervised:
                             # 8 scenes and 8 supervised images per step, as the single-frame baseline)
   clip: 0.1
