@@ -316,16 +316,30 @@ def test_informed_detection_and_parameter_updates(live, checkpoint):
 
 
 def test_debug_image_while_subscribed(live):
+    """Once the node has discovered a debug_image subscriber, every frame gets an overlay image
+    with the frame's header. Discovery can lag behind ours on a loaded machine (the node publishes
+    only to subscribers it sees), so frames are sent until the first overlay comes back."""
     proc, h = live
     debug = h.subscribe_debug_image()
     assert debug.wait_for_publisher(OUTPUT_S)
     [img] = _images(1)
-    out = h.send_and_wait(img, 80.0, "cam_dbg", K=K, timeout=OUTPUT_S)
-    assert out is not None
-    assert wait_until(lambda: any(stamp_key(m.header.stamp) == stamp_key(stamp_msg(80.0))
-                                  for m in debug.messages), OUTPUT_S), proc.log()
-    msg = next(m for m in debug.messages if stamp_key(m.header.stamp) == stamp_key(stamp_msg(80.0)))
+
+    def overlay_for(stamp: float):
+        key = stamp_key(stamp_msg(stamp))
+        return next((m for m in debug.messages if stamp_key(m.header.stamp) == key), None)
+
+    stamps = [80.0 + 0.1 * k for k in range(20)]
+    for stamp in stamps:
+        assert h.send_and_wait(img, stamp, "cam_dbg", K=K, timeout=OUTPUT_S) is not None, proc.log()
+        if wait_until(lambda s=stamp: overlay_for(s) is not None, 1.0):
+            break
+    first = next((s for s in stamps if overlay_for(s) is not None), None)
+    assert first is not None, f"no debug_image for any of {len(stamps)} frames:\n{proc.log()}"
+    msg = overlay_for(first)
     assert (msg.width, msg.height, msg.encoding, msg.header.frame_id) == (W, H, "rgb8", "cam_dbg")
+    after = first + 0.1 * 1.5
+    assert h.send_and_wait(img, after, "cam_dbg", K=K, timeout=OUTPUT_S) is not None
+    assert wait_until(lambda: overlay_for(after) is not None, OUTPUT_S), "the next frame got no overlay"
 
 
 def test_live_mode_drops_frames_when_flooded(ros, checkpoint, tmp_path):
