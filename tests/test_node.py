@@ -328,16 +328,17 @@ def test_debug_image_while_subscribed(live):
         key = stamp_key(stamp_msg(stamp))
         return next((m for m in debug.messages if stamp_key(m.header.stamp) == key), None)
 
-    stamps = [80.0 + 0.1 * k for k in range(20)]
-    for stamp in stamps:
-        assert h.send_and_wait(img, stamp, "cam_dbg", K=K, timeout=OUTPUT_S) is not None, proc.log()
-        if wait_until(lambda s=stamp: overlay_for(s) is not None, 1.0):
+    sent: list[float] = []
+    for k in range(20):
+        sent.append(80.0 + 0.1 * k)
+        assert h.send_and_wait(img, sent[-1], "cam_dbg", K=K, timeout=OUTPUT_S) is not None, proc.log()
+        if wait_until(lambda s=sent[-1]: overlay_for(s) is not None, 1.0):
             break
-    first = next((s for s in stamps if overlay_for(s) is not None), None)
-    assert first is not None, f"no debug_image for any of {len(stamps)} frames:\n{proc.log()}"
+    first = next((s for s in sent if overlay_for(s) is not None), None)  # a late overlay counts too
+    assert first is not None, f"no debug_image for any of {len(sent)} frames:\n{proc.log()}"
     msg = overlay_for(first)
     assert (msg.width, msg.height, msg.encoding, msg.header.frame_id) == (W, H, "rgb8", "cam_dbg")
-    after = first + 0.1 * 1.5
+    after = sent[-1] + 0.1  # newer than every frame sent
     assert h.send_and_wait(img, after, "cam_dbg", K=K, timeout=OUTPUT_S) is not None
     assert wait_until(lambda: overlay_for(after) is not None, OUTPUT_S), "the next frame got no overlay"
 
