@@ -7,7 +7,9 @@ from pathlib import Path
 
 import pytest
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")
+# Forced, not defaulted: node subprocesses inherit it and must compute with the same single thread
+# as the test process, so their outputs compare to the last bit (a shell's OMP_NUM_THREADS=2 broke that).
+os.environ["OMP_NUM_THREADS"] = "1"
 
 REPO = Path(__file__).resolve().parent.parent
 
