@@ -409,8 +409,9 @@ def test_fitted_model_poses_close_to_the_truth(ros, fitted_toy, tmp_path):
                         r_err.append(rotation_error_deg(_quat_R(pose), obj.R))
                 in_window = _diagnostic_values(h, lambda v, n=k + 1: v.get("frames_in_window") == str(n))
                 assert in_window is not None, f"frames_in_window never {k + 1}"
-    # degrees: the mean as tight as the in-process fit check (tests/test_train.py); a single pose,
-    # e.g. a sequence's first frame before the window fills, may be further off on some CPUs (19.5 seen)
+    # degrees: the mean as tight as the in-process fit check (tests/test_train.py); how close the fit
+    # gets one sequence is CPU-dependent (on one machine both frames of sequence 0 were 19.5 and 18.7
+    # off, sequence 1's 8.3 and 5.6: mean 13.0)
     assert r_err and np.mean(r_err) < 15.0 and max(r_err) < 30.0, r_err
     assert "frame_id changed from 'cam_toy_0' to 'cam_toy_1'" in proc.log()
 
