@@ -6,8 +6,9 @@ Most tests use a tiny randomly initialised model with score_threshold 0, so ever
 detection; the node's outputs are compared with the same model run in this process
 (`reference_detections`), which checks image conversion, K handling, temporal buffer and pose
 conversion at once. `test_fitted_model_poses_close_to_the_truth` runs a tiny model fitted in the
-test session to a few toy frames with ground truth (tests/fitting.py) and checks the published
-poses against that truth.
+test session to a few toy frames with ground truth (tests/fitting.py) at the node's default score
+threshold and checks the published poses against the same model in this process and against
+that truth.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ from visualization_msgs.msg import Marker
 
 from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import save_checkpoint
+from motpose_ros.params import NodeParams
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -102,13 +104,13 @@ def live(ros, checkpoint, tmp_path_factory):
         yield pair
 
 
-def reference_detections(checkpoint, images, K_frames, known=None):
+def reference_detections(checkpoint, images, K_frames, known=None, score_threshold: float = 0.0):
     """The detections of the same model in this process, frame by frame from an empty buffer."""
     from motpose_core.checkpoint import load_checkpoint
     from motpose_core.model.streaming import StreamingPredictor
 
     model, _, _ = load_checkpoint(checkpoint)
-    predictor = StreamingPredictor(model, CATALOG, score_threshold=0.0, known_objects=known)
+    predictor = StreamingPredictor(model, CATALOG, score_threshold=score_threshold, known_objects=known)
     return [predictor.step(img, k) for img, k in zip(images, K_frames, strict=True)]
 
 
@@ -377,8 +379,9 @@ def _truth(target) -> list[SimpleNamespace]:
 
 def test_fitted_model_poses_close_to_the_truth(ros, fitted_toy, tmp_path):
     """The toy windows the model was fitted to, sent as image sequences (one frame_id each): every
-    frame gives one detection per true object, of its class, at its pose; the window fills up
-    (1 frame, then 2) and restarts with the next sequence."""
+    frame gives one detection per true object, of its class, at its pose, exactly as the model in
+    this process at the node's default score threshold; the window fills up (1 frame, then 2) and
+    restarts with the next sequence."""
     checkpoint = save_checkpoint(tmp_path / "fitted.pt", fitted_toy.model, fitted_toy.cfg.model,
                                  {"camera_K": K_TOY.tolist(), "image_size": [TOY_W, TOY_H]})
     symmetric = set(CATALOG.symmetric_ids())
@@ -389,13 +392,17 @@ def test_fitted_model_poses_close_to_the_truth(ros, fitted_toy, tmp_path):
                       node_name="motpose_fit", image_topic="fit/image") as (proc, h):
         for s, (_, targets) in enumerate(fitted_toy.data.items):
             frame_id = f"cam_toy_{s}"
-            for k, (rgb, target) in enumerate(zip(fitted_toy.data.rgb_frames(s), targets, strict=True)):
+            frames = fitted_toy.data.rgb_frames(s)
+            expected = reference_detections(checkpoint, frames, [K_TOY] * len(frames),
+                                            score_threshold=NodeParams().score_threshold)
+            for k, (rgb, target) in enumerate(zip(frames, targets, strict=True)):
                 stamp = 30.0 + s + 0.1 * k
                 h.diagnostics.clear()
                 out = h.send_and_wait(rgb, stamp, frame_id, K=K_TOY, timeout=OUTPUT_S)
                 assert out is not None, f"no output for stamp {stamp}:\n{proc.log()}"
                 for name in ("poses", "detections", "detections_2d"):
                     _assert_header(out[name].header, stamp, frame_id)
+                _assert_same_as_model(out, expected[k])
                 truth = _truth(target)
                 dets = out["detections"].detections
                 assert len(dets) == len(out["poses"].poses) == len(truth)
