@@ -1,12 +1,15 @@
 # MOTPose "lite": a CPU-sized version of synpick_paper.yaml that trains on 2 CPU cores in about
-# 70 minutes on generated SynPick-style data. Same method, losses and loss weights as the paper;
-# every deviation from the paper's setting is marked "DEVIATION" below.
+# 3.5 hours (two schedules; half that on faster cores) on generated SynPick-style data. Same
+# method, losses and loss weights as the paper; every deviation from the paper's setting is marked
+# "DEVIATION" below.
 # Data (320x240, as here; face marks on every proxy, the generator's default):
-#   motpose generate --out data/synpick_lite_marked_d4 --split train_pick3 train_move3 train_pick_bad \
-#     --sequences 768 --frames 6 --resolution 320x240 --objects 6 --seed 3 --workers 2
+#   motpose generate --out data/synpick_lite_marked_d8 --split train_pick3 train_move3 train_pick_bad \
+#     --sequences 1536 --frames 6 --resolution 320x240 --objects 6 --seed 4 --workers 2
 #   (many short sequences: distinct scenes are what the rotation needs, results/rotation_probe/)
-# Train (the shipped model, one schedule from scratch):
+# Train (the shipped model: a schedule from scratch, then a second, shorter one from its last.pt):
 #   OMP_NUM_THREADS=2 motpose train --config config/synpick_lite.yaml
+#   OMP_NUM_THREADS=2 motpose train --config config/synpick_lite.yaml --init-from runs/synpick_lite/last.pt \
+#     --epochs 8 --out-dir runs/synpick_lite_s2
 model:
   backbone: resnet18        # DEVIATION: ResNet-50 in the paper
   pretrained: null          # a torchvision ImageNet resnet18 state-dict file helps a lot if you have one
@@ -39,10 +42,10 @@ model:
                             # of the authors' prototype; the paper's reads the 64 keypoint values only)
 
 data:
-  root: data/synpick_lite_marked_d4
+  root: data/synpick_lite_marked_d8
   train_splits: [train_pick3, train_move3, train_pick_bad]
   val_splits: []
-  val_holdout: 0.03125      # the last 24 of the 768 sequences of each split validate
+  val_holdout: 0.03125      # the last 48 of the 1,536 sequences of each split validate
   catalog: null
   models_dir: null
   stride: 1
@@ -56,7 +59,7 @@ optim:
   lr: 2.0e-4                # DEVIATION: 1e-4 (DETR convergence aid: higher lr)
   lr_backbone: 2.0e-4       # DEVIATION: 1e-5 (no ImageNet weights: the backbone learns from scratch)
   weight_decay: 1.0e-4
-  epochs: 22                # DEVIATION: 150 (22 x 150 = 3,300 steps, about 70 min on 2 cores)
+  epochs: 22                # DEVIATION: 150 (22 x 150 = 3,300 steps; the second schedule adds 8 x 150)
   batch_size: 8             # DEVIATION: 4 windows (8 windows of 2 frames, the last of each supervised:
                             # 8 scenes and 8 supervised images per step, as the single-frame baseline)
   clip: 0.1

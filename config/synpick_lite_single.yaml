@@ -2,8 +2,10 @@
 # "without temporal fusion" row), trained on the same data with the same budget: the same steps,
 # and the same 8 scenes and 8 supervised images per step (8 single frames instead of the last frames
 # of 8 windows of 2). Every other setting, and each DEVIATION from the paper, comes from the base file.
-# Train (the shipped single-frame model):
+# Train (the shipped single-frame model, two schedules as the fused one):
 #   OMP_NUM_THREADS=2 motpose train --config config/synpick_lite_single.yaml
+#   OMP_NUM_THREADS=2 motpose train --config config/synpick_lite_single.yaml \
+#     --init-from runs/synpick_lite_single/last.pt --epochs 8 --out-dir runs/synpick_lite_single_s2
 base: synpick_lite.yaml
 
 model:

@@ -1,0 +1,85 @@
+# MOTPose "lite": a CPU-sized version of synpick_paper.yaml that trains on 2 CPU cores in about
+# 70 minutes on generated SynPick-style data. Same method, losses and loss weights as the paper;
+# every deviation from the paper's setting is marked "DEVIATION" below.
+# Data (320x240, as here; face marks on every proxy, the generator's default):
+#   motpose generate --out data/synpick_lite_marked_d4 --split train_pick3 train_move3 train_pick_bad \
+#     --sequences 768 --frames 6 --resolution 320x240 --objects 6 --seed 3 --workers 2
+#   (many short sequences: distinct scenes are what the rotation needs, results/rotation_probe/)
+# Train (the shipped model, one schedule from scratch):
+#   OMP_NUM_THREADS=2 motpose train --config config/synpick_lite.yaml
+model:
+  backbone: resnet18        # DEVIATION: ResNet-50 in the paper
+  pretrained: null          # a torchvision ImageNet resnet18 state-dict file helps a lot if you have one
+  backbone_norm: group      # DEVIATION: frozen BatchNorm (DETR) is the identity without ImageNet
+                            # statistics; trainable GroupNorm normalises a backbone trained from scratch
+  freeze_stem: true         # as DETR (stem + layer1 fixed: random filters here, ~40 % cheaper steps)
+  backbone_stages: 3        # DEVIATION: 4 (up to layer3: stride 16 for small objects at 320x240, as
+                            # DETR-DC5; 2.8 M instead of 11.2 M backbone parameters, a 9 MB checkpoint)
+  d_model: 128              # DEVIATION: 256
+  nheads: 8
+  enc_layers: 3             # DEVIATION: 6
+  dec_layers: 3             # DEVIATION: 6
+  dim_feedforward: 512      # DEVIATION: 2048
+  dropout: 0.0              # DEVIATION: 0.1 (short schedule, DETR convergence aid)
+  num_queries: 15           # DEVIATION: 30 (DETR convergence aid: fewer queries; scenes hold <= 6 objects)
+  num_classes: 21
+  image_size: [320, 240]    # DEVIATION: 640x480
+  window: 2                 # DEVIATION: T = 8 (short windows: more distinct scenes per step,
+                            # results/ab_fused_windows/)
+  temporal_fusion: true
+  tefm: true
+  tofm_keypoints: true
+  tofm_pose: true
+  f_train: 907.4            # (fx + fy) / 2 at 320x240 of the generator's camera (20 deg FOV)
+  depth_prior: 1.9          # metres: the camera is about 2 m above the tote floor
+  encoder_class_head: true  # DEVIATION (convergence aid): a class per encoder cell, trained by loss enc_cls
+  keypoints_in_box: true    # DEVIATION (convergence aid): keypoints as offsets from the predicted box's
+                            # centre in units of its size (results/ab_keypoints_in_box/)
+  rotation_from_embedding: true  # DEVIATION: the rotation MLP also reads the object embedding (a variant
+                            # of the authors' prototype; the paper's reads the 64 keypoint values only)
+
+data:
+  root: data/synpick_lite_marked_d4
+  train_splits: [train_pick3, train_move3, train_pick_bad]
+  val_splits: []
+  val_holdout: 0.03125      # the last 24 of the 768 sequences of each split validate
+  catalog: null
+  models_dir: null
+  stride: 1
+  val_stride: 8
+  min_visib: 0.3
+  augment: true             # DEVIATION: photometric jitter (small data set)
+  max_val_windows: 24       # DEVIATION: validate on a subset to keep epochs short
+  val_score_threshold: 0.05 # the validation AUCs count detections scoring at least this (as deployed)
+
+optim:
+  lr: 2.0e-4                # DEVIATION: 1e-4 (DETR convergence aid: higher lr)
+  lr_backbone: 2.0e-4       # DEVIATION: 1e-5 (no ImageNet weights: the backbone learns from scratch)
+  weight_decay: 1.0e-4
+  epochs: 22                # DEVIATION: 150 (22 x 150 = 3,300 steps, about 70 min on 2 cores)
+  batch_size: 8             # DEVIATION: 4 windows (8 windows of 2 frames, the last of each supervised:
+                            # 8 scenes and 8 supervised images per step, as the single-frame baseline)
+  clip: 0.1
+  eps: 1.0e-12              # DEVIATION: 1e-8 (after clipping the rotation head's gradients fall below
+                            # 1e-8, tools/grad_scales.py)
+  schedule: cosine          # DEVIATION: step (a short schedule decays smoothly)
+  warmup_steps: 50          # DEVIATION: none
+  patience: 0               # DEVIATION: 20 (no early stopping: the whole short schedule runs)
+  steps_per_epoch: 150      # DEVIATION: a full pass (an "epoch" is 150 steps here)
+  monitor: val_add_s_auc    # best.pt follows the validation ADD(-S) AUC (the validation loss hardly moves)
+  monitor_mode: max
+  amp: auto
+
+loss:
+  weights: {cls: 1.0, bbox: 5.0, giou: 2.0, keypoints: 10.0, cross_ratio: 1.0, pose: 0.05, temporal: 0.1,
+            enc_cls: 1.0}         # DEVIATION (convergence aid): dense encoder class loss, 0 in the paper
+  eos_coef: 0.1
+  model_points: 300         # a few hundred points for PLoss / SLoss
+  cr_min_edge: 0.1
+  all_frames: false         # the paper's: only the last frame of each window is supervised
+
+device: cpu
+workers: 1
+seed: 42
+out_dir: runs/synpick_lite
+log_every: 50
