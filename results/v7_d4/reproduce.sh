@@ -7,7 +7,7 @@
 # the two trainings run one after the other with 2 threads each (about 1.6x the throughput of
 # running them side by side on one core each, results/ab_fused_windows/threads.json).
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 M=.venv/bin/motpose
 TRAIN=data/synpick_lite_marked_d4
 DATA=data/synpick_lite_marked
