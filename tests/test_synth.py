@@ -1,5 +1,6 @@
 """The SynPick-style generator: files, physical sanity, pose/mask consistency, determinism, actions,
-and the marked proxies (closed outward-facing meshes whose marks move with every half turn)."""
+and the marked proxies (closed outward-facing meshes whose marks move with every half turn). The
+faces look and BOP meshes' own textures: `test_synth_looks.py`."""
 
 from __future__ import annotations
 
@@ -302,7 +303,7 @@ def test_marks_move_with_a_half_turn(tmp_path: Path, kind: str) -> None:
     side under a half turn about the vertical (the plain proxy would look the same)."""
     info = dataclasses.replace(CATALOG[12 if kind == "box" else 1], proxy_shape=kind,
                                proxy_color=(235, 235, 235))  # light: black marks
-    shape = object_shape(info, tmp_path)
+    shape = object_shape(info, tmp_path, look="marked")
     assert shape.visual_mesh is not None and shape.texture.name.startswith("atlas_")
     tote = Tote()
     camera = Camera.above_tote(200, 150, tote, 1.0, 30.0)
@@ -316,7 +317,7 @@ def test_marks_move_with_a_half_turn(tmp_path: Path, kind: str) -> None:
         seen = _mark_centre(shape, R, camera, tote, centre)
         here, there = (_project_world(camera, centre + R @ m) for m in (mark, half_turn @ mark))
         assert np.linalg.norm(seen - here) < 0.5 * np.linalg.norm(seen - there)
-    plain = object_shape(info, tmp_path, marked=False)
+    plain = object_shape(info, tmp_path, look="plain")
     assert plain.visual_mesh is None and plain.texture.name.startswith("class_")
 
 
@@ -342,6 +343,8 @@ def test_config_validation_and_splits() -> None:
         parse_resolution("640")
     with pytest.raises(GeneratorConfigError, match="frames"):
         GeneratorConfig(frames=0)
+    with pytest.raises(GeneratorConfigError, match="look: must be one of faces, marked, plain, got 'shiny'"):
+        GeneratorConfig(look="shiny")
     with pytest.raises(ValueError, match="unknown split"):
         generate(TINY, "/nonexistent", ["train_bogus"], sequences=1, progress=False)
 
@@ -353,12 +356,12 @@ def test_command_line(tmp_path: Path, capsys) -> None:
                "--frames", "2", "--resolution", "64x48", "--objects", "2", "--no-progress"])
     assert rc == 0
     assert (tmp_path / "test_move3" / "000000" / "rgb" / "000001.jpg").is_file()
-    assert "proxy_marks=True" in (tmp_path / "test_move3" / "000000" / "log.txt").read_text()
-    plain = tmp_path / "plain"
-    assert main(["generate", "--out", str(plain), "--split", "test_move3", "--sequences", "1",
-                 "--frames", "2", "--resolution", "64x48", "--objects", "2", "--plain-proxies",
-                 "--no-progress"]) == 0
-    assert "proxy_marks=False" in (plain / "test_move3" / "000000" / "log.txt").read_text()
+    assert " look=faces " in (tmp_path / "test_move3" / "000000" / "log.txt").read_text()
+    for flags, look in ((["--plain-proxies"], "plain"), (["--look", "marked"], "marked")):
+        out = tmp_path / look
+        assert main(["generate", "--out", str(out), "--split", "test_move3", "--sequences", "1", "--frames",
+                     "2", "--resolution", "64x48", "--objects", "2", *flags, "--no-progress"]) == 0
+        assert f" look={look} " in (out / "test_move3" / "000000" / "log.txt").read_text()
     assert main(["generate", "--out", str(tmp_path), "--resolution", "big"]) == 2
     assert "resolution" in capsys.readouterr().err
     assert main(["generate", "--out", str(tmp_path), "--split", "test_pick3", "--objects", "30"]) == 2

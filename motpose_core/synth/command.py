@@ -7,7 +7,13 @@ import os
 import sys
 
 from motpose_core.catalog import CatalogError
-from motpose_core.synth.config import SPLITS, GeneratorConfig, GeneratorConfigError, parse_resolution
+from motpose_core.synth.config import (
+    LOOKS,
+    SPLITS,
+    GeneratorConfig,
+    GeneratorConfigError,
+    parse_resolution,
+)
 from motpose_core.synth.generate import generate
 
 
@@ -33,9 +39,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="camera angle from vertical, degrees")
     parser.add_argument("--models-dir", default=None,
                         help="a BOP models/ folder (models_info.json, obj_NNNNNN.ply): real sizes and meshes")
-    parser.add_argument("--plain-proxies", action="store_true",
-                        help="proxies with the same class texture on every face and no marks (their half "
-                             "turns look alike; the data of the lite models shipped before the marked pair)")
+    looks = parser.add_mutually_exclusive_group()
+    looks.add_argument("--look", choices=LOOKS, default=GeneratorConfig.look,
+                       help="how proxies look: faces = every face its own glyph over the class texture "
+                            "(default); marked = one corner mark per face (the d8 pair's data and earlier "
+                            "marked pairs); plain = the class texture on every face")
+    looks.add_argument("--plain-proxies", action="store_const", const="plain", dest="look",
+                       help="the same as --look plain (the data of the lite models shipped before the "
+                            "marked pair)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -44,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = GeneratorConfig(resolution=parse_resolution(args.resolution), frames=args.frames,
                               objects=args.objects, seed=args.seed, camera_height_m=args.camera_height,
                               fov_deg=args.fov, camera_tilt_deg=args.camera_tilt, models_dir=args.models_dir,
-                              proxy_marks=not args.plain_proxies)
+                              look=args.look)
         if args.sequences is not None and args.sequences < 1:
             raise GeneratorConfigError(f"sequences: must be >= 1, got {args.sequences}")
         if args.workers < 1:

@@ -26,6 +26,11 @@ STEPS_PER_FRAME = PHYSICS_HZ // FPS  # 16
 DEPTH_SCALE = 0.1  # depth_mm = png value * DEPTH_SCALE, as SynPick
 LITE_RESOLUTION = (320, 240)
 DEFAULT_RESOLUTION = (640, 480)
+# How proxies look (objects without a BOP mesh): "faces" (default) every face its own glyph over the
+# class texture (`synth.face_look`); "marked" one corner mark per face (`textures.proxy_atlas`, the
+# data of the d8 pair and earlier marked pairs); "plain" pybullet's primitives with the class texture
+# on every face (the v4 pair and earlier).
+LOOKS = ("faces", "marked", "plain")
 
 
 class GeneratorConfigError(ValueError):
@@ -51,7 +56,7 @@ class GeneratorConfig:
     camera_tilt_deg: float = 0.0  # viewing angle from vertical, around the tote's x axis
     jpeg_quality: int = 95
     models_dir: str | None = None  # a BOP models/ folder: real meshes and sizes
-    proxy_marks: bool = True  # proxies carry face marks, so their rotation shows (`synth.proxy_mesh`)
+    look: str = "faces"  # proxy look, one of LOOKS
 
     def __post_init__(self) -> None:
         w, h = self.resolution
@@ -69,6 +74,8 @@ class GeneratorConfig:
             raise GeneratorConfigError(f"fov_deg: must be in 5..120 degrees, got {self.fov_deg}")
         if not 0.0 <= self.camera_tilt_deg <= 45.0:
             raise GeneratorConfigError(f"camera_tilt_deg: must be in 0..45, got {self.camera_tilt_deg}")
+        if self.look not in LOOKS:
+            raise GeneratorConfigError(f"look: must be one of {', '.join(LOOKS)}, got {self.look!r}")
         if not 1 <= self.jpeg_quality <= 100:
             raise GeneratorConfigError(f"jpeg_quality: must be in 1..100, got {self.jpeg_quality}")
 

@@ -30,6 +30,7 @@ from motpose_core.synth.config import (
     synpick_sequence_count,
 )
 from motpose_core.synth.gripper import GRIPPER_SHAPE, Gripper, make_action
+from motpose_core.synth.mesh_visual import check_mesh_visuals
 from motpose_core.synth.render import Camera, Renderer
 from motpose_core.synth.scene import PhysicsScene, choose_objects
 from motpose_core.synth.writer import GtEntry, SequenceWriter
@@ -87,7 +88,7 @@ def generate_sequence(cfg: GeneratorConfig, split: str, index: int, out_root: st
         shutil.rmtree(path)
     catalog = load_catalog(models_dir=cfg.models_dir)
     with tempfile.TemporaryDirectory(prefix="motpose_synth_") as cache:
-        scene = PhysicsScene(catalog, Path(cache), marked=cfg.proxy_marks)
+        scene = PhysicsScene(catalog, Path(cache), look=cfg.look)
         renderer = None
         try:
             ids = choose_objects(catalog, rng, cfg.objects, cfg.fill_litres, unique=action != "move")
@@ -99,7 +100,7 @@ def generate_sequence(cfg: GeneratorConfig, split: str, index: int, out_root: st
             light = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 1.0])
             renderer = Renderer(camera, tote, light)
             writer = SequenceWriter(path, camera, DEPTH_SCALE, cfg.jpeg_quality)
-            writer.log(0, f"split={split} action={action} seed={seed} proxy_marks={cfg.proxy_marks} objects="
+            writer.log(0, f"split={split} action={action} seed={seed} look={cfg.look} objects="
                           + ",".join(str(o.obj_id) for o in scene.objects)
                           + f" settled: max speed {lin:.4f} m/s {ang:.4f} rad/s")
             frame_no = [0]
@@ -141,6 +142,7 @@ def generate(cfg: GeneratorConfig, out: str | Path, splits: Iterable[str] | None
         if split not in SPLITS:
             raise ValueError(f"unknown split {split!r}; SynPick splits: {', '.join(SPLITS)}")
     catalog = load_catalog(models_dir=cfg.models_dir)  # fails here, not in a worker, when invalid
+    check_mesh_visuals([o.mesh_path for o in catalog.objects if o.mesh_path is not None])
     picking = any(SPLITS[s] != "move" for s in splits)
     if picking and cfg.objects is not None and cfg.objects > catalog.num_classes:
         raise GeneratorConfigError(f"objects: picking scenes hold unique objects, at most "

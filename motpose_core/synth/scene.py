@@ -14,7 +14,9 @@ import numpy as np
 import pybullet as p
 
 from motpose_core.catalog import ObjectCatalog, ObjectInfo
-from motpose_core.synth.config import PHYSICS_HZ
+from motpose_core.synth.config import LOOKS, PHYSICS_HZ
+from motpose_core.synth.face_look import write_faces_atlas
+from motpose_core.synth.mesh_visual import mesh_visual
 from motpose_core.synth.proxy_mesh import write_proxy_obj
 from motpose_core.synth.textures import write_class_texture, write_proxy_atlas
 
@@ -71,7 +73,7 @@ class ShapeSpec:
     rgba: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     texture: Path | None = None
     mesh_file: Path | None = None  # an OBJ in millimetres for kind "mesh"
-    visual_mesh: Path | None = None  # a box / cylinder drawn as this OBJ (mm; marked proxy), same shape
+    visual_mesh: Path | None = None  # drawn as this OBJ (mm; an atlas proxy or a coloured BOP mesh)
 
     def collision(self, client: int) -> int:
         return self._create(p.createCollisionShape, client)
@@ -93,21 +95,32 @@ class ShapeSpec:
         return fn(p.GEOM_MESH, fileName=str(self.mesh_file), meshScale=[1e-3] * 3, **kw)
 
 
-def object_shape(info: ObjectInfo, cache_dir: Path, marked: bool = True) -> ShapeSpec:
-    """The shape of a catalogue object: its BOP mesh when given, else its proxy; textured per class.
+def object_shape(info: ObjectInfo, cache_dir: Path, look: str = "faces") -> ShapeSpec:
+    """The shape of a catalogue object: its BOP mesh when given (with its own texture or vertex
+    colours when it has them, `mesh_visual`), else its proxy in the `look` of `config.LOOKS`:
 
-    `marked`: the proxy is drawn as a mesh whose faces carry marks (`proxy_mesh`), so its pose can be
-    seen; otherwise as pybullet's primitive with the plain class texture on every face.
+    "faces" and "marked" draw the proxy as a mesh with one atlas cell per face (`proxy_mesh`): every
+    face its own glyph (`face_look`), or one corner mark per face (`textures.proxy_atlas`), so its
+    pose can be seen; "plain" is pybullet's primitive with the class texture on every face.
     """
-    kind = info.proxy_shape
-    if info.mesh_path is None and marked:
-        atlas = write_proxy_atlas(info.obj_id, info.proxy_color, kind, cache_dir)
-        visual = write_proxy_obj(kind, info.size_m, Path(cache_dir) / f"proxy_{kind}_{info.obj_id:02d}.obj")
+    if look not in LOOKS:
+        raise ValueError(f"look: must be one of {', '.join(LOOKS)}, got {look!r}")
+    kind, cache_dir = info.proxy_shape, Path(cache_dir)
+    if info.mesh_path is None and look != "plain":
+        if look == "faces":
+            atlas = write_faces_atlas(info.obj_id, info.proxy_color, kind, info.size_mm, cache_dir)
+        else:
+            atlas = write_proxy_atlas(info.obj_id, info.proxy_color, kind, cache_dir)
+        visual = write_proxy_obj(kind, info.size_m, cache_dir / f"proxy_{kind}_{info.obj_id:02d}.obj")
         return ShapeSpec(kind, info.size_m, texture=atlas, visual_mesh=visual)
     texture = write_class_texture(info.obj_id, info.proxy_color, cache_dir)
     if info.mesh_path is not None:
         mesh = _mesh_as_obj(info.mesh_path, cache_dir)
-        return ShapeSpec("mesh", info.size_m, texture=texture, mesh_file=mesh)
+        coloured = mesh_visual(info.mesh_path, cache_dir)
+        if coloured is None:
+            return ShapeSpec("mesh", info.size_m, texture=texture, mesh_file=mesh)
+        return ShapeSpec("mesh", info.size_m, texture=coloured.texture, mesh_file=mesh,
+                         visual_mesh=coloured.obj)
     return ShapeSpec(kind, info.size_m, texture=texture)
 
 
@@ -165,10 +178,10 @@ class PhysicsScene:
     """A pybullet DIRECT client with the tote and the object bodies."""
 
     def __init__(self, catalog: ObjectCatalog, cache_dir: Path, tote: Tote | None = None,
-                 marked: bool = True) -> None:
+                 look: str = "faces") -> None:
         self.catalog = catalog
         self.cache_dir = Path(cache_dir)
-        self.marked = marked  # proxies drawn with face marks (`object_shape`)
+        self.look = look  # how proxies look (`object_shape`)
         self.tote = tote or Tote()
         self.client = p.connect(p.DIRECT)
         p.setGravity(0.0, 0.0, -9.81, physicsClientId=self.client)
@@ -190,7 +203,7 @@ class PhysicsScene:
         p.disconnect(self.client)
 
     def add_object(self, obj_id: int, position, orientation) -> SceneObject:
-        shape = object_shape(self.catalog[obj_id], self.cache_dir, self.marked)
+        shape = object_shape(self.catalog[obj_id], self.cache_dir, self.look)
         mass = max(0.05, DENSITY * float(np.prod(shape.extents)))
         body = p.createMultiBody(mass, shape.collision(self.client), basePosition=list(position),
                                  baseOrientation=list(orientation), physicsClientId=self.client)
