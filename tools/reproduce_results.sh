@@ -2,7 +2,8 @@
 # Reproduces the shipped models and the README's results on our SynPick-style benchmark:
 # generate the benchmark split set (fixed seeds), train the lite model with and without temporal
 # fusion under the same budget, evaluate both on the test splits, draw the training curves.
-# The data has face marks on every proxy (the generator's default). About 6 h on the 2 CPU cores
+# The data has a corner mark on every proxy face (--look marked, the generator's default until the
+# faces look; its benchmark: tools/generate_benchmark.sh). About 6 h on the 2 CPU cores
 # of the last machines (half that on faster ones): the trainings run one after the other with 2
 # threads each (about 1.6x the throughput of running them side by side on one core each,
 # results/ab_fused_windows/threads.json).
@@ -14,9 +15,9 @@ DATA=data/synpick_lite_marked
 TEST="$DATA/test_pick3 $DATA/test_move3 $DATA/test_pick_bad"
 
 $M generate --out $TRAIN --split train_pick3 train_move3 train_pick_bad --sequences 1536 --frames 6 \
-    --resolution 320x240 --objects 6 --seed 4 --workers 2
+    --resolution 320x240 --objects 6 --seed 4 --look marked --workers 2
 $M generate --out $DATA --split test_pick3 test_move3 test_pick_bad --sequences 5 --frames 45 \
-    --resolution 320x240 --objects 6 --seed 2 --workers 2
+    --resolution 320x240 --objects 6 --seed 2 --look marked --workers 2
 
 # Two schedules each, the same for both models: 22 x 150 = 3,300 steps from scratch, then 8 x 150 =
 # 1,200 steps from the first one's last.pt (fresh optimiser, warm-up and cosine decay again);
