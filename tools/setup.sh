@@ -47,6 +47,13 @@ if [ $SYSTEM_ROS = 0 ]; then
   fi
 fi
 
+h=$(hash_of requirements-colcon.txt)
+if ! stamp_ok colcon "$h"; then
+  step "installing colcon (requirements-colcon.txt)"
+  "${PIP[@]}" -r requirements-colcon.txt || fail "install requirements-colcon.txt"
+  stamp_set colcon "$h"
+fi
+
 h=$(hash_of setup.py package.xml)
 if ! stamp_ok project "$h"; then
   step "installing motpose in editable mode"
@@ -75,6 +82,28 @@ else
   stamp_set vision_msgs "$h"
 fi
 
-"$VENV/bin/python" -c "import rclpy, vision_msgs.msg, torch, rosbags, pybullet" 2>/dev/null \
-  || fail "final import check (rclpy, vision_msgs.msg, torch, rosbags, pybullet)"
+# tf2_msgs (TFMessage for publish_tf), built the same way when it is not importable.
+h=$(hash_of interfaces/tf2_msgs/CMakeLists.txt interfaces/tf2_msgs/package.xml interfaces/tf2_msgs/msg/*.msg interfaces/tf2_msgs/srv/*.srv tools/build_interfaces.sh)
+if stamp_ok tf2_msgs "$h" && "$VENV/bin/python" -c "import tf2_msgs.msg" 2>/dev/null; then
+  :
+elif [ ! -f "$VENV/.stamp-tf2_msgs" ] && "$VENV/bin/python" -c "import tf2_msgs.msg" 2>/dev/null; then
+  step "tf2_msgs is importable already (system ROS): not building ours"
+  stamp_set tf2_msgs "$h"
+else
+  if [ $SYSTEM_ROS = 0 ]; then
+    h2=$(hash_of requirements-ros-build.txt)
+    if ! stamp_ok ros-build "$h2"; then
+      step "installing the interface build tools (requirements-ros-build.txt)"
+      "${PIP[@]}" -r requirements-ros-build.txt || fail "install requirements-ros-build.txt"
+      stamp_set ros-build "$h2"
+    fi
+  fi
+  step "building the tf2_msgs interface package"
+  bash tools/build_interfaces.sh "$VENV" $SYSTEM_ROS tf2_msgs || fail "build the tf2_msgs interface package (log: build/tf2_msgs/build.log)"
+  "$VENV/bin/python" -c "import tf2_msgs.msg" || fail "import tf2_msgs.msg after building it"
+  stamp_set tf2_msgs "$h"
+fi
+
+"$VENV/bin/python" -c "import rclpy, vision_msgs.msg, tf2_msgs.msg, torch, rosbags, pybullet" 2>/dev/null \
+  || fail "final import check (rclpy, vision_msgs.msg, tf2_msgs.msg, torch, rosbags, pybullet)"
 step "ready: $VENV"
