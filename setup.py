@@ -20,6 +20,7 @@ setup(
         (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.xml")),
         (f"share/{PACKAGE}/config/objects", glob("config/objects/*.yaml")),
         (f"share/{PACKAGE}/models", glob("models/*.pt")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
     ],
     zip_safe=False,
     entry_points={

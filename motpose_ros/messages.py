@@ -1,5 +1,5 @@
 """Model detections -> ROS messages: PoseArray, vision_msgs Detection3D/2D arrays, RViz markers,
-LabelInfo, the debug overlay and the diagnostics status.
+tf2 transforms (TFMessage), LabelInfo, the debug overlay and the diagnostics status.
 
 Every output header is the source image's header (stamp and frame_id copied, never now()). A
 detection is anything with `obj_id, score, R (3, 3), t (3,), box_xyxy (4,)` (the model's
@@ -20,7 +20,16 @@ from typing import Any
 import cv2
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point, Pose, PoseArray, PoseWithCovariance, Quaternion, Vector3
+from geometry_msgs.msg import (
+    Point,
+    Pose,
+    PoseArray,
+    PoseWithCovariance,
+    Quaternion,
+    Transform,
+    TransformStamped,
+    Vector3,
+)
 from scipy.spatial.transform import Rotation
 from std_msgs.msg import ColorRGBA, Header
 from vision_msgs.msg import (
@@ -126,6 +135,27 @@ def detection2d_array(detections: Sequence[Any], track_ids: Sequence[int], heade
         out.append(_new(Detection2D, header=copy_header(header), results=[_hypothesis(det, catalog, pose)],
                         bbox=bbox, id=str(tid)))
     return _new(Detection2DArray, header=copy_header(header), detections=out)
+
+
+def tf_frame(catalog: ObjectCatalog, obj_id: int, track_id: int) -> str:
+    """The tf2 child frame of a detection: `<class>_<track id>`, e.g. `003_cracker_box_4`."""
+    return f"{catalog[int(obj_id)].name}_{int(track_id)}"
+
+
+def tf_message(detections: Sequence[Any], track_ids: Sequence[int], header: Header, catalog: ObjectCatalog,
+               frame_poses: Sequence[Pose] | None = None):
+    """tf2_msgs/TFMessage: each detection as the transform from the image's frame (header.frame_id, at
+    its stamp) to its `tf_frame`, i.e. the object's pose in the camera optical frame."""
+    from tf2_msgs.msg import TFMessage
+
+    out = []
+    for det, tid, pose in zip(detections, track_ids, _poses_or(detections, frame_poses), strict=True):
+        p, q = pose.position, pose.orientation
+        transform = Transform(translation=Vector3(x=p.x, y=p.y, z=p.z),
+                              rotation=Quaternion(x=q.x, y=q.y, z=q.z, w=q.w))
+        child = tf_frame(catalog, det.obj_id, tid)
+        out.append(TransformStamped(header=copy_header(header), child_frame_id=child, transform=transform))
+    return TFMessage(transforms=out)
 
 
 def _color(catalog: ObjectCatalog, obj_id: int, alpha: float) -> ColorRGBA:

@@ -10,7 +10,8 @@ Inputs: `image` (sensor_msgs/Image) or, with `compressed`, `<image>/compressed`
 with a warning once). The first image after activation waits up to CAMERA_INFO_WAIT_S for a
 camera_info published beside it (the two topics arrive in either order). Outputs (headers copied
 from the image): `~/poses`, `~/detections`, `~/detections_2d`, `~/markers`, `~/debug_image` (only
-while subscribed), `~/label_info` (latched) and `/diagnostics` once per second.
+while subscribed), `~/label_info` (latched), `/diagnostics` once per second and, with `publish_tf`,
+`/tf` (each detection as the transform `<class>_<id>` under the image's frame).
 
 Threads: subscription callbacks only queue the message. The inference thread takes the newest
 frame (live mode: frames arriving while busy replace the waiting one and are counted as dropped)
@@ -21,6 +22,7 @@ tracker, messages); this module is the ROS transport around it.
 
 from __future__ import annotations
 
+import re
 import sys
 import threading
 import time
@@ -36,6 +38,7 @@ from geometry_msgs.msg import PoseArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
@@ -52,27 +55,39 @@ from motpose_ros.params import (
     apply_updates,
     declare_parameters,
     image_qos,
+    input_reliable,
     resolve_known_objects,
 )
-from motpose_ros.pipeline import FRAME_OUTPUTS, FramePipeline
+from motpose_ros.pipeline import (
+    FRAME_OUTPUTS,
+    GAP_PERIODS,
+    FramePipeline,
+    StreamMonitor,
+    default_catalog,
+    stamp_ns,
+)
 
 NODE_NAME = "motpose_node"
 DIAGNOSTICS_PERIOD_S = 1.0
 WORKER_JOIN_S = 30.0  # deactivate waits this long for the frame being processed
 CAMERA_INFO_WAIT_S = 1.0  # the first image waits this long (from its arrival) for a camera_info
+WARN_PERIOD_S = 5.0  # a warning of one kind is repeated at most this often
 OUTPUT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 DEBUG_IMAGE_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TF_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)  # tf2_ros's TransformBroadcaster
 
 
 @dataclass
 class QueuedFrame:
-    """A received image message, still encoded, with its arrival time (monotonic seconds)."""
+    """A received image message, still encoded, with its arrival time (monotonic seconds) and the
+    number of frames it replaced in the live slot (dropped by the node just before it)."""
 
     msg: Any
     compressed: bool
     received: float
+    skipped: int = 0
 
 
 class FrameQueue:
@@ -96,6 +111,7 @@ class FrameQueue:
                 return True
             dropped = not self.lossless and bool(self._items)
             if dropped:
+                item.skipped += sum(1 + old.skipped for old in self._items)
                 self._items.clear()
             self._items.append(item)
             self._cond.notify()
@@ -116,22 +132,48 @@ class FrameQueue:
             return len(self._items)
 
 
+class WarnThrottle:
+    """Rate limit for warnings by kind: each kind is logged at once, then at most every `period_s`.
+    (rclpy's throttle is per call site, so a second kind of bad input would never be logged.)"""
+
+    def __init__(self, period_s: float = WARN_PERIOD_S) -> None:
+        self.period_s = period_s
+        self._last: dict[str, float] = {}
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def kind_of(text: str) -> str:
+        """A message with its numbers taken out: the same problem with other sizes is one kind."""
+        return re.sub(r"\d+(\.\d+)?", "#", text)
+
+    def ready(self, kind: str) -> bool:
+        """True when a warning of `kind` may be logged now (and it counts as logged)."""
+        now = time.monotonic()
+        with self._lock:
+            last = self._last.get(kind)
+            if last is not None and now - last < self.period_s:
+                return False
+            self._last[kind] = now
+            return True
+
+
 class Stats:
     """Counters and per-period timings for /diagnostics (thread-safe)."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self.totals = {"received": 0, "processed": 0, "dropped": 0, "bad": 0, "errors": 0, "resets": 0}
+        self.totals = {"received": 0, "processed": 0, "dropped": 0, "bad": 0, "errors": 0, "resets": 0,
+                       "lost": 0}
         self._latency_ms: list[float] = []
         self._model_ms: list[float] = []
-        self._period = {"received": 0, "processed": 0, "dropped": 0, "errors": 0}
+        self._period = {"received": 0, "processed": 0, "dropped": 0, "errors": 0, "bad": 0, "lost": 0}
         self._since = time.monotonic()
 
-    def count(self, key: str) -> None:
+    def count(self, key: str, n: int = 1) -> None:
         with self._lock:
-            self.totals[key] += 1
+            self.totals[key] += n
             if key in self._period:
-                self._period[key] += 1
+                self._period[key] += n
 
     def processed(self, latency_ms: float, model_ms: float) -> None:
         with self._lock:
@@ -154,9 +196,12 @@ class Stats:
                 "model_ms_p50": float(np.median(mod)) if mod.size else 0.0,
                 "dropped_in_period": self._period["dropped"],
                 "errors_in_period": self._period["errors"],
+                "bad_in_period": self._period["bad"],
+                "lost_upstream_in_period": self._period["lost"],
                 "frames_received": self.totals["received"],
                 "frames_processed": self.totals["processed"],
                 "dropped_frames": self.totals["dropped"],
+                "frames_lost_upstream": self.totals["lost"],
                 "bad_frames": self.totals["bad"],
                 "inference_errors": self.totals["errors"],
                 "buffer_resets": self.totals["resets"],
@@ -182,6 +227,9 @@ class MotposeNode(LifecycleNode):
         self._pipeline: FramePipeline | None = None
         self._last_header = None
         self._queue = FrameQueue(self.params.lossless, self.params.queue_limit)
+        self._monitor = StreamMonitor()
+        self._warn = WarnThrottle()
+        self._image_reliable = False  # the reliability of the current image subscription
         self._worker: threading.Thread | None = None
         self._stop = threading.Event()
         self._first_frame = True  # the next frame is the first since activation
@@ -191,12 +239,13 @@ class MotposeNode(LifecycleNode):
         self._diag_timer = None
         self.stats = Stats()
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._guard_change_state()
 
     # ---- parameters --------------------------------------------------------------------------
     @staticmethod
     def _load_catalog(path: str) -> ObjectCatalog:
         try:
-            return load_catalog(path or None)
+            return load_catalog(path or default_catalog())
         except CatalogError as exc:
             raise ParamError(f"catalog: {exc}") from exc
 
@@ -226,6 +275,42 @@ class MotposeNode(LifecycleNode):
         return SetParametersResult(successful=True)
 
     # ---- lifecycle ---------------------------------------------------------------------------
+    def _guard_change_state(self) -> None:
+        """Answer a `change_state` request that names no transition of the current state with
+        success=false (and a warning) instead of letting rclpy's service raise: rclpy 7.1 raises
+        RCLError out of the executor for it, which ends the process."""
+        service = getattr(self, "_service_change_state", None)
+        if service is None:  # enable_communication_interface=False: no lifecycle services
+            return
+        upstream = service.callback
+
+        def change_state(request, response):
+            refusal = self.transition_refusal(request.transition.id, request.transition.label)
+            if refusal is None:
+                try:
+                    return upstream(request, response)
+                except _rclpy.RCLError as exc:
+                    refusal = f"the state machine refused it: {exc}"
+            self.get_logger().warning(f"lifecycle transition refused: {refusal}")
+            response.success = False
+            return response
+
+        service.callback = change_state
+
+    def transition_refusal(self, transition_id: int, label: str = "") -> str | None:
+        """None when the transition (by `label` when given, else by id) starts from the current
+        state; otherwise why it cannot be taken."""
+        machine = self._state_machine
+        state = machine.current_state[1]
+        available = {(t[0], t[1]) for t in machine.available_transitions}
+        if any((label and t_label == label) or (not label and t_id == transition_id)
+               for t_id, t_label in available):
+            return None
+        names = {t[0]: t[1] for t in machine.transition_graph}
+        asked = label or names.get(transition_id, f"id {transition_id}")
+        return (f"'{asked}' is not a transition from state '{state}' "
+                f"(available: {', '.join(sorted(t_label for _, t_label in available))})")
+
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
             self._build_pipeline()
@@ -241,6 +326,10 @@ class MotposeNode(LifecycleNode):
             "debug_image": self.create_lifecycle_publisher(Image, "~/debug_image", DEBUG_IMAGE_QOS),
             "label_info": self.create_lifecycle_publisher(LabelInfo, "~/label_info", LATCHED_QOS),
         }
+        if self.params.publish_tf:
+            from tf2_msgs.msg import TFMessage
+
+            self._pubs["tf"] = self.create_lifecycle_publisher(TFMessage, "/tf", TF_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS)
         self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         self.get_logger().info("configured")
@@ -251,7 +340,8 @@ class MotposeNode(LifecycleNode):
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
-                pipeline = FramePipeline(p, self.catalog, self._camera, self._on_reset, self._on_fallback)
+                pipeline = FramePipeline(p, self.catalog, self._camera, self._on_reset, self._on_fallback,
+                                         self._on_rescale)
             finally:
                 for w in caught:
                     self.get_logger().warning(str(w.message))
@@ -264,21 +354,12 @@ class MotposeNode(LifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         p = self.params
-        qos = image_qos(p)
         self._last_header = None
         self._pipeline.reset()
         self._first_frame = True
         self._queue = FrameQueue(p.lossless, p.queue_limit)
-        if p.compressed:
-            topic = self.resolve_topic_name("image") + "/compressed"
-            self._subs.append(self.create_subscription(CompressedImage, topic, self._on_compressed, qos))
-        else:
-            self._subs.append(self.create_subscription(Image, "image", self._on_image, qos))
-        self._subs.append(self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos))
-        if p.lossless and (p.qos_reliability != "reliable" or p.qos_depth < 10):
-            self.get_logger().warning(
-                "lossless with best_effort QoS or a small qos_depth: DDS itself may drop frames; "
-                "use qos_reliability: reliable and a larger qos_depth for replay")
+        self._monitor = StreamMonitor()
+        self._subscribe_inputs(self._publishers_reliable())
         self._stop.clear()
         self._worker = threading.Thread(target=self._run_worker, name="motpose-inference", daemon=True)
         self._worker.start()
@@ -286,8 +367,52 @@ class MotposeNode(LifecycleNode):
         self._active = True
         self._publish_label_info()
         self.get_logger().info(f"activated: {'lossless' if p.lossless else 'live'} mode, input "
-                               f"{self._subs[0].topic_name}")
+                               f"{self._subs[0].topic_name} ({self._qos_text()})")
         return ret
+
+    def _image_topic(self) -> str:
+        topic = self.resolve_topic_name("image")
+        return topic + "/compressed" if self.params.compressed else topic
+
+    def _publishers_reliable(self) -> bool | None:
+        """True when every publisher of the image topic offers reliable, False when one does not,
+        None when there is none (yet)."""
+        infos = self.get_publishers_info_by_topic(self._image_topic())
+        if not infos:
+            return None
+        return all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+
+    def _subscribe_inputs(self, publishers_reliable: bool | None) -> None:
+        """(Re)create the image and camera_info subscriptions with the QoS the parameters and the
+        publishers give (params.image_qos)."""
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        qos = image_qos(self.params, publishers_reliable)
+        self._image_reliable = input_reliable(self.params, publishers_reliable)
+        if self.params.compressed:
+            image = self.create_subscription(CompressedImage, self._image_topic(), self._on_compressed, qos)
+        else:
+            image = self.create_subscription(Image, "image", self._on_image, qos)
+        self._subs = [image, self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos)]
+
+    def _qos_text(self) -> str:
+        sub = self._subs[0] if self._subs else None
+        depth = sub.qos_profile.depth if sub is not None else 0
+        text = f"{'reliable' if self._image_reliable else 'best effort'}, keep last {depth}"
+        return text + (", auto" if self.params.qos_reliability == "auto" else "")
+
+    def _follow_publishers(self) -> None:
+        """Live mode with qos_reliability auto: re-subscribe when the publishers' reliability changed
+        (a reliable camera driver appeared, or a best-effort one that a reliable subscription would
+        not hear)."""
+        if not self._active or self.params.lossless or self.params.qos_reliability != "auto":
+            return
+        publishers_reliable = self._publishers_reliable()
+        if publishers_reliable is None or publishers_reliable == self._image_reliable:
+            return
+        self._subscribe_inputs(publishers_reliable)
+        self.get_logger().info(
+            f"input QoS follows the publishers of {self._image_topic()}: {self._qos_text()}")
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         if not self._stop_processing():
@@ -359,18 +484,32 @@ class MotposeNode(LifecycleNode):
 
     def _enqueue(self, frame: QueuedFrame) -> None:
         self.stats.count("received")
+        header = frame.msg.header
+        lost = self._monitor.observe(stamp_ns(header), header.frame_id)
+        if lost:
+            self.stats.count("lost", lost)
+            period = self._monitor.period_s or 0.0
+            self._warning("lost", f"about {lost} frame(s) lost before the node (a gap of "
+                                  f"{lost + 1} frame periods of {period * 1e3:.0f} ms in the stamps of "
+                                  f"{header.frame_id!r}); see the README's transport notes")
         if self._queue.put(frame):
             self.stats.count("dropped")
             if self._queue.lossless:
-                self.get_logger().warning(
-                    f"lossless queue full ({self._queue.limit} frames): frame dropped; publish slower "
-                    "(e.g. ros2 bag play --rate 0.5) or raise queue_limit", throttle_duration_sec=5.0)
+                self._warning("queue full",
+                              f"lossless queue full ({self._queue.limit} frames): frame dropped; publish "
+                              "slower (e.g. ros2 bag play --rate 0.5) or raise queue_limit")
+
+    def _warning(self, kind: str, text: str) -> None:
+        """Log `text` unless a warning of `kind` was logged in the last WARN_PERIOD_S."""
+        if self._warn.ready(kind):
+            self.get_logger().warning(text)
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
         try:
             first = self._pipeline.set_camera_info(msg)
         except ImageConversionError as exc:
-            self.get_logger().warning(f"camera_info skipped: {exc}", throttle_duration_sec=5.0)
+            text = f"camera_info skipped: {exc}"
+            self._warning(WarnThrottle.kind_of(text), text)
             return
         if first:
             K = self._pipeline.camera[0]
@@ -395,7 +534,8 @@ class MotposeNode(LifecycleNode):
             return compressed_to_rgb(frame.msg) if frame.compressed else image_to_rgb(frame.msg)
         except ImageConversionError as exc:
             self.stats.count("bad")
-            self.get_logger().warning(f"image skipped: {exc}", throttle_duration_sec=5.0)
+            text = f"image skipped: {exc}"
+            self._warning(WarnThrottle.kind_of(text), text)
             return None
 
     def _on_fallback(self, K: np.ndarray, size: tuple[int, int]) -> None:
@@ -403,6 +543,12 @@ class MotposeNode(LifecycleNode):
             f"no camera_info on {self.resolve_topic_name('camera_info')}: using the checkpoint's "
             f"training camera (fx={K[0, 0]:.1f}, fy={K[1, 1]:.1f} at {size[0]}x{size[1]}) "
             "until one arrives")
+
+    def _on_rescale(self, info_wh: tuple[int, int], image_wh: tuple[int, int]) -> None:
+        self.get_logger().warning(
+            f"camera_info on {self.resolve_topic_name('camera_info')} is for {info_wh[0]}x{info_wh[1]} "
+            f"images but the images are {image_wh[0]}x{image_wh[1]}: K is scaled to the image (check "
+            "that the two topics belong to the same camera stream)")
 
     def _on_reset(self, reason: str) -> None:
         self.stats.count("resets")
@@ -428,9 +574,12 @@ class MotposeNode(LifecycleNode):
             self._wait_for_camera_info(frame.received + CAMERA_INFO_WAIT_S)
         self._apply_pending()
         pubs = self._pubs
-        wanted = [name for name in FRAME_OUTPUTS if pubs[name].get_subscription_count() > 0]
+        wanted = [name for name in FRAME_OUTPUTS if name in pubs and pubs[name].get_subscription_count() > 0]
+        period = self._monitor.period_s
+        allowed_gap_s = (frame.skipped + GAP_PERIODS) * period if period is not None else 0.0
         result = self._pipeline.process(frame.msg.header, rgb, wanted,
-                                        emit=lambda name, msg: pubs[name].publish(msg))
+                                        emit=lambda name, msg: pubs[name].publish(msg),
+                                        allowed_gap_s=allowed_gap_s)
         self._last_header = frame.msg.header
         self.stats.processed((time.monotonic() - frame.received) * 1e3, result.model_ms)
 
@@ -448,10 +597,14 @@ class MotposeNode(LifecycleNode):
     def _publish_diagnostics(self) -> None:
         if self._diag_pub is None:
             return
+        self._follow_publishers()
         values = self.stats.take_period()
         values["state"] = "active" if self._active else "inactive"
         values["queue_length"] = len(self._queue)
         values["mode"] = "lossless" if self.params.lossless else "live"
+        values["input_qos"] = self._qos_text()
+        period = self._monitor.period_s
+        values["frame_period_ms"] = round(period * 1e3, 1) if period is not None else 0.0
         pipeline = self._pipeline
         camera = pipeline.camera if pipeline is not None else self._camera
         values["frames_in_window"] = pipeline.predictor.frames_in_window if pipeline is not None else 0
@@ -461,6 +614,10 @@ class MotposeNode(LifecycleNode):
             message = "inactive"
         elif values["errors_in_period"]:
             level, message = DiagnosticStatus.ERROR, "inference errors"
+        elif values["lost_upstream_in_period"]:
+            level, message = DiagnosticStatus.WARN, "frames lost before the node (gaps in the stamps)"
+        elif values["bad_in_period"]:
+            level, message = DiagnosticStatus.WARN, "rejected frames (bad images, see the log)"
         elif values["dropped_in_period"]:
             level, message = DiagnosticStatus.WARN, "dropping frames (inference slower than the input)"
         elif values["frames_received"] and camera is None:

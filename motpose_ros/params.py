@@ -7,6 +7,13 @@ defaults) and returns the validated set, raising `ParamError(reason)` for a bad 
 callback can answer `SetParametersResult(successful=False, reason=...)` and keep the old values.
 Only `RUNTIME` parameters change while the node is active; the others take effect at the next
 configure / activate.
+
+The input QoS (`image_qos`): `qos_reliability: auto` and `qos_depth: 0` (the defaults) follow the
+mode. Lossless is lossless end to end: reliable, with a history as deep as the node's queue; an
+explicit best_effort or a shallow depth with `lossless: true` is refused with the reason. Live
+(auto) subscribes reliable when every publisher of the image topic offers reliable (a camera
+driver with the default QoS), best effort otherwise (a driver with the sensor-data QoS); the node
+re-checks that while active.
 """
 
 from __future__ import annotations
@@ -19,7 +26,8 @@ from typing import Any
 
 from motpose_core.catalog import CatalogError, ObjectCatalog
 
-RELIABILITIES = ("best_effort", "reliable")
+RELIABILITIES = ("auto", "best_effort", "reliable")
+LOSSLESS_MIN_DEPTH = 10  # lossless mode: the shallowest explicit qos_depth accepted
 POSE_SOURCES = ("regressed", "pnp")
 RUNTIME = frozenset({"known_objects", "score_threshold", "max_gap_s"})
 _DEVICE = re.compile(r"^(cpu|cuda(:\d+)?)$")
@@ -41,12 +49,13 @@ class NodeParams:
     temporal_fusion: bool = True
     pose_source: str = "regressed"
     max_gap_s: float = 0.5
-    qos_reliability: str = "best_effort"
-    qos_depth: int = 1
+    qos_reliability: str = "auto"
+    qos_depth: int = 0
     lossless: bool = False
     queue_limit: int = 100
     compressed: bool = False
     autostart: bool = True
+    publish_tf: bool = False
     known_objects: tuple[str, ...] = ()
 
 
@@ -59,13 +68,16 @@ DESCRIPTIONS: dict[str, str] = {
     "temporal_fusion": "fuse the last T frames (false: single-frame inference)",
     "pose_source": "regressed (pose head) or pnp (PnP on the predicted keypoints)",
     "max_gap_s": "reset the temporal buffer when consecutive stamps are further apart (runtime-changeable)",
-    "qos_reliability": "image / camera_info subscription reliability: best_effort or reliable",
-    "qos_depth": "image / camera_info subscription history depth (keep last N)",
+    "qos_reliability": "image / camera_info subscription reliability: auto (lossless: reliable; live: "
+                       "reliable when every publisher is, else best effort), best_effort or reliable",
+    "qos_depth": "image / camera_info subscription history depth, keep last N (0 = auto: 1 live, "
+                 "queue_limit lossless)",
     "lossless": "queue and process every frame in order (bag replay) instead of dropping while busy",
     "queue_limit": "lossless mode: most frames waiting for the model; a frame arriving at a full queue "
                    "is dropped with a warning",
     "compressed": "subscribe to image/compressed (sensor_msgs/CompressedImage) instead of image",
     "autostart": "configure and activate at start (without a lifecycle manager)",
+    "publish_tf": "publish each detection on /tf as the transform <class>_<id> under the image's frame",
     "known_objects": "informed detection: object names or ids, repeated per instance "
                      "([] = all objects; runtime-changeable)",
 }
@@ -76,11 +88,13 @@ def _fields() -> dict[str, dataclasses.Field]:
 
 
 def _known_objects_value(value: Any) -> tuple[str, ...]:
-    """A known_objects parameter value (string array, integer array, empty, or one string) as strings."""
+    """A known_objects parameter value (string array, integer array or empty) as strings. A plain
+    string is refused: the parameter would change type (a later list update would then fail)."""
     if value is None:
         return ()
     if isinstance(value, str):
-        return tuple(v.strip() for v in value.split(",") if v.strip())
+        raise ParamError(f"known_objects must be a list of object names or ids, got the string {value!r}; "
+                         f"write a list, e.g. known_objects:=\"['{value.split(',')[0].strip() or 'name'}']\"")
     if isinstance(value, list | tuple) or hasattr(value, "tolist"):
         items = list(value.tolist() if hasattr(value, "tolist") else value)
         if not items:
@@ -115,8 +129,10 @@ def validate(name: str, value: Any) -> Any:
             raise ParamError(f"{name} must be an integer, got {value!r}")
         if name == "window" and value < 0:
             raise ParamError(f"window must be >= 0 (0 = the model's trained window), got {value}")
-        if name in ("qos_depth", "queue_limit") and not 1 <= value <= 10000:
-            raise ParamError(f"{name} must be in 1..10000, got {value}")
+        if name == "qos_depth" and not 0 <= value <= 10000:
+            raise ParamError(f"qos_depth must be in 0..10000 (0 = auto), got {value}")
+        if name == "queue_limit" and not 1 <= value <= 10000:
+            raise ParamError(f"queue_limit must be in 1..10000, got {value}")
         return int(value)
     if fields[name].type in ("bool", bool):
         if not isinstance(value, bool):
@@ -161,7 +177,19 @@ def declare_parameters(node) -> NodeParams:
             descriptor = ParameterDescriptor(description=DESCRIPTIONS[name])
             param = node.declare_parameter(name, getattr(defaults, name), descriptor)
         values[name] = validate(name, param.value)
-    return NodeParams(**values)
+    return check_consistency(NodeParams(**values))
+
+
+def check_consistency(params: NodeParams) -> NodeParams:
+    """`params` when its values agree with each other, else ParamError with the reason: lossless
+    with a QoS that lets DDS drop frames is a contradiction, not a warning."""
+    if params.lossless and params.qos_reliability == "best_effort":
+        raise ParamError("lossless: true contradicts qos_reliability: best_effort (DDS drops best-effort "
+                         "frames); use qos_reliability: auto or reliable")
+    if params.lossless and 0 < params.qos_depth < LOSSLESS_MIN_DEPTH:
+        raise ParamError(f"lossless: true needs qos_depth 0 (auto: queue_limit) or >= {LOSSLESS_MIN_DEPTH}, "
+                         f"got {params.qos_depth} (a shallow history drops frames while the node is busy)")
+    return params
 
 
 def apply_updates(params: NodeParams, changes: dict[str, Any], active: bool) -> NodeParams:
@@ -174,14 +202,30 @@ def apply_updates(params: NodeParams, changes: dict[str, Any], active: bool) -> 
             raise ParamError(f"{name} cannot change while the node is active (deactivate first; "
                              f"changeable while active: {', '.join(sorted(RUNTIME))})")
         values[name] = validate(name, value)
-    return dataclasses.replace(params, **values)
+    return check_consistency(dataclasses.replace(params, **values))
 
 
-def image_qos(params: NodeParams):
-    """The QoS of the image and camera_info subscriptions (default: sensor data, keep last 1)."""
+def input_depth(params: NodeParams) -> int:
+    """The input history depth: qos_depth, or for 0 (auto) 1 live and queue_limit lossless."""
+    if params.qos_depth:
+        return params.qos_depth
+    return params.queue_limit if params.lossless else 1
+
+
+def input_reliable(params: NodeParams, publishers_reliable: bool | None = None) -> bool:
+    """Whether the input subscriptions are reliable. `publishers_reliable` (live auto only): True when
+    every publisher of the image topic offers reliable, False when one does not, None when none is
+    known yet (then best effort, which matches every publisher)."""
+    if params.qos_reliability != "auto":
+        return params.qos_reliability == "reliable"
+    return params.lossless or bool(publishers_reliable)
+
+
+def image_qos(params: NodeParams, publishers_reliable: bool | None = None):
+    """The QoS of the image and camera_info subscriptions (module docstring)."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    reliable = params.qos_reliability == "reliable"
+    reliable = input_reliable(params, publishers_reliable)
     reliability = ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=params.qos_depth, reliability=reliability,
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=input_depth(params), reliability=reliability,
                       durability=DurabilityPolicy.VOLATILE)

@@ -3,17 +3,22 @@ the node's per-frame outputs out.
 
 `FramePipeline` loads the checkpoint into a `StreamingPredictor` (window and temporal fusion from
 the node parameters) and, for each image: takes K from the latest camera_info (else the
-checkpoint's training camera), rescaled to the image's size; resets the temporal buffer and the
-tracker when time jumps backwards, the gap exceeds `max_gap_s`, or the frame_id or resolution
-changes; runs the model and the tracker; builds the asked-for messages (`motpose_ros.messages`),
+checkpoint's training camera), rescaled to the image's size (with one warning per pair of sizes);
+resets the temporal buffer and the tracker when time jumps backwards, the gap exceeds both
+`max_gap_s` and the gap the caller explains (`allowed_gap_s`: the node allows a frame lost on the
+way and the frames it dropped itself), or the frame_id or resolution changes; runs the model and
+the tracker; builds the asked-for messages (`motpose_ros.messages`),
 with the marker bookkeeping: DELETE for track ids that vanished, DELETEALL first after a reset.
 `motpose_node` publishes the messages; `motpose replay` (direct mode) records them.
+`StreamMonitor` watches the stamps of every received image: the frame period (median spacing) and an
+estimate of the frames lost before the node (gaps of several periods).
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,7 +32,8 @@ from motpose_ros import messages
 from motpose_ros.image_conversion import camera_info_to_K, rgb_to_image
 from motpose_ros.params import NodeParams, resolve_known_objects
 
-FRAME_OUTPUTS = ("poses", "detections", "detections_2d", "markers", "debug_image")
+FRAME_OUTPUTS = ("poses", "detections", "detections_2d", "tf", "markers", "debug_image")
+GAP_PERIODS = 2.5  # a gap of up to this many frame periods (one frame lost) never resets the buffer
 Camera = tuple[np.ndarray, tuple[int, int]]  # K (3, 3) for an image of (W, H) pixels, 0 = unknown
 
 
@@ -73,20 +79,34 @@ class FrameResult:
     model_ms: float
 
 
-def find_shipped_checkpoint() -> Path | None:
-    """The shipped model beside the sources (checkout, pip -e), else in the package's share folder
-    (colcon install); None when neither exists."""
+def _beside_or_shared(source: Path, share_subdir: str) -> Path | None:
+    """`source` (a file beside the sources: checkout, pip -e) when it exists, else the file of that
+    name in the package's share folder under `share_subdir` (colcon install); None when neither."""
     from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 
-    from motpose_core.checkpoint import SHIPPED_CHECKPOINT
-
-    if SHIPPED_CHECKPOINT.is_file():
-        return SHIPPED_CHECKPOINT
+    if source.is_file():
+        return source
     try:
-        installed = Path(get_package_share_directory("motpose")) / "models" / SHIPPED_CHECKPOINT.name
+        installed = Path(get_package_share_directory("motpose")) / share_subdir / source.name
     except (PackageNotFoundError, OSError):  # not installed, or no ament prefix (AMENT_PREFIX_PATH unset)
         return None
     return installed if installed.is_file() else None
+
+
+def find_shipped_checkpoint() -> Path | None:
+    """The shipped model beside the sources (checkout, pip -e), else in the package's share folder
+    (colcon install); None when neither exists."""
+    from motpose_core.checkpoint import SHIPPED_CHECKPOINT
+
+    return _beside_or_shared(SHIPPED_CHECKPOINT, "models")
+
+
+def default_catalog() -> Path:
+    """The default object catalogue (config/objects/ycbv.yaml) beside the sources, else in the share
+    folder (colcon install); the source path when neither exists (load_catalog then names it)."""
+    from motpose_core.catalog import DEFAULT_CATALOG
+
+    return _beside_or_shared(DEFAULT_CATALOG, "config/objects") or DEFAULT_CATALOG
 
 
 def shipped_checkpoint() -> Path:
@@ -100,10 +120,65 @@ def shipped_checkpoint() -> Path:
     return found
 
 
+class StreamMonitor:
+    """The spacing of the stamps of an image stream (every received frame, in arrival order).
+
+    `period_s` is the median of the last `history` spacings (None before `min_spacings`); a gap of
+    more than 1.5 periods counts round(gap / period) - 1 frames lost before the node (a camera that
+    skips frames looks the same: it is an estimate). Time going backwards or a new frame_id starts
+    over without counting. Thread-safe (observed in one thread, read in another).
+    """
+
+    def __init__(self, history: int = 30, min_spacings: int = 3) -> None:
+        self._lock = threading.Lock()
+        self._spacings: deque[int] = deque(maxlen=history)
+        self._min = min_spacings
+        self._last: tuple[int, str] | None = None
+        self.lost = 0
+
+    @property
+    def period_s(self) -> float | None:
+        with self._lock:
+            return self._period()
+
+    def _period(self) -> float | None:
+        if len(self._spacings) < self._min:
+            return None
+        return float(np.median(np.asarray(self._spacings))) / 1e9
+
+    def observe(self, stamp_ns: int, frame_id: str) -> int:
+        """Record one received frame; returns the frames estimated lost just before it."""
+        with self._lock:
+            return self._observe(stamp_ns, frame_id)
+
+    def _observe(self, stamp_ns: int, frame_id: str) -> int:
+        last, self._last = self._last, (stamp_ns, frame_id)
+        if last is None or frame_id != last[1] or stamp_ns < last[0]:
+            if last is not None:
+                self._spacings.clear()
+            return 0
+        gap = stamp_ns - last[0]
+        period = self._period()
+        lost = 0
+        if period is not None and gap > 1.5 * period * 1e9:
+            lost = round(gap / (period * 1e9)) - 1
+            self.lost += lost
+        elif gap > 0:
+            self._spacings.append(gap)
+        return lost
+
+
+def stamp_ns(header) -> int:
+    """Nanoseconds of a header's stamp."""
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
 class FramePipeline:
     """The node's per-frame logic (module docstring). `camera` is the camera to start with;
     `on_reset(reason)` is called when the temporal buffer is reset, `on_fallback(K, size)` the first
-    time (since construction or `reset`) a frame has no camera_info and gets the training camera.
+    time (since construction or `reset`) a frame has no camera_info and gets the training camera,
+    `on_rescale(info_wh, image_wh)` the first time a camera_info of one size is used for images of
+    another (K is scaled to the image).
 
     `set_camera_info` may be called from another thread than `process`; `max_gap_s`,
     `predictor.score_threshold` and `predictor.set_known_objects` may change between frames.
@@ -111,7 +186,8 @@ class FramePipeline:
 
     def __init__(self, params: NodeParams, catalog: ObjectCatalog, camera: Camera | None = None,
                  on_reset: Callable[[str], None] | None = None,
-                 on_fallback: Callable[[np.ndarray, tuple[int, int]], None] | None = None) -> None:
+                 on_fallback: Callable[[np.ndarray, tuple[int, int]], None] | None = None,
+                 on_rescale: Callable[[tuple[int, int], tuple[int, int]], None] | None = None) -> None:
         from motpose_core.checkpoint import load_checkpoint
         from motpose_core.device import resolve_device
         from motpose_core.model.streaming import StreamingPredictor
@@ -128,7 +204,8 @@ class FramePipeline:
                                             params.pose_source, known, window=window)
         self.tracker = Tracker()
         self.fallback = fallback_camera(self.model_cfg, extra)
-        self._on_reset, self._on_fallback = on_reset, on_fallback
+        self._on_reset, self._on_fallback, self._on_rescale = on_reset, on_fallback, on_rescale
+        self._rescaled: set[tuple[tuple[int, int], tuple[int, int]]] = set()
         self._lock = threading.Lock()  # guards the camera
         self._camera = camera
         self.reset()
@@ -158,16 +235,18 @@ class FramePipeline:
         self._warned_fallback = False
 
     def process(self, header, rgb: np.ndarray, outputs: Collection[str] = FRAME_OUTPUTS,
-                emit: Callable[[str, Any], None] | None = None) -> FrameResult:
+                emit: Callable[[str, Any], None] | None = None, allowed_gap_s: float = 0.0) -> FrameResult:
         """One decoded (H, W, 3) RGB image with its header -> the messages of `outputs` and more.
         `emit(name, msg)` is called with each message as soon as it is built, in FRAME_OUTPUTS order
-        (the node publishes the poses before it draws the markers and the debug image)."""
+        (the node publishes the poses before it draws the markers and the debug image). A gap to the
+        previous frame resets the temporal buffer only when longer than `max_gap_s` and
+        `allowed_gap_s`."""
         unknown = set(outputs) - set(FRAME_OUTPUTS)
         if unknown:
             raise ValueError(f"unknown outputs {sorted(unknown)}; known: {', '.join(FRAME_OUTPUTS)}")
         image_wh = (int(rgb.shape[1]), int(rgb.shape[0]))
         K = self._camera_K(image_wh)
-        reason = self._reset_reason(header, image_wh)
+        reason = self._reset_reason(header, image_wh, allowed_gap_s)
         if reason is not None:
             self.predictor.reset()
             self.tracker.reset()
@@ -186,7 +265,12 @@ class FramePipeline:
     def _camera_K(self, image_wh: tuple[int, int]) -> np.ndarray:
         camera = self.camera
         if camera is not None:
-            return K_for_size(camera[0], camera[1], image_wh)
+            info_wh = camera[1]
+            if min(info_wh) > 0 and info_wh != image_wh and (info_wh, image_wh) not in self._rescaled:
+                self._rescaled.add((info_wh, image_wh))
+                if self._on_rescale is not None:
+                    self._on_rescale(info_wh, image_wh)
+            return K_for_size(camera[0], info_wh, image_wh)
         K, size = self.fallback
         if not self._warned_fallback:
             self._warned_fallback = True
@@ -194,8 +278,8 @@ class FramePipeline:
                 self._on_fallback(K, size)
         return K_for_size(K, size, image_wh)
 
-    def _reset_reason(self, header, image_wh: tuple[int, int]) -> str | None:
-        stamp = int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+    def _reset_reason(self, header, image_wh: tuple[int, int], allowed_gap_s: float) -> str | None:
+        stamp = stamp_ns(header)
         last, self._last = self._last, (stamp, header.frame_id, image_wh)
         if last is None:
             return None
@@ -206,8 +290,10 @@ class FramePipeline:
             return f"resolution changed from {last_wh[0]}x{last_wh[1]} to {image_wh[0]}x{image_wh[1]}"
         if stamp < last_stamp:
             return f"time jumped backwards by {(last_stamp - stamp) / 1e9:.3f} s"
-        if (stamp - last_stamp) / 1e9 > self.max_gap_s:
-            return f"gap of {(stamp - last_stamp) / 1e9:.3f} s exceeds max_gap_s {self.max_gap_s}"
+        gap = (stamp - last_stamp) / 1e9
+        if gap > max(self.max_gap_s, allowed_gap_s):
+            allowed = f" and the {allowed_gap_s:.3f} s the frame rate explains" if allowed_gap_s else ""
+            return f"gap of {gap:.3f} s exceeds max_gap_s {self.max_gap_s}{allowed}"
         return None
 
     def _messages(self, header, rgb: np.ndarray, K: np.ndarray, detections: list, track_ids: list[int],
@@ -229,6 +315,8 @@ class FramePipeline:
             put("detections", messages.detection3d_array(detections, track_ids, header, catalog, poses))
         if "detections_2d" in wanted:
             put("detections_2d", messages.detection2d_array(detections, track_ids, header, catalog, poses))
+        if "tf" in wanted:
+            put("tf", messages.tf_message(detections, track_ids, header, catalog, poses))
         current = set(track_ids)
         if "markers" in wanted:
             vanished = [] if self._clear_markers else sorted(self._marker_ids - current)

@@ -268,7 +268,7 @@ def test_bad_messages_are_logged_and_skipped(live):
     empty = image_msg(img, "rgb8", 60.3, "cam_bad")
     empty.data = array.array("B")
     bad_keys = []
-    for msg in (wrong_size, unknown, empty):
+    for msg in (wrong_size, unknown, empty, wrong_size, unknown):  # three kinds, two of them twice
         bad_keys.append(h.send(msg=msg))
         time.sleep(0.2)
     nan_info = camera_info_msg(K, W, H, 60.35, "cam_bad")
@@ -281,7 +281,11 @@ def test_bad_messages_are_logged_and_skipped(live):
     assert all(h.outputs_for(k) is None for k in bad_keys)
     log = proc.log()
     assert "image skipped" in log and "camera_info skipped" in log and "non-finite" in log
-    assert log.count("image skipped") < 3  # rate-limited
+    # rate-limited per kind: each kind once (one shared throttle would have hidden the second kind)
+    assert log.count("image skipped") == 3, log
+    for words in ("image skipped: wrong data size", "image skipped: unknown image encoding 'bayer_grbg42'",
+                  "image skipped: rgb8 image 64x48 has empty data"):
+        assert log.count(words) == 1, words
     values = _diagnostic_values(h, lambda v: int(v.get("bad_frames", 0)) >= 1)
     assert values is not None
 
