@@ -2,11 +2,12 @@
 
 BOP models are PLY files in millimetres. Textured ones (YCB-V's `models/`) name their image in a
 `comment TextureFile NAME` header line (resolved beside the PLY) and carry per-vertex texture
-coordinates (`texture_u`, `texture_v`); others (LM, T-LESS) carry per-vertex `red green blue`.
+coordinates (`texture_u`, `texture_v`); others (LM, T-LESS) carry per-vertex (or per-face)
+`red green blue`.
 pybullet reads OBJ and applies one texture per body (`Renderer` loads `MeshVisual.texture`), and
-its TinyRenderer samples textures at the nearest texel, so:
+its TinyRenderer samples textures at the nearest texel, so (written once per cache folder):
 - a textured mesh becomes an OBJ with the PLY's texture coordinates, its image copied as PNG;
-- a vertex-coloured one becomes an OBJ whose triangles each own three vertices with one texture
+- a coloured one becomes an OBJ whose triangles each own three vertices with one texture
   coordinate, the centre of the texel of the triangle's mean colour in a fixed 32-level RGB cube
   (256 x 128 texels): each triangle is drawn flat in its colour, within 4 levels per channel.
 """
@@ -33,22 +34,31 @@ class MeshVisual:
     texture: Path
 
 
-def ply_texture_file(ply: Path) -> Path | None:
-    """The texture image a PLY header names (`comment TextureFile NAME`), beside the PLY; None when
-    it names none. Raises CatalogError naming the image when it is missing."""
-    ply = Path(ply)
-    with ply.open("rb") as f:
-        header = []
+def _ply_header(ply: Path) -> list[str]:
+    """The header lines of a PLY file (up to `end_header`)."""
+    header = []
+    with Path(ply).open("rb") as f:
         for raw in f:
             line = raw.decode("latin-1").strip()
             if line == "end_header" or len(header) > 1000:
                 break
             header.append(line)
-    names = [line.split(None, 2)[2] for line in header
+    return header
+
+
+def _texture_name(header: list[str]) -> str | None:
+    names = [line.split(None, 2)[2].strip() for line in header
              if line.lower().startswith("comment texturefile") and len(line.split(None, 2)) == 3]
-    if not names:
+    return names[0] if names else None
+
+
+def ply_texture_file(ply: Path) -> Path | None:
+    """The texture image a PLY header names (`comment TextureFile NAME`), beside the PLY; None when
+    it names none. Raises CatalogError naming the image when it is missing."""
+    name = _texture_name(_ply_header(ply))
+    if name is None:
         return None
-    image = ply.parent / names[0].strip()
+    image = Path(ply).parent / name
     if not image.is_file():
         raise CatalogError(f"{ply}: its texture file {image} is missing (named by 'comment TextureFile')")
     return image
@@ -86,22 +96,32 @@ def _cube_uv(colours: np.ndarray) -> np.ndarray:
     return np.stack([(k % CUBE_WIDTH + 0.5) / CUBE_WIDTH, 1.0 - (k // CUBE_WIDTH + 0.5) / rows], axis=1)
 
 
-def _write_image(path: Path, rgb: np.ndarray) -> Path:
-    cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    return path
-
-
 def mesh_visual(mesh_path: Path, cache_dir: Path) -> MeshVisual | None:
-    """The mesh's own look written into `cache_dir`: its texture map or its vertex colours; None when
-    it has neither (it is then drawn in its class texture)."""
+    """The look of a BOP PLY mesh written into `cache_dir` (once): its texture map or its vertex (or
+    face) colours; None when it has neither (it is then drawn in its class texture)."""
+    mesh_path, cache_dir = Path(mesh_path), Path(cache_dir)
+    if mesh_path.suffix.lower() != ".ply":
+        return None
+    header = _ply_header(mesh_path)
+    image = ply_texture_file(mesh_path)
+    if image is None and not any(line.split()[:1] == ["property"] and line.split()[-1] == "red"
+                                 for line in header):
+        return None
+    obj = cache_dir / f"{mesh_path.stem}_visual.obj"
+    texture = cache_dir / (f"{mesh_path.stem}_texture.png" if image is not None else "colour_cube.png")
+    if not obj.is_file():
+        _write_visual(mesh_path, image, obj, texture)
+    return MeshVisual(obj, texture)
+
+
+def _write_visual(mesh_path: Path, image: Path | None, obj: Path, texture: Path) -> None:
+    """Write the OBJ and its texture: the PLY's image and texture coordinates, or its colours baked
+    into the colour cube."""
     import trimesh
 
-    mesh_path, stem = Path(mesh_path), Path(mesh_path).stem
-    image = ply_texture_file(mesh_path) if mesh_path.suffix.lower() == ".ply" else None
     mesh = trimesh.load(mesh_path, force="mesh", process=False)
     vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     normals = np.asarray(mesh.vertex_normals)
-    obj = Path(cache_dir) / f"{stem}_visual.obj"
     if image is not None:
         uv = getattr(mesh.visual, "uv", None)
         if uv is None or len(uv) != len(vertices):
@@ -110,19 +130,16 @@ def mesh_visual(mesh_path: Path, cache_dir: Path) -> MeshVisual | None:
         rgb = cv2.imread(str(image), cv2.IMREAD_COLOR)
         if rgb is None:
             raise CatalogError(f"{mesh_path}: its texture file {image} is not a readable image")
+        cv2.imwrite(str(texture), rgb)
         obj.write_text(_obj_text(vertices, np.asarray(uv), normals, faces))
-        texture = _write_image(Path(cache_dir) / f"{stem}_texture.png", cv2.cvtColor(rgb, cv2.COLOR_BGR2RGB))
-        return MeshVisual(obj, texture)
-    kind = getattr(mesh.visual, "kind", None)
-    if kind == "vertex":
-        colours = np.asarray(mesh.visual.vertex_colors)[:, :3].astype(np.float64)
-        face_colours = np.rint(colours[faces].mean(axis=1)).astype(np.uint8)  # (F, 3)
-    elif kind == "face":
+        return
+    if getattr(mesh.visual, "kind", None) == "face":
         face_colours = np.asarray(mesh.visual.face_colors)[:, :3].astype(np.uint8)
     else:
-        return None
+        colours = np.asarray(mesh.visual.vertex_colors)[:, :3].astype(np.float64)
+        face_colours = np.rint(colours[faces].mean(axis=1)).astype(np.uint8)  # (F, 3)
     corners = faces.reshape(-1)  # every triangle its own three vertices, one colour
     uv = np.repeat(_cube_uv(face_colours), 3, axis=0)
     obj.write_text(_obj_text(vertices[corners], uv, normals[corners], np.arange(len(corners)).reshape(-1, 3)))
-    cube = Path(cache_dir) / "colour_cube.png"
-    return MeshVisual(obj, cube if cube.is_file() else _write_image(cube, colour_cube_texture()))
+    if not texture.is_file():
+        cv2.imwrite(str(texture), cv2.cvtColor(colour_cube_texture(), cv2.COLOR_RGB2BGR))
