@@ -123,14 +123,18 @@ def shipped_checkpoint() -> Path:
 class StreamMonitor:
     """The spacing of the stamps of an image stream (every received frame, in arrival order).
 
-    `period_s` is the median of the last `history` spacings (None before `min_spacings`); a gap of
-    more than 1.5 periods counts round(gap / period) - 1 frames lost before the node (a camera that
-    skips frames looks the same: it is an estimate). Time going backwards or a new frame_id starts
-    over without counting. Thread-safe (observed in one thread, read in another).
+    `period_s` is the 10th percentile of the last `history` spacings (None before `min_spacings`):
+    the spacing of consecutive frames even when most frames are lost (a median would take the gaps
+    for the period). A gap of more than 1.5 periods counts round(gap / period) - 1 frames lost
+    before the node (a camera that skips frames looks the same: it is an estimate); a gap of more
+    than `pause_periods` is a pause of the stream, not a loss. Time going backwards or a new
+    frame_id starts over without counting. Thread-safe (observed in one thread,
+    read in another).
     """
 
-    def __init__(self, history: int = 30, min_spacings: int = 3) -> None:
+    def __init__(self, history: int = 100, min_spacings: int = 3, pause_periods: float = 30.0) -> None:
         self._lock = threading.Lock()
+        self._pause = pause_periods
         self._spacings: deque[int] = deque(maxlen=history)
         self._min = min_spacings
         self._last: tuple[int, str] | None = None
@@ -144,7 +148,7 @@ class StreamMonitor:
     def _period(self) -> float | None:
         if len(self._spacings) < self._min:
             return None
-        return float(np.median(np.asarray(self._spacings))) / 1e9
+        return float(np.percentile(np.asarray(self._spacings), 10)) / 1e9
 
     def observe(self, stamp_ns: int, frame_id: str) -> int:
         """Record one received frame; returns the frames estimated lost just before it."""
@@ -159,11 +163,13 @@ class StreamMonitor:
             return 0
         gap = stamp_ns - last[0]
         period = self._period()
+        if period is not None and gap > self._pause * period * 1e9:
+            return 0
         lost = 0
         if period is not None and gap > 1.5 * period * 1e9:
             lost = round(gap / (period * 1e9)) - 1
             self.lost += lost
-        elif gap > 0:
+        if gap > 0:
             self._spacings.append(gap)
         return lost
 
