@@ -218,8 +218,10 @@ def write_png(path: Path, image_rgb: np.ndarray) -> None:
 
 
 def run_demo(bags: list[Path], checkpoint: Path, out: Path, through_node: bool, score_threshold: float,
-             device: str, sheet_frames: int, progress: bool, informed: bool = False) -> dict[str, Path]:
-    """Replay every bag, then draw the results; returns what was written (name -> path)."""
+             device: str, sheet_frames: int, progress: bool, informed: bool = False,
+             domain_id: int | None = None) -> dict[str, Path]:
+    """Replay every bag, then draw the results; returns what was written (name -> path). Through the
+    node on `domain_id` (`motpose_ros.replay.replay`: None = the environment's ROS_DOMAIN_ID)."""
     from motpose_core.checkpoint import read_checkpoint
     from motpose_core.eval.report import format_report
     from motpose_ros.pipeline import fallback_camera
@@ -240,7 +242,7 @@ def run_demo(bags: list[Path], checkpoint: Path, out: Path, through_node: bool, 
         settings = ReplaySettings(checkpoint, device=device, score_threshold=score_threshold,
                                   known_objects=known)
         res = replay(bag, settings, out=out / f"{name}_result", through_node=through_node, overwrite=True,
-                     progress=progress, log=lambda text: print(text, file=sys.stderr))
+                     progress=progress, domain_id=domain_id, log=lambda text: print(text, file=sys.stderr))
         print(f"{name}: {res.frames} frames replayed {mode} ({res.skipped} skipped), {res.detections} "
               f"detections, {res.fps:.2f} frames/s")
         if res.metrics is not None:
@@ -282,6 +284,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sheet-frames", type=int, default=8, metavar="N",
                         help="frames in the contact sheet (default 8)")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--private-domain", action="store_true",
+                        help="run the node on a private, localhost-only DDS domain (default: ROS_DOMAIN_ID)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -289,7 +293,7 @@ def run(args: argparse.Namespace) -> int:
     from motpose_ros.bag.reader import BagError
     from motpose_ros.bag.writer import OutputExistsError
     from motpose_ros.params import ParamError
-    from motpose_ros.replay import ReplayError
+    from motpose_ros.replay import PRIVATE_DOMAIN, ReplayError
 
     try:
         if args.sheet_frames < 1:
@@ -299,7 +303,8 @@ def run(args: argparse.Namespace) -> int:
         if not bags:
             raise DemoError(f"no bags given and no sample bags under {SAMPLE_BAGS}")
         run_demo(bags, checkpoint, args.out, args.through_node, args.score_threshold, args.device,
-                 args.sheet_frames, not args.no_progress, args.informed)
+                 args.sheet_frames, not args.no_progress, args.informed,
+                 PRIVATE_DOMAIN if args.private_domain else None)
     except (DemoError, BagError, ReplayError, CheckpointError, ParamError, CatalogError,
             OutputExistsError) as exc:
         print(f"motpose demo: error: {exc}", file=sys.stderr)

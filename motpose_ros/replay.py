@@ -9,9 +9,11 @@ training camera) is used, with a warning.
 Two modes give the same outputs:
 - direct (default): the node's per-frame processing (`motpose_ros.pipeline.FramePipeline`: K ->
   temporal reset -> StreamingPredictor -> Tracker -> messages) runs in this process;
-- `--through-node`: the real node runs as a subprocess in lossless mode with reliable QoS on a
-  private, localhost-only DDS domain; the bag's messages are published to it (camera_info before
-  each image, a bounded number of frames in flight) and what it publishes is recorded.
+- `--through-node`: the real node runs as a subprocess in lossless mode with reliable QoS on the
+  environment's ROS_DOMAIN_ID (its topics visible to `ros2 topic echo` beside it), or with
+  `--private-domain` on a private, localhost-only one; the bag's messages are published to it
+  (camera_info before each image, a bounded number of frames in flight) and what it publishes is
+  recorded.
 The result bag holds every input topic plus the node's outputs under the node's topic names
 (`/motpose/poses`, `/motpose/detections`, `/motpose/detections_2d`, `/motpose/markers`,
 `/motpose/label_info`, and `/motpose/debug_image` with `--debug-image`); the i-th output of a topic
@@ -239,9 +241,20 @@ def iter_frames(bag: BagReader, inp: BagInput, skipped: list[str]) -> Iterator[I
 # ---- through-node mode -----------------------------------------------------------------------------
 
 
+PRIVATE_DOMAIN = -1  # replay(domain_id=PRIVATE_DOMAIN): a private, localhost-only domain
+
+
 def private_domain_id() -> int:
     """A DDS domain for this replay (1..200 from the process id), used with localhost-only discovery."""
     return 1 + os.getpid() % 200
+
+
+def environment_domain_id() -> int:
+    """The environment's ROS_DOMAIN_ID (0 when unset or not a number, as rmw does)."""
+    try:
+        return int(os.environ.get("ROS_DOMAIN_ID", "0"))
+    except ValueError:
+        return 0
 
 
 class NodeRunner:
@@ -250,8 +263,10 @@ class NodeRunner:
     All waits are bounded; the node's log goes to a file quoted in errors.
     """
 
-    def __init__(self, settings: ReplaySettings, inp: BagInput, domain_id: int, log_path: Path) -> None:
+    def __init__(self, settings: ReplaySettings, inp: BagInput, domain_id: int, log_path: Path,
+                 local_only: bool = True) -> None:
         self.settings, self.inp, self.domain_id, self.log_path = settings, inp, domain_id, log_path
+        self.local_only = local_only  # localhost-only discovery (a private domain)
         self.outputs = dict(PER_FRAME_OUTPUTS)
         if settings.debug_image:
             self.outputs[DEBUG_IMAGE[0]] = DEBUG_IMAGE[1]
@@ -313,7 +328,8 @@ class NodeRunner:
         from rclpy.executors import SingleThreadedExecutor
 
         # this process's participant joins the node's domain; __exit__ restores the environment
-        self._saved_env = set_environ({"ROS_DOMAIN_ID": str(self.domain_id), **LOCAL_DISCOVERY})
+        self._saved_env = set_environ({"ROS_DOMAIN_ID": str(self.domain_id),
+                                       **(LOCAL_DISCOVERY if self.local_only else {})})
         self._log = self.log_path.open("w")
         self.process = subprocess.Popen(
             self._command(), env=node_process_env(), stdout=self._log, stderr=subprocess.STDOUT
@@ -699,6 +715,14 @@ def _write_outputs(
         writer.write(output_topic(name), timestamp, data[name])
 
 
+def _domain(domain_id: int | None) -> tuple[int, bool]:
+    """(domain, localhost-only) of a through-node replay: None = the environment's ROS_DOMAIN_ID with
+    its discovery settings, PRIVATE_DOMAIN = a private localhost-only domain, else that domain."""
+    if domain_id == PRIVATE_DOMAIN:
+        return private_domain_id(), True
+    return (environment_domain_id() if domain_id is None else domain_id), False
+
+
 def _run_through_node(bag, inp, settings, catalog, writer, outputs, progress, domain_id, out_path):
     from rclpy.serialization import deserialize_message
     from vision_msgs.msg import Detection2DArray, Detection3DArray
@@ -735,9 +759,10 @@ def _run_through_node(bag, inp, settings, catalog, writer, outputs, progress, do
             written = i + 1
 
     frame_camera: list[tuple[np.ndarray, tuple[int, int]]] = []
+    domain, local_only = _domain(domain_id)
     try:
         with (
-            NodeRunner(settings, inp, domain_id or private_domain_id(), log_path) as runner,
+            NodeRunner(settings, inp, domain, log_path, local_only) as runner,
             _bar(inp, progress, "through node") as bar,
         ):
             runner.wait_ready()
@@ -878,7 +903,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--known-objects", nargs="*", default=[], help="informed detection: object names / ids"
     )
     parser.add_argument("--debug-image", action="store_true", help="also record the node's debug overlay")
-    parser.add_argument("--domain-id", type=int, help="DDS domain for --through-node (default: private)")
+    parser.add_argument("--domain-id", type=int,
+                        help="DDS domain for --through-node (default: the environment's ROS_DOMAIN_ID)")
+    parser.add_argument("--private-domain", action="store_true",
+                        help="--through-node on a private, localhost-only DDS domain")
     parser.add_argument("--overwrite", action="store_true", help="replace existing result files")
     parser.add_argument("--no-progress", action="store_true")
     parser.add_argument(
@@ -930,7 +958,7 @@ def run(args: argparse.Namespace) -> int:
             args.camera_info_topic,
             args.overwrite,
             not args.no_progress,
-            args.domain_id,
+            PRIVATE_DOMAIN if args.private_domain else args.domain_id,
             log=lambda text: print(text, file=sys.stderr),
         )
     except (BagError, ReplayError, CheckpointError, ParamError, CatalogError, OutputExistsError) as exc:
