@@ -71,7 +71,7 @@ optim:
   steps_per_epoch: 150      # DEVIATION: a full pass (an "epoch" is 150 steps here)
   monitor: val_add_s_auc    # best.pt follows the validation ADD(-S) AUC (the validation loss hardly moves)
   monitor_mode: max
-  amp: auto
+  precision: auto           # bf16 on a CPU with bf16 units (AMX / AVX512-BF16), else fp32
 
 loss:
   weights: {cls: 1.0, bbox: 5.0, giou: 2.0, keypoints: 10.0, cross_ratio: 1.0, pose: 0.05, temporal: 0.1,

@@ -50,7 +50,7 @@ optim:
   patience: 20
   monitor: loss
   monitor_mode: min
-  amp: auto                 # bf16 / fp16 autocast on CUDA, off on the CPU
+  precision: auto           # bf16 where the CPU / GPU computes it natively (fp16 on older GPUs), else fp32
 
 loss:
   weights: {cls: 1.0, bbox: 5.0, giou: 2.0, keypoints: 10.0, cross_ratio: 1.0, pose: 0.05, temporal: 0.1}

@@ -8,9 +8,12 @@ Entries (`--only` picks some; each records its settings):
 - `replay`: direct replay throughput of bags/pick_targeted vs the model's rate (motpose_ros.replay);
 - `generation`: `motpose generate` frames/s at 640x480 and 320x240 (motpose_core.synth.bench);
 - `training`: training frames/s, forward + loss + backward + step (motpose_core.train.bench);
-- `flops`: the model's achieved GFLOP/s in a single-frame forward (FLOPs counted with
-  torch.utils.flop_counter, divided by the measured time) next to the machine's float32 matrix
-  multiply GFLOP/s (torch.mm).
+- `precision`: the single-frame model pass and the training step at fp32, bf16 and auto
+  (motpose_core.precision), each pair alternating in one run: the speed-ups of auto and bf16 over fp32;
+- `flops`: the model's achieved GFLOP/s in a single-frame forward at --precision (FLOPs counted with
+  torch.utils.flop_counter, divided by the measured time) next to the machine's float32 and bfloat16
+  matrix multiply GFLOP/s (torch.mm); `model_over_peak` divides by the faster of the two.
+Every entry runs the model at --precision (default auto: bf16 where the CPU has bf16 units).
 The JSON holds one key per entry that ran, a `machine` section, the `model` measured and a `ratios`
 summary. Without --checkpoint the shipped
 models/motpose_lite.pt is used, or, when it does not exist, a randomly initialised model of the lite
@@ -39,12 +42,14 @@ import torch
 from tqdm import tqdm
 
 from motpose_core.model.config import ModelConfig
+from motpose_core.precision import PRECISIONS
 
 REPO = Path(__file__).resolve().parent.parent
 LITE_CONFIG = REPO / "config" / "synpick_lite.yaml"
 REPLAY_BAG = REPO / "bags" / "pick_targeted"
 DEFAULT_OUT = Path("benchmarks") / "bench.json"
-ENTRIES = ("streaming", "node", "replay", "generation", "training", "flops")
+ENTRIES = ("streaming", "node", "replay", "generation", "training", "precision", "flops")
+PRECISION_RUNS = ("fp32", "bf16", "auto")
 
 # Per entry: settings of the full run and of --quick (tests, smoke runs).
 SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
@@ -61,6 +66,8 @@ SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
                              "workers": 1}},
     "training": {"full": {"config": str(LITE_CONFIG), "steps": 10, "warmup": 2},
                  "quick": {"config": str(LITE_CONFIG), "steps": 1, "warmup": 1}},
+    "precision": {"full": {"config": str(LITE_CONFIG), "frames": 40, "train_steps": 6, "warmup": 2},
+                  "quick": {"config": str(LITE_CONFIG), "frames": 2, "train_steps": 1, "warmup": 1}},
     "flops": {"full": {"repeats": 20, "matmul_size": 1024, "matmul_repeats": 20},
               "quick": {"repeats": 2, "matmul_size": 512, "matmul_repeats": 3}},
 }
@@ -106,13 +113,13 @@ def model_source(checkpoint: Path | None, tmp: Path) -> ModelSource:
 # ---- the entries ----------------------------------------------------------------------------------
 
 
-def bench_streaming(src: ModelSource, device: str, s: dict) -> dict:
+def bench_streaming(src: ModelSource, device: str, s: dict, precision: str = "auto") -> dict:
     from motpose_core.model.bench import measure_streaming
 
-    return measure_streaming(src.cfg, s["frames"], device)
+    return measure_streaming(src.cfg, s["frames"], device, precision=precision)
 
 
-def bench_node(src: ModelSource, device: str, s: dict) -> dict:
+def bench_node(src: ModelSource, device: str, s: dict, precision: str = "auto") -> dict:
     """With the README's Fast DDS profile for large images (live and overload runs), then the live
     run again with each of the `compare_transports` (motpose_ros.bench_node.TRANSPORTS); each run in
     a fresh process (measure_node_latency_isolated)."""
@@ -121,7 +128,8 @@ def bench_node(src: ModelSource, device: str, s: dict) -> dict:
     def run(transport: str, overload_s: float) -> dict:
         return measure_node_latency_isolated(src.checkpoint, frames=s["frames"],
                                              image_size=tuple(s["image_size"]), device=device,
-                                             overload_s=overload_s, transport=transport)
+                                             overload_s=overload_s, transport=transport,
+                                             precision=precision)
 
     result = run("large_images", s["overload_s"])
     result["other_transports"] = {}
@@ -131,13 +139,13 @@ def bench_node(src: ModelSource, device: str, s: dict) -> dict:
     return result
 
 
-def bench_replay(src: ModelSource, device: str, s: dict) -> dict:
+def bench_replay(src: ModelSource, device: str, s: dict, precision: str = "auto") -> dict:
     from motpose_ros.replay import measure_replay
 
-    return measure_replay(s["bag"], src.checkpoint, device, repeats=s["repeats"])
+    return measure_replay(s["bag"], src.checkpoint, device, repeats=s["repeats"], precision=precision)
 
 
-def bench_generation(src: ModelSource, device: str, s: dict) -> dict:
+def bench_generation(src: ModelSource, device: str, s: dict, precision: str = "auto") -> dict:
     from motpose_core.synth.bench import measure
 
     runs = [measure(tuple(res), s["frames"], s["sequences"], s["workers"]) for res in s["resolutions"]]
@@ -145,16 +153,41 @@ def bench_generation(src: ModelSource, device: str, s: dict) -> dict:
             "frames_per_s": {r["resolution"]: r["frames_per_s"] for r in runs}}
 
 
-def bench_training(src: ModelSource, device: str, s: dict) -> dict:
-    from motpose_core.train.bench import measure_training
+def _train_config(src: ModelSource, device: str, path: str):
     from motpose_core.train.config import load_train_config
 
-    cfg = load_train_config(s["config"])
+    cfg = load_train_config(path)
     cfg.model = dataclasses.replace(src.cfg, pretrained=None)
     cfg.device = device
-    result = measure_training(cfg, s["steps"], s["warmup"])
+    return cfg
+
+
+def bench_training(src: ModelSource, device: str, s: dict, precision: str = "auto") -> dict:
+    from motpose_core.train.bench import measure_training
+
+    result = measure_training(_train_config(src, device, s["config"]), s["steps"], s["warmup"],
+                              precisions=(precision,))
     result["model_from"] = src.description
     return result
+
+
+def bench_precision(src: ModelSource, device: str, s: dict, precision: str = "auto") -> dict:
+    """Inference and training at fp32, bf16 and auto; `<p>_over_fp32` = speed-up of p over fp32."""
+    from motpose_core.device import resolve_device
+    from motpose_core.model.bench import measure_precisions
+    from motpose_core.precision import autocast_dtype, cpu_flags, cpu_has_bf16, precision_name
+    from motpose_core.train.bench import measure_training
+
+    cfg = _train_config(src, device, s["config"])
+    inference = measure_precisions(src.cfg, PRECISION_RUNS, s["frames"], device, s["warmup"])
+    training = measure_training(cfg, s["train_steps"], s["warmup"], precisions=PRECISION_RUNS)
+    fp32_fps = training["runs"]["fp32"]["frames_per_s"]
+    for p in PRECISION_RUNS[1:]:
+        training[f"{p}_over_fp32"] = round(training["runs"][p]["frames_per_s"] / fp32_fps, 4)
+    auto = precision_name(autocast_dtype("auto", resolve_device(device)))
+    return {"auto_is": auto, "cpu_bf16_units": cpu_has_bf16(),
+            "cpu_bf16_flags": sorted(f for f in cpu_flags() if "bf16" in f or f.startswith("amx")),
+            "inference": inference, "training": training}
 
 
 def _median_seconds(fn: Callable[[], object], repeats: int, device: torch.device) -> float:
@@ -170,29 +203,34 @@ def _median_seconds(fn: Callable[[], object], repeats: int, device: torch.device
     return statistics.median(times)
 
 
-def matmul_gflops(size: int, repeats: int, device: torch.device) -> dict:
-    """The machine's float32 matrix-multiply rate: median time of torch.mm on (size, size) matrices."""
-    a = torch.randn(size, size, device=device)
-    b = torch.randn(size, size, device=device)
+def matmul_gflops(size: int, repeats: int, device: torch.device, dtype: torch.dtype = torch.float32) -> dict:
+    """The machine's matrix-multiply rate in `dtype`: median time of torch.mm on (size, size) matrices."""
+    a = torch.randn(size, size, device=device, dtype=dtype)
+    b = torch.randn(size, size, device=device, dtype=dtype)
     torch.mm(a, b)  # warm-up
     seconds = _median_seconds(lambda: torch.mm(a, b), repeats, device)
-    return {"size": size, "dtype": "float32", "repeats": repeats, "ms_median": round(seconds * 1e3, 3),
-            "gflops_per_s": round(2.0 * size**3 / seconds / 1e9, 2)}
+    return {"size": size, "dtype": str(dtype).removeprefix("torch."), "repeats": repeats,
+            "ms_median": round(seconds * 1e3, 3), "gflops_per_s": round(2.0 * size**3 / seconds / 1e9, 2)}
 
 
-def bench_flops(src: ModelSource, device: str, s: dict) -> dict:
+def bench_flops(src: ModelSource, device: str, s: dict, precision: str = "auto") -> dict:
     from torch.utils.flop_counter import FlopCounterMode
 
     from motpose_core.checkpoint import load_checkpoint
     from motpose_core.device import resolve_device
+    from motpose_core.precision import autocast, autocast_dtype, precision_name
 
     dev = resolve_device(device)
+    dtype = autocast_dtype(precision, dev)
     model, cfg, _ = load_checkpoint(src.checkpoint, dev)
     w, h = cfg.image_size
     images = torch.rand(1, 1, 3, h, w, generator=torch.Generator().manual_seed(0)).to(dev)  # (B, T, 3, H, W)
     K = torch.tensor([[cfg.f_train, 0.0, (w - 1) / 2], [0.0, cfg.f_train, (h - 1) / 2], [0.0, 0.0, 1.0]],
                      device=dev)[None, None]  # (B, T, 3, 3)
-    forward = lambda: model(images, K, aux=False)  # noqa: E731
+    def forward() -> dict:
+        with autocast(dev, dtype):
+            return model(images, K, aux=False)
+
     counter = FlopCounterMode(display=False)
     with counter:  # with autograd on: the counter's module tracking needs the autograd graph
         forward()
@@ -202,17 +240,23 @@ def bench_flops(src: ModelSource, device: str, s: dict) -> dict:
         seconds = _median_seconds(forward, s["repeats"], dev)
     model_rate = flops / seconds / 1e9
     mm = matmul_gflops(s["matmul_size"], s["matmul_repeats"], dev)
+    mm_bf16 = matmul_gflops(s["matmul_size"], s["matmul_repeats"], dev, torch.bfloat16)
+    peak = max(mm["gflops_per_s"], mm_bf16["gflops_per_s"])
     return {"what": "one single-frame forward (B = T = 1, no auxiliary outputs, preprocessing excluded)",
             "counted": "FLOPs of matmul, convolution and attention ops (torch.utils.flop_counter)",
             "device": str(dev), "torch_threads": torch.get_num_threads(), "image_size": [w, h],
+            "precision": precision, "precision_used": precision_name(dtype),
             "backbone": cfg.backbone, "repeats": s["repeats"], "gflop_per_frame": round(flops / 1e9, 4),
             "forward_ms_median": round(seconds * 1e3, 3), "model_gflops_per_s": round(model_rate, 2),
-            "matmul": mm, "model_over_matmul": round(model_rate / mm["gflops_per_s"], 4)}
+            "matmul": mm, "matmul_bf16": mm_bf16, "peak_gflops_per_s": peak,
+            "model_over_matmul": round(model_rate / mm["gflops_per_s"], 4),
+            "model_over_peak": round(model_rate / peak, 4)}
 
 
-RUNNERS: dict[str, Callable[[ModelSource, str, dict], dict]] = {
+RUNNERS: dict[str, Callable[[ModelSource, str, dict, str], dict]] = {
     "streaming": bench_streaming, "node": bench_node, "replay": bench_replay,
-    "generation": bench_generation, "training": bench_training, "flops": bench_flops,
+    "generation": bench_generation, "training": bench_training, "precision": bench_precision,
+    "flops": bench_flops,
 }
 
 
@@ -257,7 +301,12 @@ def ratios(entries: dict) -> dict:
                 entries, "node", "other_transports", "default", "live", "node_overhead_fraction_p50"),
             "replay_over_model": _get(entries, "replay", "ratio"),
             "replay_over_model_in_loop": _get(entries, "replay", "ratio_in_loop"),
-            "model_gflops_over_matmul_gflops": _get(entries, "flops", "model_over_matmul")}
+            "model_gflops_over_matmul_gflops": _get(entries, "flops", "model_over_matmul"),
+            "model_gflops_over_peak": _get(entries, "flops", "model_over_peak"),
+            "inference_auto_over_fp32": _get(entries, "precision", "inference", "auto_over_fp32"),
+            "training_auto_over_fp32": _get(entries, "precision", "training", "auto_over_fp32"),
+            "inference_bf16_over_fp32": _get(entries, "precision", "inference", "bf16_over_fp32"),
+            "training_bf16_over_fp32": _get(entries, "precision", "training", "bf16_over_fp32")}
 
 
 def _finite(value: Any) -> Any:
@@ -287,7 +336,7 @@ def write_atomic(path: Path, data: dict) -> None:
 
 
 def run_entries(names: list[str], src: ModelSource, device: str, quick: bool, progress: bool,
-                log: Callable[[str], None]) -> dict:
+                log: Callable[[str], None], precision: str = "auto") -> dict:
     """Run the named entries in order; each result carries its settings and wall time."""
     entries: dict[str, dict] = {}
     threads = torch.get_num_threads()
@@ -297,7 +346,7 @@ def run_entries(names: list[str], src: ModelSource, device: str, quick: bool, pr
             settings = SETTINGS[name]["quick" if quick else "full"]
             t0 = time.perf_counter()
             try:
-                result = RUNNERS[name](src, device, settings)
+                result = RUNNERS[name](src, device, settings, precision)
             except Exception as exc:  # a failed entry is recorded; the others still run
                 result = {"error": f"{type(exc).__name__}: {exc}"}
             finally:
@@ -328,9 +377,15 @@ def summary_line(name: str, r: dict) -> str:
     if name == "generation":
         return ", ".join(f"{k}: {v} frames/s" for k, v in r["frames_per_s"].items())
     if name == "training":
-        return f"{r['frames_per_s']} frames/s ({r['step_s']} s per step)"
-    return (f"model {r['model_gflops_per_s']} GFLOP/s ({r['gflop_per_frame']} GFLOP per frame), "
-            f"matmul {r['matmul']['gflops_per_s']} GFLOP/s (x{r['model_over_matmul']})")
+        return f"{r['frames_per_s']} frames/s ({r['step_s']} s per step, {r['precision_used']})"
+    if name == "precision":
+        inf, tr = r["inference"], r["training"]
+        return (f"auto = {r['auto_is']}; over fp32: inference auto x{inf['auto_over_fp32']}, "
+                f"bf16 x{inf['bf16_over_fp32']}; training auto x{tr['auto_over_fp32']}, "
+                f"bf16 x{tr['bf16_over_fp32']}")
+    return (f"model {r['model_gflops_per_s']} GFLOP/s at {r['precision_used']} ({r['gflop_per_frame']} "
+            f"GFLOP per frame), matmul fp32 {r['matmul']['gflops_per_s']} / bf16 "
+            f"{r['matmul_bf16']['gflops_per_s']} GFLOP/s (x{r['model_over_peak']} of the peak)")
 
 
 # ---- command line -------------------------------------------------------------------------------------
@@ -344,6 +399,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", type=Path, default=None, metavar="FILE",
                         help="model checkpoint (default: models/motpose_lite.pt, else a random lite model)")
     parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    parser.add_argument("--precision", default="auto", choices=PRECISIONS,
+                        help="compute precision of every entry (auto: bf16 where the CPU / GPU has bf16 "
+                             "units, else fp32)")
     parser.add_argument("--quick", action="store_true", help="tiny frame counts (tests and smoke runs)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -359,7 +417,7 @@ def selected(only: list[str] | None) -> list[str]:
 
 
 def command_line(args: argparse.Namespace) -> str:
-    parts = ["motpose bench", "--out", str(args.out), "--device", args.device]
+    parts = ["motpose bench", "--out", str(args.out), "--device", args.device, "--precision", args.precision]
     if args.only:
         parts += ["--only", *args.only]
     if args.checkpoint is not None:
@@ -383,7 +441,8 @@ def run(args: argparse.Namespace) -> int:
             log = print if args.no_progress else tqdm.write
             log(f"model: {src.description}")
             started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-            entries = run_entries(names, src, args.device, args.quick, not args.no_progress, log)
+            entries = run_entries(names, src, args.device, args.quick, not args.no_progress, log,
+                                  args.precision)
     except BenchError as exc:
         print(f"motpose bench: error: {exc}", file=sys.stderr)
         return 2

@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from motpose_core.precision import PRECISIONS
 from motpose_ros.environment import LOCAL_DISCOVERY, node_process_env, scoped_environ
 
 REPO = Path(__file__).resolve().parent.parent
@@ -101,14 +102,14 @@ def _camera(checkpoint: Path, image_size: tuple[int, int]) -> tuple[np.ndarray, 
 
 
 def measure_model_time(checkpoint: Path, images: list[np.ndarray], K: np.ndarray, device: str = "cpu",
-                       score_threshold: float = 0.0, warmup: int = 5) -> list[float]:
+                       score_threshold: float = 0.0, warmup: int = 5, precision: str = "auto") -> list[float]:
     """Per-frame milliseconds of StreamingPredictor.step (the model alone, window filled) here."""
     from motpose_core.catalog import load_catalog
     from motpose_core.checkpoint import load_checkpoint
     from motpose_core.model.streaming import StreamingPredictor
 
     model, _, _ = load_checkpoint(checkpoint, device)
-    predictor = StreamingPredictor(model, load_catalog(), device, score_threshold)
+    predictor = StreamingPredictor(model, load_catalog(), device, score_threshold, precision=precision)
     times = []
     for i in range(warmup + len(images)):
         t0 = time.perf_counter()
@@ -253,12 +254,13 @@ class _Client:
 
 
 def _node_process(checkpoint: Path, device: str, score_threshold: float, domain_id: int, reliable: bool,
-                  threads: int, log_path: Path) -> subprocess.Popen:
+                  threads: int, log_path: Path, precision: str) -> subprocess.Popen:
     # discovery and transport come from this process's environment (measure_node_latency sets them)
     env = node_process_env(ROS_DOMAIN_ID=str(domain_id), OMP_NUM_THREADS=str(threads))
     args = [sys.executable, "-m", "motpose_ros.node", "--ros-args", "--params-file",
             str(REPO / "config" / "node.yaml"), "-p", f"checkpoint:={checkpoint}", "-p", f"device:={device}",
             "-p", f"score_threshold:={score_threshold}", "-p", "max_gap_s:=5.0",
+            "-p", f"precision:={precision}",
             "-p", f"qos_reliability:={'reliable' if reliable else 'best_effort'}"]
     log = open(log_path, "w")  # noqa: SIM115 - closed with the process
     proc = subprocess.Popen(args, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
@@ -296,20 +298,21 @@ def measure_node_latency(checkpoint: str | Path, frames: int = 100, rate_hz: flo
                          image_size: tuple[int, int] = (640, 480), device: str = "cpu",
                          score_threshold: float = 0.0, overload_factor: float = 3.0,
                          overload_s: float = 15.0, reliable: bool = True, threads: int = 1,
-                         transport: str = "large_images") -> dict[str, Any]:
+                         transport: str = "large_images", precision: str = "auto") -> dict[str, Any]:
     """Model time here vs node end to end over DDS (live run at `rate_hz`, then an overload run of
     `overload_s` seconds; 0 skips it).
 
     rate_hz None: half the model's own rate (the node is never the bottleneck in the live run).
     `reliable`: image QoS of node and publisher (Fast DDS best effort loses fragments of large
     images between processes). `threads`: torch threads, the same here and in the node.
-    `transport`: a TRANSPORTS name, the Fast DDS setup of both processes.
+    `transport`: a TRANSPORTS name, the Fast DDS setup of both processes. `precision`: the node's
+    parameter and the in-process model's.
     """
     if transport not in TRANSPORTS:
         raise ValueError(f"unknown transport {transport!r}; known: {', '.join(TRANSPORTS)}")
     with scoped_environ({**TRANSPORTS[transport], **LOCAL_DISCOVERY}):
         result = _measure(checkpoint, frames, rate_hz, image_size, device, score_threshold, overload_factor,
-                          overload_s, reliable, threads)
+                          overload_s, reliable, threads, precision)
     return {"transport": transport, **result}
 
 
@@ -326,7 +329,7 @@ def measure_node_latency_isolated(checkpoint: str | Path, **kwargs: Any) -> dict
 
 def _measure(checkpoint: str | Path, frames: int, rate_hz: float | None, image_size: tuple[int, int],
              device: str, score_threshold: float, overload_factor: float, overload_s: float, reliable: bool,
-             threads: int) -> dict[str, Any]:
+             threads: int, precision: str) -> dict[str, Any]:
     import torch
 
     torch.set_num_threads(threads)
@@ -334,11 +337,12 @@ def _measure(checkpoint: str | Path, frames: int, rate_hz: float | None, image_s
     rng = np.random.default_rng(0)
     images = [rng.integers(0, 256, size=(image_size[1], image_size[0], 3), dtype=np.uint8) for _ in range(8)]
     K, model_info = _camera(checkpoint, image_size)
-    model_ms = measure_model_time(checkpoint, images, K, device, score_threshold, warmup=5)
+    model_ms = measure_model_time(checkpoint, images, K, device, score_threshold, 5, precision)
     domain_id = 1 + os.getpid() % 200
     with tempfile.TemporaryDirectory() as tmp:
         log_path = Path(tmp) / "node.log"
-        proc = _node_process(checkpoint, device, score_threshold, domain_id, reliable, threads, log_path)
+        proc = _node_process(checkpoint, device, score_threshold, domain_id, reliable, threads, log_path,
+                             precision)
         client = _Client(domain_id, reliable)
         try:
             if not client.wait_ready(120.0):
@@ -365,6 +369,7 @@ def _measure(checkpoint: str | Path, frames: int, rate_hz: float | None, image_s
         "model": model_info,
         "image_size": list(image_size),
         "device": device,
+        "precision": precision,
         "torch_threads": threads,
         "image_qos": "reliable" if reliable else "best_effort",
         "score_threshold": score_threshold,
@@ -412,6 +417,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--precision", default="auto", choices=PRECISIONS)
     parser.add_argument("--score-threshold", type=float, default=0.0,
                         help="0 publishes every query: the largest message load")
     parser.add_argument("--overload-s", type=float, default=15.0)
@@ -427,7 +433,7 @@ def main(argv: list[str] | None = None) -> int:
         result = measure_node_latency(checkpoint, args.frames, args.rate, (args.width, args.height),
                                       args.device, args.score_threshold, overload_s=args.overload_s,
                                       reliable=not args.best_effort, threads=args.threads,
-                                      transport=args.transport)
+                                      transport=args.transport, precision=args.precision)
     result["checkpoint"] = str(args.checkpoint) if args.checkpoint else "random lite model (bench_checkpoint)"
     result["command"] = "python -m motpose_ros.bench_node " + " ".join(sys.argv[1:] if argv is None else argv)
     result["machine"] = {"platform": platform.platform(), "python": platform.python_version(),

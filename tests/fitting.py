@@ -98,7 +98,7 @@ def tiny_config(tmp_path: Path, **sections) -> dict:
                   "dim_feedforward": 64, "dropout": 0.0, "num_queries": 6, "image_size": [W, H], "window": 2,
                   "f_train": F, "depth_prior": 0.6},
         "optim": {"lr": 1e-3, "lr_backbone": 0.0, "epochs": 2, "batch_size": 2, "schedule": "none",
-                  "patience": 0, "amp": "off"},
+                  "patience": 0, "precision": "fp32"},
         "loss": {"model_points": 100},
         "data": {"root": str(tmp_path / "none")},
         "device": "cpu", "workers": 0, "seed": 3, "out_dir": str(tmp_path / "run"), "log_every": 0,

@@ -34,13 +34,14 @@ def _positive(value) -> bool:
 
 def test_quick_streaming_and_flops(tmp_path, checkpoint, capsys):
     out = tmp_path / "sub" / "bench.json"
-    code = cli_main(["bench", "--quick", "--only", "streaming", "flops", "--checkpoint", str(checkpoint),
-                     "--out", str(out), "--no-progress"])
+    code = cli_main(["bench", "--quick", "--only", "streaming", "precision", "flops", "--checkpoint",
+                     str(checkpoint), "--out", str(out), "--no-progress", "--precision", "fp32"])
     assert code == 0
     text = capsys.readouterr().out
-    assert "streaming:" in text and "flops:" in text and str(out) in text
+    assert "streaming:" in text and "flops:" in text and "precision:" in text and str(out) in text
     data = json.loads(out.read_text())
-    assert {"machine", "model", "streaming", "flops", "ratios", "command"} <= set(data)
+    assert {"machine", "model", "streaming", "precision", "flops", "ratios", "command"} <= set(data)
+    assert "--precision fp32" in data["command"]
     assert not {"node", "replay", "generation", "training"} & set(data)
     assert [p.name for p in out.parent.iterdir()] == ["bench.json"]  # no temporary file left
 
@@ -54,17 +55,33 @@ def test_quick_streaming_and_flops(tmp_path, checkpoint, capsys):
     assert streaming["settings"] == bench.SETTINGS["streaming"]["quick"]
     for key in ("single_frame_ms_median", "fused_streaming_ms_median", "fused_over_single"):
         assert _positive(streaming[key]), key
+    assert streaming["precision"] == "fp32" and streaming["precision_used"] == "fp32"
+
+    prec = data["precision"]
+    assert prec["auto_is"] in ("fp32", "bf16") and isinstance(prec["cpu_bf16_units"], bool)
+    assert prec["auto_is"] == ("bf16" if prec["cpu_bf16_units"] else "fp32")
+    for part in ("inference", "training"):
+        runs = prec[part]["runs"]
+        assert [runs[p]["precision_used"] for p in ("fp32", "bf16")] == ["fp32", "bf16"]
+        assert runs["auto"]["precision_used"] == prec["auto_is"]
+        assert _positive(prec[part]["auto_over_fp32"]) and _positive(prec[part]["bf16_over_fp32"])
 
     flops = data["flops"]
     assert flops["settings"] == bench.SETTINGS["flops"]["quick"]
     for key in ("gflop_per_frame", "forward_ms_median", "model_gflops_per_s", "model_over_matmul"):
         assert _positive(flops[key]), key
     assert _positive(flops["matmul"]["gflops_per_s"]) and flops["matmul"]["size"] == 512
-    assert flops["image_size"] == [64, 48]
+    assert flops["matmul"]["dtype"] == "float32" and flops["matmul_bf16"]["dtype"] == "bfloat16"
+    peak = max(flops["matmul"]["gflops_per_s"], flops["matmul_bf16"]["gflops_per_s"])
+    assert flops["peak_gflops_per_s"] == peak and flops["model_over_peak"] <= flops["model_over_matmul"]
+    assert flops["image_size"] == [64, 48] and flops["precision_used"] == "fp32"
 
     ratios = data["ratios"]
     assert ratios["fused_over_single"] == streaming["fused_over_single"]
     assert ratios["model_gflops_over_matmul_gflops"] == flops["model_over_matmul"]
+    assert ratios["model_gflops_over_peak"] == flops["model_over_peak"]
+    assert ratios["inference_auto_over_fp32"] == prec["inference"]["auto_over_fp32"]
+    assert ratios["training_auto_over_fp32"] == prec["training"]["auto_over_fp32"]
     assert ratios["node_overhead_fraction_p50"] is None and ratios["replay_over_model"] is None
 
 
@@ -92,7 +109,7 @@ def test_unknown_only_name_is_rejected(tmp_path, capsys):
     assert cli_main(["bench", "--only", "streaming", "warp", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "unknown benchmark 'warp'" in err
-    assert "streaming, node, replay, generation, training, flops" in err
+    assert "streaming, node, replay, generation, training, precision, flops" in err
     assert not out.exists()
 
 

@@ -170,14 +170,15 @@ def test_backbone_shapes_gradients_and_frozen_parts():
 
 
 def test_resnet_forward_equals_the_plain_nchw_computation():
-    """The stem pools in channels-last memory (faster on CPU); values and output layout are those of
-    the plain NCHW sequence of the same modules."""
+    """The trunk runs in channels-last memory (faster on CPU); its values are those of the plain
+    NCHW sequence of the same modules, and its output is channels-last."""
     body = ResNet("resnet18", "group", stages=3).eval()
     x = torch.randn(2, 3, H, W)
     plain = body.relu(body.bn1(body.conv1(x)))
     plain = body.layer3(body.layer2(body.layer1(body.maxpool(plain))))
+    assert plain.is_contiguous()
     out = body(x)
-    assert out.is_contiguous() and torch.allclose(out, plain, atol=1e-5)
+    assert out.is_contiguous(memory_format=torch.channels_last) and torch.allclose(out, plain, atol=1e-5)
 
 
 def test_group_norm_backbone_trains_everything_from_scratch(tmp_path):

@@ -24,6 +24,7 @@ from motpose_core.eval.informed import filter_known, known_objects
 from motpose_core.eval.prediction import Prediction
 from motpose_core.eval.report import format_report, plot_accuracy_curves, write_json
 from motpose_core.eval.results_csv import read_results_csv, write_results_csv
+from motpose_core.precision import PRECISIONS
 
 PAPER_SKIP_FIRST = 7  # T - 1 with the paper's T = 8, used when no checkpoint tells T
 
@@ -54,6 +55,8 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pose-source", default="regressed", choices=("regressed", "pnp"),
                         help="pose of the model's detections: regressed, or PnP on its keypoints")
     parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    parser.add_argument("--precision", default="auto", choices=PRECISIONS,
+                        help="compute precision (auto: bf16 where the CPU / GPU has bf16 units, else fp32)")
     parser.add_argument("--informed", action="store_true",
                         help="also evaluate informed detection (known objects per sequence)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -149,7 +152,7 @@ def evaluate_checkpoint(path: Path, sequences: Seq[Sequence], catalog: ObjectCat
     device = resolve_device(args.device)
     model, cfg, _ = load_checkpoint(path, device)
     predictor = StreamingPredictor(model, catalog, device=device, score_threshold=args.detect_threshold,
-                                   pose_source=args.pose_source)
+                                   pose_source=args.pose_source, precision=args.precision)
     if skip_first is None:
         skip_first = args.skip_first if args.skip_first is not None else cfg.window - 1
     progress = not args.no_progress

@@ -16,6 +16,9 @@ scratch `norm="group"` uses trainable GroupNorm (32 groups, Wu & He 2018; He et 
 detectors from scratch with it) with the last norm of every trainable residual block initialised to
 zero (torchvision's `zero_init_residual`). `freeze_stem=False` also trains the stem and layer1
 (about 40 % more backbone time per training step on CPU; frozen, they stay random filters).
+
+Weights and activations are in channels-last memory (NHWC strides, the same NCHW shapes), the
+layout oneDNN's CPU kernels and cuDNN's tensor-core kernels are fastest on.
 """
 
 from __future__ import annotations
@@ -165,9 +168,10 @@ class ResNet(nn.Module):
 
     def forward_with_stride8(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, 3, H, W) -> the last stage's map and layer2's (B, C2, H/8, W/8) (C2 = 128 * expansion)."""
-        x = self.relu(self.bn1(self.conv1(x)))  # (B, 64, H/2, W/2)
-        # The same pooling, several times faster on CPU in channels-last memory than in NCHW.
-        x = self.maxpool(x.contiguous(memory_format=torch.channels_last)).contiguous()
+        # Channels-last memory through the whole trunk: oneDNN's convolutions, norms and pooling run
+        # faster on it than on NCHW on the CPU (measured in README "Speed"), in fp32 and bf16 alike.
+        x = x.contiguous(memory_format=torch.channels_last)
+        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))  # (B, 64, H/4, W/4)
         fine = self.layer2(self.layer1(x))  # (B, C2, H/8, W/8)
         return self.layer4(self.layer3(fine)), fine
 
@@ -212,6 +216,7 @@ class Backbone(nn.Module):
                 if pname.startswith(FROZEN_PREFIXES):
                     param.requires_grad_(False)
         self.input_proj = nn.Conv2d(self.body.num_channels, d_model, kernel_size=1)
+        self.to(memory_format=torch.channels_last)  # the convolution weights, as the activations
 
     def _zero_init_residuals(self, skip_layer1: bool) -> None:
         """Start every trainable residual block as the identity (its last norm's scale = 0); a frozen

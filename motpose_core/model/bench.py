@@ -5,7 +5,8 @@ does not depend on the weights) and times, frame by frame and interleaved (both 
 machine load; the order alternates per frame), (a) the single-frame path (preprocess, backbone,
 transformer, heads, no fusion) and (b) `StreamingPredictor.step_raw` with the full window cache
 (preprocess, the same single-frame pass, TEFM / TOFM over T-1 cached frames, caching).
-Goal: fused <= 1.05x single-frame.
+Goal: fused <= 1.05x single-frame. `measure_precisions` times the single-frame pass at several
+compute precisions (fp32 / bf16 / auto) the same way.
 
     python -m motpose_core.model.bench --config config/synpick_lite.yaml --out benchmarks/model_speed.json
 """
@@ -27,8 +28,8 @@ from motpose_core.catalog import ObjectCatalog, ObjectInfo
 from motpose_core.device import resolve_device
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.motpose import MOTPose
-from motpose_core.model.preprocess import prepare_image
 from motpose_core.model.streaming import StreamingPredictor
+from motpose_core.precision import PRECISIONS
 from motpose_core.yamlfile import read_config_yaml
 
 # The lite model used when no config file is given (ResNet-18, small transformer, 320x240).
@@ -47,28 +48,21 @@ def _dummy_catalog(num_classes: int) -> ObjectCatalog:
                           for i in range(1, num_classes + 1)])
 
 
-@torch.inference_mode()
-def _single_frame(model: MOTPose, image: np.ndarray, K: np.ndarray, device: torch.device) -> dict:
-    tensor, K_model = prepare_image(image, K, model.cfg.image_size)
-    hs, reference = model.encode_frames(tensor[None].to(device))  # (L, 1, N, d), (1, N, 4) or None
-    K_t = torch.as_tensor(K_model, dtype=torch.float32, device=device)[None]
-    return model.predict(hs[-1], None, K_t, reference)
-
-
 def measure_streaming(cfg: ModelConfig, frames: int = 40, device: str | torch.device = "cpu",
-                      warmup: int | None = None) -> dict:
+                      warmup: int | None = None, precision: str = "auto") -> dict:
     """Time single-frame vs fused streaming inference for `frames` frames; a JSON-ready dict."""
     device = resolve_device(device)
     cfg = dataclasses.replace(cfg, pretrained=None)
     torch.manual_seed(0)
     model = MOTPose(cfg).to(device).eval()
-    predictor = StreamingPredictor(model, _dummy_catalog(cfg.num_classes), device=device)
+    predictor = StreamingPredictor(model, _dummy_catalog(cfg.num_classes), device=device, precision=precision)
+    single_frame = StreamingPredictor(model, predictor.catalog, device=device, window=1, precision=precision)
     w, h = cfg.image_size
     K = np.array([[cfg.f_train, 0.0, (w - 1) / 2], [0.0, cfg.f_train, (h - 1) / 2], [0.0, 0.0, 1.0]])
     rng = np.random.default_rng(0)
     images = [rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for _ in range(8)]
     warmup = cfg.window if warmup is None else warmup  # fills the cache before timing
-    runs = {"single": lambda image: _single_frame(model, image, K, device),
+    runs = {"single": lambda image: single_frame.step_raw(image, K),
             "fused": lambda image: predictor.step_raw(image, K)}
     times: dict[str, list[float]] = {"single": [], "fused": []}
     with torch.inference_mode():
@@ -87,8 +81,9 @@ def measure_streaming(cfg: ModelConfig, frames: int = 40, device: str | torch.de
     return {
         "model": cfg.to_dict(),
         "device": str(device),
-        "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor()
-        or platform.machine(),
+        "device_name": _device_name(device),
+        "precision": precision,
+        "precision_used": predictor.precision,
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
         "frames": frames,
@@ -106,6 +101,49 @@ def measure_streaming(cfg: ModelConfig, frames: int = 40, device: str | torch.de
     }
 
 
+def _device_name(device: torch.device) -> str:
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    return platform.processor() or platform.machine()
+
+
+def measure_precisions(cfg: ModelConfig, precisions: tuple[str, ...], frames: int = 40,
+                       device: str | torch.device = "cpu", warmup: int = 2) -> dict:
+    """Time the single-frame pass (`StreamingPredictor.step_raw` with T = 1: preprocessing, backbone,
+    transformer, heads) at each of `precisions`, alternating per frame on one randomly initialised
+    model; `<p>_over_<first>` is the speed of each against the first (median of per-frame ratios)."""
+    device = resolve_device(device)
+    cfg = dataclasses.replace(cfg, pretrained=None)
+    torch.manual_seed(0)
+    model = MOTPose(cfg).to(device).eval()
+    catalog = _dummy_catalog(cfg.num_classes)
+    predictors = {p: StreamingPredictor(model, catalog, device=device, window=1, precision=p)
+                  for p in precisions}
+    w, h = cfg.image_size
+    K = np.array([[cfg.f_train, 0.0, (w - 1) / 2], [0.0, cfg.f_train, (h - 1) / 2], [0.0, 0.0, 1.0]])
+    image = np.random.default_rng(0).integers(0, 256, (h, w, 3), dtype=np.uint8)
+    times: dict[str, list[float]] = {p: [] for p in precisions}
+    for i in range(warmup + frames):
+        for p in precisions if i % 2 == 0 else precisions[::-1]:
+            _synchronize(device)
+            t0 = time.perf_counter()
+            predictors[p].step_raw(image, K)
+            _synchronize(device)
+            if i >= warmup:
+                times[p].append((time.perf_counter() - t0) * 1e3)
+    first = precisions[0]
+    result: dict = {"device": str(device), "device_name": _device_name(device), "frames": frames,
+                    "image_size": [w, h], "torch_threads": torch.get_num_threads(),
+                    "what": "single-frame pass (T = 1) on one frame, preprocessing included",
+                    "runs": {p: {"precision_used": predictors[p].precision,
+                                 "ms_median": round(statistics.median(times[p]), 3),
+                                 "fps": round(1e3 / statistics.median(times[p]), 2)} for p in precisions}}
+    for p in precisions[1:]:
+        paired = statistics.median(a / b for a, b in zip(times[first], times[p], strict=True))
+        result[f"{p}_over_{first}"] = round(paired, 4)
+    return result
+
+
 def load_model_config(path: str | Path | None) -> ModelConfig:
     """The `model:` section of a YAML config, or the lite fallback when `path` is None."""
     if path is None:
@@ -121,9 +159,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--config", help="YAML file with a 'model' section (default: the lite fallback)")
     parser.add_argument("--frames", type=int, default=120)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--precision", default="auto", choices=PRECISIONS)
     parser.add_argument("--out", help="write the result JSON here")
     args = parser.parse_args(argv)
-    result = measure_streaming(load_model_config(args.config), args.frames, args.device)
+    result = measure_streaming(load_model_config(args.config), args.frames, args.device,
+                               precision=args.precision)
     result["config_file"] = args.config
     text = json.dumps(result, indent=2)
     if args.out:

@@ -15,6 +15,7 @@ z = z_raw * f / f_train (f = (fx + fy) / 2 of the frame's K at the model input s
 t = (z (u W - cx) / fx, z (v H - cy) / fy, z).
 The last layers of the rotation and translation MLPs start at zero, so the initial pose is the
 identity rotation at `depth_prior` metres, centred on the keypoints' centroid.
+The heads are small and always compute in fp32, also under bf16 autocast (`full_precision`).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import torch
 from torch import nn
 
 from motpose_core.model import geometry
+from motpose_core.precision import full_precision
 
 NUM_KEYPOINTS = 32
 POSE_DIM = 9  # 6-D rotation + (u, v, log z_raw)
@@ -67,6 +69,7 @@ class DetectionHeads(nn.Module):
         with torch.no_grad():
             self.class_embed.bias[-1] = math.log(1.0 - prior * num_classes)
 
+    @full_precision
     def boxes(self, emb: torch.Tensor, reference: torch.Tensor | None = None) -> torch.Tensor:
         """(..., N, d) -> (..., N, 4) normalised cxcywh boxes, refining the reference boxes if given."""
         delta = self.bbox_embed(emb)  # (..., N, 4)
@@ -74,6 +77,7 @@ class DetectionHeads(nn.Module):
             delta = delta + geometry.inverse_sigmoid(reference)
         return delta.sigmoid()
 
+    @full_precision
     def keypoints(self, emb: torch.Tensor, reference: torch.Tensor | None = None,
                   boxes: torch.Tensor | None = None) -> torch.Tensor:
         """(..., N, d) -> (..., N, 32, 2) normalised keypoints: offsets from the image centre or from
@@ -86,6 +90,7 @@ class DetectionHeads(nn.Module):
         centre = 0.5 if reference is None else reference[..., None, :2]  # (..., N, 1, 2)
         return centre + offsets
 
+    @full_precision
     def forward(self, emb: torch.Tensor, reference: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Embeddings (..., N, d), with query selection their reference boxes (..., N, 4) cxcywh."""
         boxes = self.boxes(emb, reference)
@@ -118,6 +123,7 @@ class PoseHeads(nn.Module):
         self.register_buffer("rot6d_offset", offset, persistent=False)
         self.log_depth_prior = math.log(depth_prior)
 
+    @full_precision
     def forward(self, keypoints: torch.Tensor, emb: torch.Tensor | None = None) -> torch.Tensor:
         """Keypoints (..., N, 32, 2) and the object embeddings (..., N, d), read only with
         `rotation_from_embedding` -> pose parameters (..., N, 9)."""

@@ -8,6 +8,9 @@ the single-frame output (`frames_in_window` tells how many frames the last outpu
 
 The window T is the model's trained window unless a shorter one is asked for (`window`); it is 1
 (single-frame inference) when the model has no temporal fusion.
+
+`precision` (auto | fp32 | bf16, `motpose_core.precision`) sets the compute precision of the
+network; its outputs are always returned as fp32, and the pose geometry is computed in fp32.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from motpose_core.model.motpose import FrameState, MOTPose
 from motpose_core.model.pnp import apply_pnp
 from motpose_core.model.postprocess import Detection, postprocess
 from motpose_core.model.preprocess import prepare_image
+from motpose_core.precision import autocast, autocast_dtype, precision_name
 
 POSE_SOURCES = ("regressed", "pnp")
 
@@ -43,12 +47,14 @@ class StreamingPredictor:
     """Frame-by-frame MOTPose inference with a cache of the last T-1 single-frame states.
 
     `window` (T, None = `model.cfg.window`) may be shorter than the trained window, never longer;
-    `score_threshold` and `set_known_objects` may change between steps.
+    `score_threshold` and `set_known_objects` may change between steps. `precision` is one of
+    `motpose_core.precision.PRECISIONS`; `self.precision` is what it resolved to on this device.
     """
 
     def __init__(self, model: MOTPose, catalog: ObjectCatalog, device: str | torch.device = "cpu",
                  score_threshold: float = 0.5, pose_source: str = "regressed",
-                 known_objects: Iterable[int | str] | None = None, window: int | None = None) -> None:
+                 known_objects: Iterable[int | str] | None = None, window: int | None = None,
+                 precision: str = "auto") -> None:
         if pose_source not in POSE_SOURCES:
             raise ValueError(f"pose_source must be one of {', '.join(POSE_SOURCES)}, got {pose_source!r}")
         if catalog.num_classes != model.cfg.num_classes:
@@ -56,6 +62,8 @@ class StreamingPredictor:
                              f"the model {model.cfg.num_classes} classes")
         self.window = _window(model.cfg.window, model.cfg.temporal_fusion, window)
         self.device = resolve_device(device)
+        self.dtype = autocast_dtype(precision, self.device)
+        self.precision = precision_name(self.dtype)
         self.model = model.to(self.device).eval()
         self.catalog = catalog
         self.score_threshold = float(score_threshold)
@@ -88,15 +96,16 @@ class StreamingPredictor:
         image, K_model = prepare_image(image_rgb, K, self.model.cfg.image_size)
         image = image[None].to(self.device)  # (1, 3, H, W)
         K_t = torch.as_tensor(K_model, dtype=torch.float32, device=self.device)[None]  # (1, 3, 3)
-        hs, reference = self.model.encode_frames(image)  # (L, 1, N, d), (1, N, 4) or None
-        past = None
-        if self._cache:
-            past = {k: torch.stack([s[k] for s in self._cache], dim=1) for k in self._cache[0]}
-        out = self.model.predict(hs[-1], past, K_t, reference, with_state=bool(self._cache.maxlen))
+        with autocast(self.device, self.dtype):
+            hs, reference = self.model.encode_frames(image)  # (L, 1, N, d), (1, N, 4) or None
+            past = None
+            if self._cache:
+                past = {k: torch.stack([s[k] for s in self._cache], dim=1) for k in self._cache[0]}
+            out = self.model.predict(hs[-1], past, K_t, reference, with_state=bool(self._cache.maxlen))
         self._frames_in_window = len(self._cache) + 1
         if self._cache.maxlen:
             self._cache.append(out.pop("frame_state"))
-        return out
+        return {k: v.float() for k, v in out.items()}
 
     def step(self, image_rgb: np.ndarray, K: np.ndarray) -> list[Detection]:
         """Detections for a new frame (pixels of the given image, metres)."""

@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from motpose_core.model.position_encoding import relative_frame_encoding
+from motpose_core.precision import full_precision
 
 OUTPUT_PROJ_GAIN = 0.01
 
@@ -76,6 +77,7 @@ class TOFM(nn.Module):
         self.register_buffer("current_rfe", relative_frame_encoding(torch.zeros(1), d_model)[0],
                              persistent=False)  # (d,) offset 0
 
+    @full_precision  # fuses keypoints and pose parameters: outputs, kept fp32 as the heads
     def forward(self, current: torch.Tensor, past: torch.Tensor, past_rfe: torch.Tensor) -> torch.Tensor:
         b, p, n, _ = past.shape
         if p == 0:

@@ -2,7 +2,8 @@
 
 `measure_training(cfg, steps)` times `steps` optimiser steps on synthetic windows of the configured
 size (random images; targets from random poses of catalogue objects, projected with a plausible K),
-so it measures the model and loss, not data loading. `motpose bench` calls it;
+so it measures the model and loss, not data loading; with several `precisions` their steps
+alternate. `motpose bench` calls it;
 `python -m motpose_core.train.bench --config config/synpick_lite.yaml --out benchmarks/train_speed.json`
 writes the committed numbers.
 """
@@ -10,6 +11,7 @@ writes the committed numbers.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -24,6 +26,7 @@ from motpose_core import geometry
 from motpose_core.catalog import ObjectCatalog, load_catalog
 from motpose_core.device import resolve_device
 from motpose_core.model.motpose import MOTPose
+from motpose_core.precision import PRECISIONS, precision_name
 from motpose_core.train.config import TrainConfig, load_train_config
 from motpose_core.train.engine import StepRunner, build_criterion, build_optimizer, build_scheduler
 
@@ -71,43 +74,61 @@ def synthetic_batch(cfg: TrainConfig, catalog: ObjectCatalog, objects: int, seed
     return images, targets
 
 
-def measure_training(cfg: TrainConfig, steps: int = 10, warmup: int = 2, objects: int = 8) -> dict[str, Any]:
-    """Time `steps` training steps (after `warmup` untimed ones) of `cfg`'s model, batch and device."""
-    from motpose_core.train.engine import prepare_batch
-
-    device = resolve_device(cfg.device)
-    catalog = load_catalog(cfg.data.catalog, cfg.data.models_dir)
+def _runner(cfg: TrainConfig, precision: str, catalog: ObjectCatalog, device: torch.device,
+            steps: int) -> StepRunner:
+    """A fresh model, criterion and optimiser at `precision`, from the config's seed."""
+    cfg = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim, precision=precision))
     torch.manual_seed(cfg.seed)
     model = MOTPose(cfg.model).to(device)
     criterion = build_criterion(cfg, catalog).to(device)
     optimizer = build_optimizer(model, cfg)
     scheduler = build_scheduler(optimizer, max(1, steps), cfg)
-    runner = StepRunner(model, criterion, optimizer, scheduler, device, cfg)
-    images, K, targets = prepare_batch(synthetic_batch(cfg, catalog, objects, cfg.seed), device)
-    for _ in range(warmup):
-        runner(images, K, targets)
+    return StepRunner(model, criterion, optimizer, scheduler, device, cfg)
+
+
+def _timed(runner: StepRunner, batch: tuple, device: torch.device) -> float:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
     t0 = time.perf_counter()
-    for _ in range(steps):
-        runner(images, K, targets)
+    runner(*batch)
     if device.type == "cuda":
         torch.cuda.synchronize(device)
-    elapsed = time.perf_counter() - t0
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    return time.perf_counter() - t0
+
+
+def measure_training(cfg: TrainConfig, steps: int = 10, warmup: int = 2, objects: int = 8,
+                     precisions: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """Time `steps` training steps (after `warmup` untimed ones) of `cfg`'s model, batch and device at
+    each of `precisions` (default: the config's); the precisions' steps alternate, so they see the
+    same machine load. Top-level rates are those of the first precision; `runs` has each one's."""
+    from motpose_core.train.engine import prepare_batch
+
+    device = resolve_device(cfg.device)
+    catalog = load_catalog(cfg.data.catalog, cfg.data.models_dir)
+    precisions = precisions or (cfg.optim.precision,)
+    runners = {p: _runner(cfg, p, catalog, device, steps) for p in precisions}
+    batch = prepare_batch(synthetic_batch(cfg, catalog, objects, cfg.seed), device)
+    seconds = {p: 0.0 for p in precisions}
+    for i in range(warmup + steps):
+        for p in precisions if i % 2 == 0 else precisions[::-1]:
+            elapsed = _timed(runners[p], batch, device)
+            if i >= warmup:
+                seconds[p] += elapsed
     frames = steps * cfg.optim.batch_size * cfg.window
+    runs = {p: {"precision_used": precision_name(runners[p].dtype), "seconds": round(seconds[p], 3),
+                "step_s": round(seconds[p] / steps, 4), "frames_per_s": round(frames / seconds[p], 3),
+                "windows_per_s": round(steps * cfg.optim.batch_size / seconds[p], 3)} for p in precisions}
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     return {
         "config": cfg.source,
         "device": str(device) if device.type == "cpu" else torch.cuda.get_device_name(device),
         "cpu": platform.processor() or platform.machine(),
         "torch_threads": torch.get_num_threads(), "load_average_1min": load,
-        "amp": str(runner.dtype).removeprefix("torch.") if runner.dtype is not None else "off",
         "backbone": cfg.model.backbone, "d_model": cfg.model.d_model,
         "layers": [cfg.model.enc_layers, cfg.model.dec_layers], "num_queries": cfg.model.num_queries,
         "image_size": list(cfg.image_size), "window": cfg.window, "batch_windows": cfg.optim.batch_size,
-        "objects_per_frame": objects, "steps": steps, "seconds": round(elapsed, 3),
-        "step_s": round(elapsed / steps, 4), "frames_per_s": round(frames / elapsed, 3),
-        "windows_per_s": round(steps * cfg.optim.batch_size / elapsed, 3),
+        "objects_per_frame": objects, "steps": steps, "precision": precisions[0], **runs[precisions[0]],
+        "runs": runs,
         "what": "forward + loss + backward + AdamW step on synthetic windows; data loading excluded",
     }
 
@@ -117,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", action="append", required=True, help="training YAML (repeatable)")
     parser.add_argument("--steps", type=int, default=10)
     parser.add_argument("--device", help="overrides the config's device")
+    parser.add_argument("--precision", nargs="+", choices=PRECISIONS, default=None,
+                        help="precisions to time, alternating (default: the config's optim.precision)")
     parser.add_argument("--out", default="benchmarks/train_speed.json")
     args = parser.parse_args(argv)
     results = []
@@ -124,11 +147,13 @@ def main(argv: list[str] | None = None) -> int:
         cfg = load_train_config(path)
         if args.device:
             cfg.device = args.device
-        results.append(measure_training(cfg, args.steps))
+        results.append(measure_training(cfg, args.steps, precisions=args.precision and tuple(args.precision)))
         print(json.dumps(results[-1]))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     cmd = "python -m motpose_core.train.bench " + " ".join(f"--config {c}" for c in args.config)
+    if args.precision:
+        cmd += " --precision " + " ".join(args.precision)
     report = {"command": f"{cmd} --steps {args.steps}", "results": results}
     out.write_text(json.dumps(report, indent=2) + "\n")
     return 0

@@ -18,10 +18,10 @@ from typing import Any
 
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.criterion import LossWeights
+from motpose_core.precision import PRECISIONS
 from motpose_core.yamlfile import read_config_yaml
 
 SCHEDULES = ("step", "cosine", "none")
-AMP_MODES = ("auto", "bf16", "fp16", "off")
 MONITOR_MODES = ("min", "max")
 
 
@@ -74,7 +74,9 @@ class OptimConfig:
     monitor: str = "loss"  # validation metric early stopping and best.pt follow
     monitor_mode: str = "min"  # min | max
     steps_per_epoch: int | None = None  # cap on optimiser steps per epoch; null = one pass over the data
-    amp: str = "auto"  # mixed precision on CUDA: auto (bf16 when supported, else fp16) | bf16 | fp16 | off
+    # compute precision (motpose_core.precision): auto = bf16 on a CPU with bf16 units and on a CUDA
+    # GPU that supports it (else fp16 there), fp32 elsewhere | fp32 | bf16 | fp16 (CUDA only)
+    precision: str = "auto"
 
 
 @dataclass
@@ -145,7 +147,7 @@ def train_config_from_dict(data: Any, source: str = "<dict>") -> TrainConfig:
     """Build and validate a TrainConfig from a mapping (a parsed YAML file)."""
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a mapping at the top level, got {type(data).__name__}")
-    values = dict(data)
+    values = _renamed_fields(dict(data))
     model_data = values.pop("model", {}) or {}
     try:
         model = ModelConfig.from_dict(model_data, source)
@@ -156,6 +158,17 @@ def train_config_from_dict(data: Any, source: str = "<dict>") -> TrainConfig:
     cfg.source = source
     _validate(cfg)
     return cfg
+
+
+def _renamed_fields(values: dict[str, Any]) -> dict[str, Any]:
+    """Configs stored in checkpoints before `optim.precision` name it `optim.amp` (off = fp32)."""
+    optim = values.get("optim")
+    if isinstance(optim, dict) and "amp" in optim and "precision" not in optim:
+        optim = dict(optim)
+        amp = optim.pop("amp")
+        optim["precision"] = "fp32" if amp == "off" else amp
+        values["optim"] = optim
+    return values
 
 
 def _fail(source: str, name: str, problem: str) -> typing.NoReturn:
@@ -266,7 +279,8 @@ def _validate(cfg: TrainConfig) -> None:
         _fail(src, "loss.eos_coef", f"must be in (0, 1], got {lo.eos_coef}")
     if lo.match_class == 0 and lo.match_bbox == 0 and lo.match_giou == 0:
         _fail(src, "loss.match_class", "the matching costs cannot all be zero")
-    for name, value, allowed in (("optim.schedule", o.schedule, SCHEDULES), ("optim.amp", o.amp, AMP_MODES),
+    for name, value, allowed in (("optim.schedule", o.schedule, SCHEDULES),
+                                 ("optim.precision", o.precision, PRECISIONS),
                                  ("optim.monitor_mode", o.monitor_mode, MONITOR_MODES)):
         if value not in allowed:
             _fail(src, name, f"must be one of {', '.join(allowed)}, got {value!r}")

@@ -12,7 +12,6 @@ rank 0 alone writes files.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import random
@@ -36,6 +35,7 @@ from motpose_core.device import resolve_device
 from motpose_core.model.criterion import SetCriterion
 from motpose_core.model.matcher import HungarianMatcher
 from motpose_core.model.motpose import MOTPose
+from motpose_core.precision import autocast, autocast_dtype
 from motpose_core.train import distributed
 from motpose_core.train.config import ConfigError, TrainConfig
 
@@ -110,21 +110,6 @@ def build_scheduler(optimizer: torch.optim.Optimizer, steps_per_epoch: int,
     return torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: lr_factor(step, steps_per_epoch, cfg))
 
 
-def amp_dtype(device: torch.device, mode: str) -> torch.dtype | None:
-    """The autocast dtype: None on CPU or with amp off; on CUDA bf16 / fp16 (auto: bf16 if supported)."""
-    if device.type != "cuda" or mode == "off":
-        return None
-    if mode == "auto":
-        return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
-    return torch.bfloat16 if mode == "bf16" else torch.float16
-
-
-def autocast(device: torch.device, dtype: torch.dtype | None):
-    if dtype is None:
-        return contextlib.nullcontext()
-    return torch.autocast(device.type, dtype=dtype)
-
-
 def prepare_batch(batch: tuple[torch.Tensor, list[list[dict]]], device: torch.device):
     """collate_windows output -> images (B, T, 3, H, W), K (B, T, 3, 3), targets on device.
 
@@ -164,7 +149,7 @@ class StepRunner:
                  scheduler, device: torch.device, cfg: TrainConfig) -> None:
         self.model, self.criterion, self.optimizer, self.scheduler = model, criterion, optimizer, scheduler
         self.device = device
-        self.dtype = amp_dtype(device, cfg.optim.amp)
+        self.dtype = autocast_dtype(cfg.optim.precision, device)
         self.scaler = torch.amp.GradScaler(device.type, enabled=self.dtype == torch.float16)
         self.clip = cfg.optim.clip
         self.all_frames = cfg.loss.all_frames

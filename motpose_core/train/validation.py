@@ -46,7 +46,8 @@ def pose_validator(sequences: Sequence[DataSequence], catalog: ObjectCatalog,
     @torch.no_grad()
     def validate(model: MOTPose, cfg, epoch: int) -> dict[str, float]:
         device = next(model.parameters()).device
-        predictor = StreamingPredictor(model, catalog, device=device, score_threshold=DETECT_THRESHOLD)
+        predictor = StreamingPredictor(model, catalog, device=device, score_threshold=DETECT_THRESHOLD,
+                                       precision=cfg.optim.precision)
         predictions = run_model(predictor, sequences, informed=False, progress=False)
         result = evaluate_predictions(sequences, predictions, catalog, skip_first=predictor.window - 1,
                                       score_threshold=score_threshold)
