@@ -348,7 +348,8 @@ class MotposeNode(LifecycleNode):
         self._pipeline = pipeline
         cfg, window = pipeline.model_cfg, pipeline.predictor.window
         self.get_logger().info(
-            f"loaded {pipeline.checkpoint} on {pipeline.device}: {cfg.backbone}, {cfg.num_queries} queries, "
+            f"loaded {pipeline.checkpoint} on {pipeline.device} ({pipeline.predictor.precision}): "
+            f"{cfg.backbone}, {cfg.num_queries} queries, "
             f"input {cfg.image_size[0]}x{cfg.image_size[1]}, window {window} (trained {cfg.window}), "
             f"temporal fusion {'on' if window > 1 else 'off'}, poses {p.pose_source}, "
             f"catalogue {self.catalog.source}")

@@ -29,6 +29,7 @@ from motpose_core.catalog import CatalogError, ObjectCatalog
 RELIABILITIES = ("auto", "best_effort", "reliable")
 LOSSLESS_MIN_DEPTH = 10  # lossless mode: the shallowest explicit qos_depth accepted
 POSE_SOURCES = ("regressed", "pnp")
+PRECISIONS = ("auto", "fp32", "bf16")  # motpose_core.precision; fp16 is left to training on CUDA
 RUNTIME = frozenset({"known_objects", "score_threshold", "max_gap_s"})
 _DEVICE = re.compile(r"^(cpu|cuda(:\d+)?)$")
 
@@ -44,6 +45,7 @@ class NodeParams:
     checkpoint: str = ""
     catalog: str = ""
     device: str = "cpu"
+    precision: str = "auto"
     score_threshold: float = 0.5
     window: int = 0
     temporal_fusion: bool = True
@@ -63,6 +65,8 @@ DESCRIPTIONS: dict[str, str] = {
     "checkpoint": "path of the MOTPose checkpoint (.pt) loaded on configure ('' = the shipped model)",
     "catalog": "object catalogue YAML ('' = config/objects/ycbv.yaml)",
     "device": "cpu, cuda or cuda:N (CUDA unavailable: a warning and the CPU)",
+    "precision": "inference precision: auto (bf16 where the hardware computes it natively, else fp32), "
+                 "fp32 or bf16",
     "score_threshold": "minimum detection score in [0, 1] (runtime-changeable)",
     "window": "temporal window T in frames; 0 = the model's trained window, never more than it",
     "temporal_fusion": "fuse the last T frames (false: single-frame inference)",
@@ -142,6 +146,8 @@ def validate(name: str, value: Any) -> Any:
         raise ParamError(f"{name} must be a string, got {value!r}")
     if name == "device" and not _DEVICE.match(value):
         raise ParamError(f"device must be cpu, cuda or cuda:N, got {value!r}")
+    if name == "precision" and value not in PRECISIONS:
+        raise ParamError(f"precision must be one of {', '.join(PRECISIONS)}, got {value!r}")
     if name == "pose_source" and value not in POSE_SOURCES:
         raise ParamError(f"pose_source must be one of {', '.join(POSE_SOURCES)}, got {value!r}")
     if name == "qos_reliability" and value not in RELIABILITIES:

@@ -207,7 +207,8 @@ class FramePipeline:
         window = (params.window or None) if params.temporal_fusion else 1
         known = resolve_known_objects(params.known_objects, catalog)
         self.predictor = StreamingPredictor(model, catalog, self.device, params.score_threshold,
-                                            params.pose_source, known, window=window)
+                                            params.pose_source, known, window=window,
+                                            precision=params.precision)
         self.tracker = Tracker()
         self.fallback = fallback_camera(self.model_cfg, extra)
         self._on_reset, self._on_fallback, self._on_rescale = on_reset, on_fallback, on_rescale

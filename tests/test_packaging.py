@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import ast
 import sys
+import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -136,6 +137,30 @@ def test_lossless_refuses_a_lossy_qos():
     # the same on an update while inactive (the old values stay with the caller)
     with pytest.raises(ParamError, match="contradicts"):
         apply_updates(NodeParams(lossless=True), {"qos_reliability": "best_effort"}, active=False)
+
+
+def test_precision_is_validated_and_not_runtime_changeable():
+    assert NodeParams().precision == "auto"
+    assert [validate("precision", v) for v in ("auto", "fp32", "bf16")] == ["auto", "fp32", "bf16"]
+    for bad in ("half", "fp16", "BF16", 16):
+        with pytest.raises(ParamError, match="precision must be"):
+            validate("precision", bad)
+    with pytest.raises(ParamError, match="precision cannot change while the node is active"):
+        apply_updates(NodeParams(), {"precision": "fp32"}, active=True)
+    assert apply_updates(NodeParams(), {"precision": "fp32"}, active=False).precision == "fp32"
+
+
+def test_pipeline_runs_at_the_asked_precision(random_tiny_checkpoint):
+    from motpose_core.catalog import load_catalog
+    from motpose_ros.pipeline import FramePipeline
+
+    for precision in ("fp32", "bf16"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # bf16 on a CPU without bf16 units: emulated, with a warning
+            pipeline = FramePipeline(NodeParams(checkpoint=str(random_tiny_checkpoint), precision=precision),
+                                     load_catalog())
+        assert pipeline.predictor.precision == precision
+        pipeline.process(_Header(0.0), np.zeros((48, 64, 3), np.uint8), [])
 
 
 def test_known_objects_refuses_a_plain_string_and_publish_tf_is_a_bool():
