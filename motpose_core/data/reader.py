@@ -205,7 +205,7 @@ def read_sequence(path: str | Path, split: str | None = None, min_visib: float =
             if ann.visib_fract < min_visib:
                 continue
             mask_name = f"{im_id:06d}_{k:06d}.png"
-            ann.mask_path = masks.get(mask_name)
+            ann.mask_path, ann.gt_index = masks.get(mask_name), k
             objects.append(ann)
         depth = depths.get(f"{im_id:06d}.png")
         frames.append(Frame(int(path.name), im_id, images[im_id], K, size, depth_scale, depth, objects))
@@ -241,7 +241,8 @@ def frame_K(frame: Frame, size: tuple[int, int] | None = None) -> np.ndarray:
 def load_depth(frame: Frame) -> np.ndarray:
     """(H, W) float32 depth in metres (0 where invalid): png value * depth_scale / 1000."""
     if frame.depth_path is None:
-        raise DataError(f"{frame.image_path.parent.parent}: frame {frame.im_id} has no depth image")
+        expected = frame.image_path.parent.parent / "depth" / f"{frame.im_id:06d}.png"
+        raise DataError(f"{expected}: missing depth image of frame {frame.im_id}")
     depth = cv2.imread(str(frame.depth_path), cv2.IMREAD_UNCHANGED)
     if depth is None or depth.ndim != 2:
         raise DataError(f"{frame.depth_path}: not a single-channel depth image")
@@ -251,7 +252,8 @@ def load_depth(frame: Frame) -> np.ndarray:
 def load_mask(annotation: ObjectAnnotation) -> np.ndarray:
     """(H, W) bool visible mask of one object (mask_visib/, any non-zero pixel)."""
     if annotation.mask_path is None:
-        raise DataError(f"object {annotation.obj_id}: no visible mask on disk")
+        entry = "" if annotation.gt_index is None else f" (scene_gt entry {annotation.gt_index})"
+        raise DataError(f"object {annotation.obj_id}{entry}: no visible mask on disk")
     mask = cv2.imread(str(annotation.mask_path), cv2.IMREAD_GRAYSCALE)
     if mask is None:
         raise DataError(f"{annotation.mask_path}: not a readable mask image")

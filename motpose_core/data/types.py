@@ -24,6 +24,7 @@ class ObjectAnnotation:
     visib_fract: float
     px_count_visib: int = 0
     mask_path: Path | None = None
+    gt_index: int | None = None  # position in the frame's scene_gt list (names its mask_visib file)
 
 
 @dataclass
