@@ -219,7 +219,7 @@ def write_png(path: Path, image_rgb: np.ndarray) -> None:
 
 def run_demo(bags: list[Path], checkpoint: Path, out: Path, through_node: bool, score_threshold: float,
              device: str, sheet_frames: int, progress: bool, informed: bool = False,
-             domain_id: int | None = None) -> dict[str, Path]:
+             domain_id: int | None = None, precision: str = "auto") -> dict[str, Path]:
     """Replay every bag, then draw the results; returns what was written (name -> path). Through the
     node on `domain_id` (`motpose_ros.replay.replay`: None = the environment's ROS_DOMAIN_ID)."""
     from motpose_core.checkpoint import read_checkpoint
@@ -240,7 +240,7 @@ def run_demo(bags: list[Path], checkpoint: Path, out: Path, through_node: bool, 
         if known:
             print(f"{name}: informed detection, known_objects {list(known)}")
         settings = ReplaySettings(checkpoint, device=device, score_threshold=score_threshold,
-                                  known_objects=known)
+                                  known_objects=known, precision=precision)
         res = replay(bag, settings, out=out / f"{name}_result", through_node=through_node, overwrite=True,
                      progress=progress, domain_id=domain_id, log=lambda text: print(text, file=sys.stderr))
         print(f"{name}: {res.frames} frames replayed {mode} ({res.skipped} skipped), {res.detections} "
@@ -265,6 +265,8 @@ def run_demo(bags: list[Path], checkpoint: Path, out: Path, through_node: bool, 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from motpose_ros.params import PRECISIONS
+
     parser.add_argument("--checkpoint", type=Path, default=None, metavar="FILE",
                         help="MOTPose checkpoint (default: the shipped models/motpose_lite.pt)")
     parser.add_argument("--bags", type=Path, nargs="+", default=None, metavar="DIR",
@@ -278,6 +280,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="run the node's processing in this process (same outputs, no DDS)")
     parser.add_argument("--score-threshold", type=float, default=0.5)
     parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    parser.add_argument("--precision", default="auto", choices=PRECISIONS,
+                        help="compute precision (auto: bf16 where the CPU / GPU has bf16 units, else fp32)")
     parser.add_argument("--informed", action="store_true",
                         help="informed detection: pass each bag's object list (from its ground truth) "
                              "to the node as known_objects, as in the paper's bin-picking scenario")
@@ -304,7 +308,7 @@ def run(args: argparse.Namespace) -> int:
             raise DemoError(f"no bags given and no sample bags under {SAMPLE_BAGS}")
         run_demo(bags, checkpoint, args.out, args.through_node, args.score_threshold, args.device,
                  args.sheet_frames, not args.no_progress, args.informed,
-                 PRIVATE_DOMAIN if args.private_domain else None)
+                 PRIVATE_DOMAIN if args.private_domain else None, args.precision)
     except (DemoError, BagError, ReplayError, CheckpointError, ParamError, CatalogError,
             OutputExistsError) as exc:
         print(f"motpose demo: error: {exc}", file=sys.stderr)

@@ -27,6 +27,7 @@ import argparse
 import contextlib
 import importlib
 import os
+import queue
 import sys
 import tempfile
 import threading
@@ -35,7 +36,7 @@ import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -92,6 +93,7 @@ class ReplaySettings:
     pose_source: str = "regressed"
     known_objects: tuple[str, ...] = ()
     debug_image: bool = False
+    precision: str = "auto"
 
     def node_params(self):
         from motpose_ros.params import NodeParams
@@ -103,6 +105,7 @@ class ReplaySettings:
             score_threshold=self.score_threshold,
             pose_source=self.pose_source,
             known_objects=tuple(self.known_objects),
+            precision=self.precision,
             lossless=True,
             qos_reliability="reliable",
             qos_depth=100,
@@ -238,6 +241,50 @@ def iter_frames(bag: BagReader, inp: BagInput, skipped: list[str]) -> Iterator[I
         index += 1
 
 
+T = TypeVar("T")
+
+
+def prefetched(items: Iterator[T], depth: int = 2) -> Iterator[T]:
+    """`items` produced by a background thread up to `depth` ahead of the consumer, so reading and
+    decoding the next frame overlap the model's work on this one (its kernels release the GIL).
+    An exception in the producer is raised here; leaving the loop early stops the producer."""
+    buffer: queue.Queue[tuple[bool, Any]] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def put(entry: tuple[bool, Any]) -> bool:
+        while not stop.is_set():
+            try:
+                buffer.put(entry, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for item in items:
+                if not put((True, item)):
+                    return
+            put((False, None))
+        except BaseException as exc:  # handed to the consumer, raised there
+            put((False, exc))
+
+    worker = threading.Thread(target=produce, name="replay-prefetch", daemon=True)
+    worker.start()
+    try:
+        while True:
+            is_item, value = buffer.get()
+            if is_item:
+                yield value
+            elif value is None:
+                return
+            else:
+                raise value
+    finally:
+        stop.set()
+        worker.join()
+
+
 # ---- through-node mode -----------------------------------------------------------------------------
 
 
@@ -284,6 +331,7 @@ class NodeRunner:
             "device": p.device,
             "score_threshold": repr(p.score_threshold),
             "pose_source": p.pose_source,
+            "precision": p.precision,
             "lossless": "true",
             "qos_reliability": "reliable",
             "qos_depth": str(p.qos_depth),
@@ -671,7 +719,7 @@ def _run_direct(bag, inp, settings, catalog, writer, outputs, progress, domain_i
     frames, model_ms = 0, 0.0
     t_start = time.perf_counter()
     with _bar(inp, progress, "direct") as bar:
-        for frame in iter_frames(bag, inp, skipped):
+        for frame in prefetched(iter_frames(bag, inp, skipped)):
             if frame.camera_info is not None:
                 with contextlib.suppress(ImageConversionError):  # the node skips it too
                     pipeline.set_camera_info(frame.camera_info[1])
@@ -817,7 +865,8 @@ def _checkpoint_camera(checkpoint: Path):
 # ---- benchmark -----------------------------------------------------------------------------------
 
 
-def measure_replay(bag: str | Path, checkpoint: str | Path, device: str = "cpu", repeats: int = 2) -> dict:
+def measure_replay(bag: str | Path, checkpoint: str | Path, device: str = "cpu", repeats: int = 2,
+                   precision: str = "auto") -> dict:
     """Direct-mode replay throughput vs the model's own single-frame rate on the same images.
 
     The model rate steps a StreamingPredictor over the bag's images, decoded beforehand and held in
@@ -834,13 +883,13 @@ def measure_replay(bag: str | Path, checkpoint: str | Path, device: str = "cpu",
     from motpose_core.model.streaming import StreamingPredictor
     from motpose_ros.pipeline import K_for_size, fallback_camera
 
-    settings = ReplaySettings(Path(checkpoint), device=device)
+    settings = ReplaySettings(Path(checkpoint), device=device, precision=precision)
     catalog = load_catalog()
     with BagReader(bag) as reader:
         inp = scan_bag(reader, None, None)
         frames = list(iter_frames(reader, inp, []))
     model, cfg, extra = load_checkpoint(checkpoint, device)
-    predictor = StreamingPredictor(model, catalog, device, settings.score_threshold)
+    predictor = StreamingPredictor(model, catalog, device, settings.score_threshold, precision=precision)
     K0, size0 = fallback_camera(cfg, extra)
     inputs = []
     for f in frames:
@@ -883,6 +932,8 @@ def measure_replay(bag: str | Path, checkpoint: str | Path, device: str = "cpu",
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from motpose_ros.params import PRECISIONS
+
     parser.add_argument("bag", type=Path, help="a rosbag2 bag (folder or .mcap / .db3 file)")
     parser.add_argument("--checkpoint", type=Path,
                         help="MOTPose checkpoint (.pt; default: the shipped models/motpose_lite.pt)")
@@ -897,6 +948,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--camera-info-topic", help="camera_info topic (default: found automatically)")
     parser.add_argument("--catalog", type=Path, help="object catalogue YAML")
     parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    parser.add_argument("--precision", default="auto", choices=PRECISIONS,
+                        help="compute precision (auto: bf16 where the CPU / GPU has bf16 units, else fp32)")
     parser.add_argument("--score-threshold", type=float, default=0.5)
     parser.add_argument("--pose-source", default="regressed", choices=("regressed", "pnp"))
     parser.add_argument(
@@ -931,7 +984,9 @@ def run(args: argparse.Namespace) -> int:
         if args.measure is not None:
             from motpose_core.eval.report import write_json
 
-            result = measure_replay(args.bag, args.checkpoint, args.device, repeats=3)
+            result = measure_replay(
+                args.bag, args.checkpoint, args.device, repeats=3, precision=args.precision
+            )
             write_json(args.measure, result)
             print(
                 f"replay {result['replay_fps']:.2f} frames/s, model {result['model_fps']:.2f} frames/s "
@@ -947,6 +1002,7 @@ def run(args: argparse.Namespace) -> int:
             args.pose_source,
             tuple(args.known_objects),
             args.debug_image,
+            args.precision,
         )
         res = replay(
             args.bag,

@@ -287,3 +287,63 @@ def test_replay_defaults_to_the_shipped_checkpoint(tmp_path, checkpoint, monkeyp
     monkeypatch.setattr(ckpt, "SHIPPED_CHECKPOINT", tmp_path / "models" / "missing.pt")
     assert cli_main(["replay", str(SAMPLE), "--out", str(tmp_path / "r2"), "--no-progress"]) == 1
     assert "shipped model" in capsys.readouterr().err
+
+
+# ---- prefetching and precision ---------------------------------------------------------------------
+
+def test_prefetched_keeps_order_and_runs_ahead():
+    import threading
+
+    from motpose_ros.replay import prefetched
+
+    produced: list[int] = []
+    ahead = threading.Event()
+
+    def items():
+        for i in range(6):
+            produced.append(i)
+            if i == 2:
+                ahead.set()
+            yield i
+
+    out = []
+    for value in prefetched(items(), depth=2):
+        if value == 0:
+            assert ahead.wait(5.0), "the producer did not run ahead of the consumer"
+        out.append(value)
+    assert out == list(range(6)) and produced == list(range(6))
+
+
+def test_prefetched_raises_the_producers_error_and_stops_on_early_exit():
+    from motpose_ros.replay import prefetched
+
+    def failing():
+        yield 1
+        raise ValueError("bad frame 2")
+
+    got = []
+    with pytest.raises(ValueError, match="bad frame 2"):
+        for value in prefetched(failing()):
+            got.append(value)
+    assert got == [1]
+
+    produced: list[int] = []
+
+    def endless():
+        i = 0
+        while True:
+            produced.append(i)
+            yield i
+            i += 1
+
+    for value in prefetched(endless(), depth=2):
+        if value == 3:
+            break
+    count = len(produced)
+    assert 4 <= count <= 4 + 3  # the consumer's 4, at most depth + 1 more: the producer stopped
+    assert len(produced) == count
+
+
+def test_replay_settings_pass_the_precision_to_the_node(checkpoint):
+    assert _settings(checkpoint).node_params().precision == "auto"
+    assert _settings(checkpoint, precision="fp32").node_params().precision == "fp32"
