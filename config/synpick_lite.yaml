@@ -52,6 +52,8 @@ data:
   val_stride: 8
   min_visib: 0.3
   augment: true             # DEVIATION: photometric jitter (small data set)
+  random_window_length: true  # DEVIATION: each batch's windows cut to a random length 1..T, so the
+                            # first frame of a sequence / after a buffer reset is trained too
   max_val_windows: 24       # DEVIATION: validate on a subset to keep epochs short
   val_score_threshold: 0.05 # the validation AUCs count detections scoring at least this (as deployed)
 

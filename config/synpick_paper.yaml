@@ -35,6 +35,7 @@ data:
   stride: 1
   val_stride: 8
   min_visib: 0.3
+  random_window_length: false  # every training window has T frames (the paper's)
 
 optim:
   lr: 1.0e-4

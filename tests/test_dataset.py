@@ -12,6 +12,7 @@ import torch
 from motpose_core.catalog import load_catalog
 from motpose_core.data import load_mask, read_sequence
 from motpose_core.data.dataset import (
+    RandomLengthCollate,
     WindowDataset,
     collate_windows,
     denormalise_points,
@@ -127,3 +128,29 @@ def test_augment_changes_colours_only(sequences) -> None:
 def test_accepts_paths(sequences) -> None:
     ds = WindowDataset([sequences[0].path.parent], window=2, image_size=SIZE, catalog=CATALOG)
     assert len(ds) == 6
+
+
+def test_random_length_collate_cuts_every_length_with_the_last_frame_supervised(sequences) -> None:
+    ds = WindowDataset(sequences, window=3, image_size=SIZE, catalog=CATALOG, min_visib=0.0)
+    items = [ds[0], ds[1]]
+    collate = RandomLengthCollate(collate_windows, 3)
+    torch.manual_seed(0)
+    lengths, last_frames = set(), set()
+    for _ in range(60):
+        images, targets = collate(items)
+        length = images.shape[1]
+        lengths.add(length)
+        assert images.shape == (2, length, 3, SIZE[1], SIZE[0])
+        for b, (full_images, full_targets) in enumerate(items):
+            ids = [t["im_id"] for t in targets[b]]
+            start = ids[0] - full_targets[0]["im_id"]
+            assert ids == list(range(ids[0], ids[0] + length))  # consecutive frames of the window
+            assert torch.equal(images[b], full_images[start:start + length])
+            kept = full_targets[start:start + length]
+            assert all(torch.equal(t["boxes"], f["boxes"]) for t, f in zip(targets[b], kept, strict=True))
+            last_frames.add((b, ids[-1]))  # the frame the main outputs (and the loss) are for
+    assert lengths == {1, 2, 3}
+    assert last_frames == {(b, f.im_id) for b in range(2) for f in ds.frames(b)}  # every frame supervised
+    with pytest.raises(ValueError, match="window must be a positive integer"):
+        RandomLengthCollate(collate_windows, 0)
+

@@ -40,6 +40,7 @@ def test_shipped_configs(repo_root):
     assert ycbv.model.num_queries == 20
     lite = load_train_config(repo_root / "config" / "synpick_lite.yaml")
     assert lite.model.backbone == "resnet18" and lite.image_size == (320, 240)
+    assert (paper.data.random_window_length, lite.data.random_window_length) == (False, True)
 
 
 @pytest.mark.parametrize(("section", "values", "field"), [
@@ -228,6 +229,25 @@ def test_early_stopping_validate_hook_and_step_log(tmp_path):
     steps = [r for r in records if r["type"] == "step"]
     assert len(steps) == 3 and {"loss", "loss_ce", "lr"} <= set(steps[0])
     assert [r["val"]["score"] for r in records if r["type"] == "epoch"] == [1.0, 1.0, 1.0]
+
+
+@pytest.mark.parametrize("all_frames", [False, True])
+def test_training_on_windows_of_random_length(tmp_path, all_frames):
+    lengths = []
+
+    def recording_collate(batch):
+        lengths.append({len(targets) for _, targets in batch})
+        return collate_toy(batch)
+
+    cfg = train_config_from_dict(tiny_config(tmp_path, optim={"epochs": 1, "steps_per_epoch": 8},
+                                             data={"random_window_length": True},
+                                             loss={"all_frames": all_frames}, log_every=1))
+    data = ToyWindows(4, 2, seed=7, repeat=4)
+    train(cfg, datasets=(data, None), collate_fn=recording_collate, progress=False)
+    assert all(len(batch) == 1 for batch in lengths)  # one length per batch
+    assert {n for batch in lengths for n in batch} == {1, 2}
+    steps = [json.loads(x) for x in (Path(cfg.out_dir) / "metrics.jsonl").read_text().splitlines()]
+    assert len([r for r in steps if r["type"] == "step" and math.isfinite(r["loss"])]) == 8
 
 
 def test_bench_measures_frames_per_second(tmp_path):

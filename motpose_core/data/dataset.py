@@ -4,10 +4,15 @@ Normalised image coordinates run from 0 at the image's left/top edge to 1 at its
 so they do not depend on the resolution: a pixel coordinate u (OpenCV, pixel centres at integers)
 becomes (u + 0.5) / W (`normalise_points` / `denormalise_points`). Boxes are BOP's visible boxes
 (x, y, w, h over whole pixels) as normalised cx, cy, w, h.
+
+`RandomLengthCollate` (training option `data.random_window_length`) cuts each batch's windows to
+one random length 1..T (consecutive frames, the last supervised), so a fused model also learns the
+outputs it gives with fewer past frames.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from collections.abc import Sequence as SequenceOf
 from pathlib import Path
 
@@ -126,3 +131,28 @@ class WindowDataset(Dataset):
 def collate_windows(batch: list[tuple[torch.Tensor, list[dict]]]) -> tuple[torch.Tensor, list[list[dict]]]:
     """Stack windows: images (B, T, 3, H, W) and targets as B lists of T dicts."""
     return torch.stack([images for images, _ in batch]), [targets for _, targets in batch]
+
+
+class RandomLengthCollate:
+    """A collate function over windows cut to one random length per batch (`data.random_window_length`).
+
+    Each batch draws L uniformly from 1..`window`; each item keeps L consecutive frames of its
+    per-frame parts (images (T, ...) and the T target dicts) from a random start in 0..T-L, then
+    `collate_fn` stacks them (torch's RNG, seeded per DataLoader worker). The supervised frame is
+    the kept run's last, every frame of a window can be it, and the frames kept are consecutive, so
+    the model's relative frame encoding sees their true offsets L-1..1. L = 1 trains the output a
+    fused model gives at the first frame of a sequence or after a buffer reset (the streaming
+    predictor's single-frame output). One length per batch keeps the batch a dense (B, L, ...)
+    tensor, without padding or masks.
+    """
+
+    def __init__(self, collate_fn: Callable[[list], tuple], window: int) -> None:
+        if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+            raise ValueError(f"window must be a positive integer, got {window!r}")
+        self.collate_fn, self.window = collate_fn, window
+
+    def __call__(self, batch: list[tuple]) -> tuple:
+        length = int(torch.randint(1, self.window + 1, ()).item())
+        starts = torch.randint(0, self.window - length + 1, (len(batch),)).tolist()
+        return self.collate_fn([tuple(part[start:start + length] for part in item)
+                                for start, item in zip(starts, batch, strict=True)])

@@ -45,6 +45,10 @@ class DataConfig:
     val_stride: int = 8  # the same for validation windows
     min_visib: float = 0.3  # objects less visible than this are not targets
     augment: bool = False  # photometric jitter of training windows (the paper names no augmentation)
+    # Cut each training batch's windows to one random length 1..T (consecutive frames, the last one
+    # supervised), so a fused model also learns its outputs with fewer past frames: at the first frame
+    # of a sequence and after a buffer reset (data.RandomLengthCollate). Off in the paper's recipe.
+    random_window_length: bool = False
     max_train_windows: int | None = None  # use at most this many training windows (evenly spread)
     max_val_windows: int | None = None
     # Each epoch, also stream the validation sequences through the model and report ADD-S / ADD(-S)

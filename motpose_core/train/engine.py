@@ -234,10 +234,15 @@ def build_datasets(cfg: TrainConfig, catalog, sequences: tuple[list, list] | Non
 
 
 def build_loader(dataset: Dataset, cfg: TrainConfig, info: distributed.DistInfo, shuffle: bool,
-                 device: torch.device, collate_fn: Callable | None = None) -> DataLoader:
-    """Batches of `optim.batch_size` windows of this process's shard (collate_windows by default)."""
-    if collate_fn is None:
-        from motpose_core.data.dataset import collate_windows as collate_fn
+                 device: torch.device, collate_fn: Callable | None = None,
+                 random_length: bool = False) -> DataLoader:
+    """Batches of `optim.batch_size` windows of this process's shard (collate_windows by default);
+    with `random_length` each batch's windows are cut to one random length 1..T (RandomLengthCollate)."""
+    from motpose_core.data.dataset import RandomLengthCollate, collate_windows
+
+    collate_fn = collate_windows if collate_fn is None else collate_fn
+    if random_length and cfg.window > 1:
+        collate_fn = RandomLengthCollate(collate_fn, cfg.window)
     sampler = DistributedSampler(dataset, num_replicas=info.world_size, rank=info.rank, shuffle=shuffle,
                                  seed=cfg.seed)
     return DataLoader(dataset, batch_size=cfg.optim.batch_size, sampler=sampler, collate_fn=collate_fn,
@@ -380,7 +385,8 @@ class Trainer:
             from motpose_core.train.validation import pose_validator
 
             validate_fn = pose_validator(val_seqs, catalog, cfg.data.val_score_threshold)
-        self.train_loader = build_loader(train_ds, cfg, self.info, True, self.device, collate_fn)
+        self.train_loader = build_loader(train_ds, cfg, self.info, True, self.device, collate_fn,
+                                         cfg.data.random_window_length)
         self.val_loader = None
         if val_ds is not None:
             self.val_loader = build_loader(val_ds, cfg, self.info, False, self.device, collate_fn)
@@ -396,7 +402,9 @@ class Trainer:
         net: nn.Module = self.model
         if self.info.enabled:
             ids = [self.device.index] if self.device.type == "cuda" else None
-            net = DistributedDataParallel(self.model, device_ids=ids)
+            # a one-frame batch (random window lengths) leaves the fusion modules without gradients
+            net = DistributedDataParallel(self.model, device_ids=ids,
+                                          find_unused_parameters=cfg.data.random_window_length)
         self.net = net
         self.runner = StepRunner(net, self.criterion, self.optimizer, self.scheduler, self.device, cfg)
         self.validate_fn = validate_fn
