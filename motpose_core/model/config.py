@@ -68,6 +68,11 @@ class ModelConfig:
     # convergence aid (not in the paper): every query's embedding also reads a grid sampled from the
     # stride-8 map inside its box (model.roi), the layout inside the object that attention pools away
     roi_features: bool = False
+    # convergence aid (not in the paper): a dense head (model.dense_head) on the backbone map of this
+    # stride, trained per pixel to the class and normalised object coordinates (criterion dense_cls /
+    # dense_coords); 0 = none. 8 = layer2's map; the backbone's output stride (16 with
+    # backbone_stages 3, else 32) = the projected map the transformer reads. Training only.
+    dense_stride: int = 0
     source: str = field(default="<memory>", compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -86,6 +91,11 @@ class ModelConfig:
     @property
     def use_tofm_pose(self) -> bool:
         return self.temporal_fusion and self.tofm_pose
+
+    @property
+    def backbone_stride(self) -> int:
+        """Stride of the backbone's output map: 16 with 3 stages, 32 with 4."""
+        return 16 if self.backbone_stages == 3 else 32
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad field."""
@@ -123,6 +133,9 @@ class ModelConfig:
         if self.query_selection and self.d_model % 8 != 0:
             _fail(where, "d_model", f"must be divisible by 8 with query_selection (box sine encoding), "
                   f"got {self.d_model}")
+        if isinstance(self.dense_stride, bool) or self.dense_stride not in (0, 8, self.backbone_stride):
+            _fail(where, "dense_stride", f"must be 0 (no dense head), 8 (layer2) or the backbone's stride "
+                  f"{self.backbone_stride}, got {self.dense_stride!r}")
         if self.temporal_fusion and self.window < 2:
             _fail(where, "window", f"must be >= 2 with temporal_fusion, got {self.window}")
         for name in ("f_train", "depth_prior", "tefm_norm_init", "rotation_init_norm"):

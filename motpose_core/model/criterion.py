@@ -14,6 +14,12 @@ weight `eos_coef`, to the class of the smallest ground-truth box containing the 
 query selection, `enc_bbox` / `enc_giou` train the box every such cell proposes (`enc_boxes`) to that
 ground-truth box (L1 and 1 - GIoU, averaged over the covered cells).
 
+Not in the paper either, off by default: `dense_cls` and `dense_coords`, the losses of the model's dense
+head (`dense_stride`; targets from `data.dense_targets`): per-cell class NLL over every cell (background
+included, unweighted) and the L1 of the normalised object coordinates, averaged over the cells and axes
+with a valid coordinate. Symmetric objects get no coordinate loss (their object frame is ambiguous up to
+the symmetry, which the catalogue does not describe); their cells still train the class.
+
 Normalisation (DETR): sums over matched objects are divided by the number of ground-truth objects,
 averaged over the data-parallel group. Our choices where the paper is silent: keypoint L1 is summed over
 (x, y) and averaged over the 32 points of an object; translation L2 is the squared distance in metres;
@@ -50,13 +56,16 @@ class LossWeights:
     enc_cls: float = 0.0  # not in the paper: dense encoder class loss (module docstring)
     enc_bbox: float = 0.0  # not in the paper: dense encoder box L1 (query selection's proposals)
     enc_giou: float = 0.0  # not in the paper: dense encoder box GIoU
+    dense_cls: float = 0.0  # not in the paper: per-pixel class NLL of the dense head
+    dense_coords: float = 0.0  # not in the paper: per-pixel object-coordinate L1 of the dense head
 
     def per_term(self) -> dict[str, float]:
         """Weight of each loss key the criterion returns (both pose parts share the pose weight)."""
         return {"loss_ce": self.cls, "loss_bbox": self.bbox, "loss_giou": self.giou,
                 "loss_kp": self.keypoints, "loss_cr": self.cross_ratio, "loss_t": self.pose,
                 "loss_rot": self.pose, "loss_temporal": self.temporal, "loss_enc_cls": self.enc_cls,
-                "loss_enc_bbox": self.enc_bbox, "loss_enc_giou": self.enc_giou}
+                "loss_enc_bbox": self.enc_bbox, "loss_enc_giou": self.enc_giou,
+                "loss_dense_cls": self.dense_cls, "loss_dense_coords": self.dense_coords}
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -165,12 +174,15 @@ class SetCriterion(nn.Module):
         return cls(catalog.num_classes, matcher, points, symmetric, weights, eos_coef, cr_min_edge)
 
     def forward(self, outputs: dict, targets: list[dict[str, torch.Tensor]],
-                frame_targets: list[list[dict[str, torch.Tensor]]] | None = None) -> dict[str, torch.Tensor]:
+                frame_targets: list[list[dict[str, torch.Tensor]]] | None = None,
+                window_targets: list[list[dict[str, torch.Tensor]]] | None = None) -> dict[str, torch.Tensor]:
         """Loss terms (unweighted, aux layers suffixed `_0`, `_1`, ...) plus `loss`, the weighted total.
 
         `targets` holds one dict per image of the frame the outputs are for (labels, boxes, keypoints, R, t).
         With `outputs["frame_outputs"]` (earlier frames of the window), `frame_targets` holds their
         targets in the same order and every term is the mean over the supervised frames.
+        `window_targets` (the targets of every frame of the window, oldest first) lets the dense head's
+        loss supervise every frame the backbone saw; without it, the supervised frames.
         """
         pairs = [(outputs, targets)]
         if "frame_outputs" in outputs:
@@ -191,6 +203,9 @@ class SetCriterion(nn.Module):
                 losses["loss_enc_cls"] = self.encoder_class_loss(outputs["enc_logits"], frame_targets, cells)
             if "enc_boxes" in outputs:
                 losses.update(self.encoder_box_loss(outputs["enc_boxes"], frame_targets, cells))
+        if "dense_logits" in outputs:
+            pixel_frames = window_targets if window_targets is not None else [t for _, t in pairs]
+            losses.update(self.dense_loss(outputs["dense_logits"], outputs["dense_coords"], pixel_frames))
         losses["loss"] = self.weighted_total(losses)
         return losses
 
@@ -282,6 +297,33 @@ class SetCriterion(nn.Module):
         giou = torch.diag(generalized_box_iou(box_cxcywh_to_xyxy(pred), box_cxcywh_to_xyxy(goal)))
         return {"loss_enc_bbox": F.l1_loss(pred, goal, reduction="none").sum(-1).mean(),
                 "loss_enc_giou": (1.0 - giou).mean()}
+
+    def dense_loss(self, logits: torch.Tensor, coords: torch.Tensor,
+                   frame_targets: list[list[dict[str, torch.Tensor]]]) -> dict[str, torch.Tensor]:
+        """The dense head's per-cell class NLL and coordinate L1 (module docstring): logits (B, T, h, w, C+1)
+        and coords (B, T, h, w, 3) against the dense targets of the last F <= T frames (oldest first; one
+        dict per image each, `data.dense_targets`)."""
+        frames = len(frame_targets)
+        logits = logits[:, logits.shape[1] - frames:].float()  # (B, F, h, w, C+1)
+        coords = coords[:, coords.shape[1] - frames:].float()  # (B, F, h, w, 3)
+
+        def stacked(key: str) -> torch.Tensor:  # (B, F, ...)
+            if key not in frame_targets[0][0]:
+                raise ValueError(f"the dense head's outputs need dense targets ('{key}'): build the "
+                                 "training windows with dense_stride = model.dense_stride")
+            return torch.stack([torch.stack([t[key] for t in targets]) for targets in frame_targets],
+                               dim=1).to(logits.device)
+
+        labels = stacked("dense_labels").long()  # (B, F, h, w)
+        if labels.shape[2:] != logits.shape[2:4]:
+            raise ValueError(f"dense targets of {labels.shape[3]}x{labels.shape[2]} cells for a dense head "
+                             f"map of {logits.shape[3]}x{logits.shape[2]}: the targets' stride must be the "
+                             "model's dense_stride")
+        symmetric = torch.cat([self.symmetric, self.symmetric.new_zeros(1)])[labels]  # background: False
+        valid = stacked("dense_coord_mask") & ~symmetric  # (B, F, h, w)
+        error = (coords - stacked("dense_coords").float()).abs().sum(-1) * valid  # (B, F, h, w)
+        return {"loss_dense_cls": F.cross_entropy(logits.flatten(0, 3), labels.flatten()),
+                "loss_dense_coords": error.sum() / (3.0 * valid.sum()).clamp(min=1.0)}
 
     def box_losses(self, boxes: torch.Tensor, tgt_boxes: torch.Tensor,
                    num_boxes: float) -> dict[str, torch.Tensor]:

@@ -25,6 +25,9 @@ A disabled module is the identity; with no past frame the result is the single-f
     `encoder_class_head` enc_logits (B, T, h, w, C+1): a class per encoder cell of every frame (a
     training aid, and with query selection the score that selects the queries); with
     `query_selection` also enc_boxes (B, T, h, w, 4), the box each encoder cell proposes (cxcywh).
+    With the config's `dense_stride`, in training mode only: dense_logits (B, T, h, w, C+1) and
+    dense_coords (B, T, h, w, 3), the dense head's class and normalised object coordinates per cell
+    of the backbone map of that stride (a training aid; inference never runs the head).
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from torch import nn
 
 from motpose_core.model.backbone import Backbone
 from motpose_core.model.config import ModelConfig
+from motpose_core.model.dense_head import DenseHead
 from motpose_core.model.heads import POSE_DIM, DetectionHeads, PoseHeads, decode_pose
 from motpose_core.model.position_encoding import PositionEmbeddingSine, relative_frame_encoding
 from motpose_core.model.preprocess import normalize_images
@@ -71,6 +75,11 @@ class MOTPose(nn.Module):
         # RFE of the offsets T-1, ..., 1 (oldest past frame first); P past frames use the last P rows.
         offsets = torch.arange(cfg.window - 1, 0, -1)
         self.register_buffer("past_rfe", relative_frame_encoding(offsets, d), persistent=False)  # (T-1, d)
+        # Built last, so that every other module starts as in the same model without it (same seed).
+        self.dense_head = None
+        if cfg.dense_stride:
+            channels = self.backbone.body.stride8_channels if cfg.dense_stride == 8 else d
+            self.dense_head = DenseHead(channels, cfg.num_classes)
 
     # ---- single-frame path -------------------------------------------------------------------
     def encode_frames(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -84,26 +93,35 @@ class MOTPose(nn.Module):
         """(M, 3, H, W) -> decoder outputs (L, M, N, d), the dense encoder outputs ("enc_logits"
         (M, h, w, C+1), with query selection "enc_boxes" (M, h, w, 4); empty without the encoder
         class head, and without `dense_outputs` unless query selection needs them) and the
-        reference boxes (M, N, 4) or None."""
+        reference boxes (M, N, 4) or None. With `dense_outputs` in training mode the dense head's
+        outputs join them (`_pixel_outputs`)."""
         normalized = normalize_images(images)
-        if self.roi is None:
+        pixel_head = dense_outputs and self.training and self.dense_head is not None
+        if self.roi is None and not (pixel_head and self.cfg.dense_stride == 8):
             features, fine = self.backbone(normalized), None  # (M, d, h, w)
         else:
             features, fine = self.backbone.forward_with_stride8(normalized)  # ..., (M, C2, h8, w8)
+        pixel = self._pixel_outputs(features, fine) if pixel_head else {}
         pos = self.position(features)
         if not self.cfg.query_selection:
             hs, memory = self.transformer(features, pos, self.query_embed.weight)  # learned queries
-            dense = {}
+            dense = dict(pixel)
             if dense_outputs and self.encoder_class_head is not None:
                 dense["enc_logits"] = self.encoder_class_head(memory.unflatten(1, features.shape[-2:]))
             return self._add_roi(hs, fine, None), dense, None
         memory, pos = self.transformer.encode(features, pos)  # (M, hw, d) each
         memory_grid = memory.unflatten(1, features.shape[-2:])  # (M, h, w, d)
         dense = {"enc_logits": self.encoder_class_head(memory_grid),
-                 "enc_boxes": self.query_selection.proposals(memory_grid)}
+                 "enc_boxes": self.query_selection.proposals(memory_grid), **pixel}
         tgt, query_pos, reference = self.query_selection(memory_grid, dense["enc_logits"], dense["enc_boxes"])
         hs = self.transformer.decode(tgt, memory, pos, query_pos)
         return self._add_roi(hs, fine, reference), dense, reference
+
+    def _pixel_outputs(self, features: torch.Tensor, fine: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        """The dense head's "dense_logits" (M, h, w, C+1) and "dense_coords" (M, h, w, 3) on the map of
+        `dense_stride`: layer2's (M, C2, h8, w8) for 8, else the projected map (M, d, h, w)."""
+        logits, coords = self.dense_head(fine if self.cfg.dense_stride == 8 else features)
+        return {"dense_logits": logits, "dense_coords": coords}
 
     def _add_roi(self, hs: torch.Tensor, fine: torch.Tensor | None,
                  reference: torch.Tensor | None) -> torch.Tensor:
