@@ -36,7 +36,8 @@
     # reliable (a driver with the default QoS; no fragments lost between processes), best effort
     # otherwise (a driver with the sensor-data QoS), re-checked while active.
     qos_reliability: auto
-    # History depth (keep last N); 0 = auto: 1 live, queue_limit lossless.
+    # History depth (keep last N); 0 = auto: 5 live (the node keeps only the newest frame, but a short
+    # history lets no frame fall out of DDS while the callbacks wait for the GIL), queue_limit lossless.
     qos_depth: 0
     # false (live): frames arriving while the model is busy are dropped (the newest is kept).
     # true (bag replay): every frame is queued and processed in order, and the input QoS is

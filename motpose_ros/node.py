@@ -407,7 +407,11 @@ class MotposeNode(LifecycleNode):
         """Live mode with qos_reliability auto: re-subscribe when the publishers' reliability changed
         (a reliable camera driver appeared, or a best-effort one that a reliable subscription would
         not hear)."""
-        if not self._active or self.params.lossless or self.params.qos_reliability != "auto":
+        if not self._active:
+            return
+        if self._image_reliable:
+            self._warn_best_effort_publishers()
+        if self.params.lossless or self.params.qos_reliability != "auto":
             return
         publishers_reliable = self._publishers_reliable()
         if publishers_reliable is None or publishers_reliable == self._image_reliable:
@@ -415,6 +419,19 @@ class MotposeNode(LifecycleNode):
         self._subscribe_inputs(publishers_reliable)
         self.get_logger().info(
             f"input QoS follows the publishers of {self._image_topic()}: {self._qos_text()}")
+
+    def _warn_best_effort_publishers(self) -> None:
+        """A reliable subscription does not hear a best-effort publisher: say so instead of silence."""
+        topic = self._image_topic()
+        lossy = [i.node_name for i in self.get_publishers_info_by_topic(topic)
+                 if i.qos_profile.reliability != ReliabilityPolicy.RELIABLE]
+        if lossy:
+            names = ", ".join(sorted(set(lossy)))
+            self._warning("incompatible publisher",
+                          f"{topic}: publisher(s) {names} offer best effort, which the reliable "
+                          f"subscription ({self._qos_text()}) does not receive; publish reliable (e.g. "
+                          "ros2 bag play --qos-profile-overrides-path) or set qos_reliability: "
+                          "best_effort without lossless")
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         if not self._stop_processing():

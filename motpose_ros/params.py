@@ -28,6 +28,8 @@ from motpose_core.catalog import CatalogError, ObjectCatalog
 
 RELIABILITIES = ("auto", "best_effort", "reliable")
 LOSSLESS_MIN_DEPTH = 10  # lossless mode: the shallowest explicit qos_depth accepted
+LIVE_AUTO_DEPTH = 5  # live mode, qos_depth 0: a few frames, so that none falls out of DDS's history while
+# the executor waits (the GIL); the node itself still keeps only the newest
 POSE_SOURCES = ("regressed", "pnp")
 PRECISIONS = ("auto", "fp32", "bf16")  # motpose_core.precision; fp16 is left to training on CUDA
 RUNTIME = frozenset({"known_objects", "score_threshold", "max_gap_s"})
@@ -74,7 +76,7 @@ DESCRIPTIONS: dict[str, str] = {
     "max_gap_s": "reset the temporal buffer when consecutive stamps are further apart (runtime-changeable)",
     "qos_reliability": "image / camera_info subscription reliability: auto (lossless: reliable; live: "
                        "reliable when every publisher is, else best effort), best_effort or reliable",
-    "qos_depth": "image / camera_info subscription history depth, keep last N (0 = auto: 1 live, "
+    "qos_depth": "image / camera_info subscription history depth, keep last N (0 = auto: 5 live, "
                  "queue_limit lossless)",
     "lossless": "queue and process every frame in order (bag replay) instead of dropping while busy",
     "queue_limit": "lossless mode: most frames waiting for the model; a frame arriving at a full queue "
@@ -212,10 +214,10 @@ def apply_updates(params: NodeParams, changes: dict[str, Any], active: bool) -> 
 
 
 def input_depth(params: NodeParams) -> int:
-    """The input history depth: qos_depth, or for 0 (auto) 1 live and queue_limit lossless."""
+    """The input history depth: qos_depth, or for 0 (auto) LIVE_AUTO_DEPTH live and queue_limit lossless."""
     if params.qos_depth:
         return params.qos_depth
-    return params.queue_limit if params.lossless else 1
+    return params.queue_limit if params.lossless else LIVE_AUTO_DEPTH
 
 
 def input_reliable(params: NodeParams, publishers_reliable: bool | None = None) -> bool:

@@ -97,7 +97,8 @@ def running_node(ros, log_path, params, ready: bool = True, compressed: bool = F
 
 @pytest.fixture(scope="module")
 def live(ros, checkpoint, tmp_path_factory):
-    """One live-mode node (config/node.yaml defaults: best effort, keep last 1) for several tests."""
+    """One live-mode node (config/node.yaml defaults: auto QoS, i.e. best effort for this best-effort
+    harness, keep last 5) for several tests."""
     log = tmp_path_factory.mktemp("live") / "node.log"
     params = {"checkpoint": str(checkpoint), "score_threshold": 0.0, "max_gap_s": 1.0}
     with running_node(ros, log, params) as pair:

@@ -119,7 +119,7 @@ def test_setup_py_installs_the_launch_file():
 def test_auto_qos_follows_the_mode():
     live, lossless = NodeParams(), NodeParams(lossless=True)
     assert (live.qos_reliability, live.qos_depth) == ("auto", 0)
-    assert input_depth(live) == 1 and input_depth(lossless) == lossless.queue_limit == 100
+    assert input_depth(live) == 5 and input_depth(lossless) == lossless.queue_limit == 100
     assert input_reliable(lossless) and input_reliable(lossless, publishers_reliable=False)
     assert not input_reliable(live)  # no publisher known: best effort matches every publisher
     assert input_reliable(live, publishers_reliable=True) and not input_reliable(live, False)

@@ -61,13 +61,18 @@ if ! stamp_ok project "$h"; then
   stamp_set project "$h"
 fi
 
-h=$(hash_of interfaces/vision_msgs/CMakeLists.txt interfaces/vision_msgs/package.xml interfaces/vision_msgs/msg/*.msg tools/build_interfaces.sh)
-if stamp_ok vision_msgs "$h" && "$VENV/bin/python" -c "import vision_msgs.msg" 2>/dev/null; then
-  :
-elif [ ! -f "$VENV/.stamp-vision_msgs" ] && "$VENV/bin/python" -c "import vision_msgs.msg" 2>/dev/null; then
-  step "vision_msgs is importable already (system ROS): not building ours"
-  stamp_set vision_msgs "$h"
-else
+# interface_package PKG: build interfaces/PKG into the venv unless PKG.msg is importable already
+# (a system ROS) or our build of it is current (its stamp: a hash of its files and the build script).
+interface_package() {
+  local pkg=$1 h h2
+  h=$(hash_of $(find "interfaces/$pkg" -type f | sort) tools/build_interfaces.sh)
+  if stamp_ok "$pkg" "$h" && "$VENV/bin/python" -c "import $pkg.msg" 2>/dev/null; then
+    return
+  elif [ ! -f "$VENV/.stamp-$pkg" ] && "$VENV/bin/python" -c "import $pkg.msg" 2>/dev/null; then
+    step "$pkg is importable already (system ROS): not building ours"
+    stamp_set "$pkg" "$h"
+    return
+  fi
   if [ $SYSTEM_ROS = 0 ]; then
     h2=$(hash_of requirements-ros-build.txt)
     if ! stamp_ok ros-build "$h2"; then
@@ -76,33 +81,14 @@ else
       stamp_set ros-build "$h2"
     fi
   fi
-  step "building the vision_msgs interface package"
-  bash tools/build_interfaces.sh "$VENV" $SYSTEM_ROS || fail "build the vision_msgs interface package (log: build/vision_msgs/build.log)"
-  "$VENV/bin/python" -c "import vision_msgs.msg" || fail "import vision_msgs.msg after building it"
-  stamp_set vision_msgs "$h"
-fi
-
-# tf2_msgs (TFMessage for publish_tf), built the same way when it is not importable.
-h=$(hash_of interfaces/tf2_msgs/CMakeLists.txt interfaces/tf2_msgs/package.xml interfaces/tf2_msgs/msg/*.msg interfaces/tf2_msgs/srv/*.srv tools/build_interfaces.sh)
-if stamp_ok tf2_msgs "$h" && "$VENV/bin/python" -c "import tf2_msgs.msg" 2>/dev/null; then
-  :
-elif [ ! -f "$VENV/.stamp-tf2_msgs" ] && "$VENV/bin/python" -c "import tf2_msgs.msg" 2>/dev/null; then
-  step "tf2_msgs is importable already (system ROS): not building ours"
-  stamp_set tf2_msgs "$h"
-else
-  if [ $SYSTEM_ROS = 0 ]; then
-    h2=$(hash_of requirements-ros-build.txt)
-    if ! stamp_ok ros-build "$h2"; then
-      step "installing the interface build tools (requirements-ros-build.txt)"
-      "${PIP[@]}" -r requirements-ros-build.txt || fail "install requirements-ros-build.txt"
-      stamp_set ros-build "$h2"
-    fi
-  fi
-  step "building the tf2_msgs interface package"
-  bash tools/build_interfaces.sh "$VENV" $SYSTEM_ROS tf2_msgs || fail "build the tf2_msgs interface package (log: build/tf2_msgs/build.log)"
-  "$VENV/bin/python" -c "import tf2_msgs.msg" || fail "import tf2_msgs.msg after building it"
-  stamp_set tf2_msgs "$h"
-fi
+  step "building the $pkg interface package"
+  bash tools/build_interfaces.sh "$VENV" $SYSTEM_ROS "$pkg" \
+    || fail "build the $pkg interface package (log: build/$pkg/build.log)"
+  "$VENV/bin/python" -c "import $pkg.msg" || fail "import $pkg.msg after building it"
+  stamp_set "$pkg" "$h"
+}
+interface_package vision_msgs
+interface_package tf2_msgs  # TFMessage, for publish_tf
 
 "$VENV/bin/python" -c "import rclpy, vision_msgs.msg, tf2_msgs.msg, torch, rosbags, pybullet" 2>/dev/null \
   || fail "final import check (rclpy, vision_msgs.msg, tf2_msgs.msg, torch, rosbags, pybullet)"
