@@ -35,7 +35,9 @@ def _pipeline(checkpoint, resets=None, fallbacks=None, **params) -> FramePipelin
     values = {"checkpoint": str(checkpoint), "score_threshold": 0.0, "max_gap_s": 1.0, **params}
     on_reset = resets.append if resets is not None else None
     on_fallback = (lambda K, size: fallbacks.append((K, size))) if fallbacks is not None else None
-    return FramePipeline(NodeParams(**values), CATALOG, on_reset=on_reset, on_fallback=on_fallback)
+    pipeline = FramePipeline(NodeParams(**values), CATALOG, on_reset=on_reset, on_fallback=on_fallback)
+    pipeline.predictor.duplicate_iou = None  # every query: the random model's are near duplicates
+    return pipeline
 
 
 def _step(pipeline, stamp: float, frame_id: str = "cam", image: np.ndarray = IMAGE, outputs=FRAME_OUTPUTS):

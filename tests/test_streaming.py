@@ -15,7 +15,13 @@ from motpose_core.device import resolve_device
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.motpose import MOTPose
 from motpose_core.model.pnp import apply_pnp, solve_pnp
-from motpose_core.model.postprocess import Detection, apply_known_objects, postprocess
+from motpose_core.model.postprocess import (
+    DUPLICATE_IOU,
+    Detection,
+    apply_known_objects,
+    postprocess,
+    suppress_duplicates,
+)
 from motpose_core.model.preprocess import prepare_image
 from motpose_core.model.streaming import StreamingPredictor
 
@@ -109,7 +115,11 @@ def test_step_returns_detections_in_the_callers_pixels(catalog):
     K_big = npg.scale_intrinsics(K_NP, 2.0, 2.0)
     raw = StreamingPredictor(model, catalog).step_raw(big, K_big)
     dets = stream.step(big, K_big)
-    assert len(dets) == N and all(isinstance(d, Detection) for d in dets)
+    every_query = StreamingPredictor(model, catalog, score_threshold=0.0, duplicate_iou=None).step(big, K_big)
+    assert len(every_query) == N and all(isinstance(d, Detection) for d in dets)
+    kept = postprocess(raw, (2 * W, 2 * H), score_threshold=0.0)[0]  # duplicates suppressed, as in step
+    assert [(d.query, d.obj_id) for d in dets] == [(k.query, k.obj_id) for k in kept]
+    assert 1 <= len(dets) < N  # the random model's queries give duplicates
     assert [d.score for d in dets] == sorted((d.score for d in dets), reverse=True)
     d = dets[0]
     q = d.query
@@ -156,6 +166,47 @@ def test_postprocess_threshold_and_pixels():
     assert [(d.obj_id, d.query) for d in dets] == [(2, 0), (1, 2)]
     assert np.allclose(dets[0].box_xyxy, [40, 15, 60, 35]) and np.allclose(dets[0].keypoints, [24.5, 12.0])
     assert postprocess(out, (100, 50), score_threshold=0.4, known=Counter({1: 1}))[0][0].obj_id == 1
+
+
+def test_suppress_duplicates_keeps_the_best_of_each_overlapping_same_class_group():
+    boxes = torch.tensor([[0.0, 0.0, 10.0, 10.0],  # 0: class 0
+                          [0.5, 0.0, 10.5, 10.0],  # 1: class 0, IoU 0.9 with 0, higher score
+                          [0.0, 0.0, 10.0, 10.0],  # 2: class 1, the same box as 0: another class
+                          [6.0, 0.0, 16.0, 10.0],  # 3: class 0, IoU 0.25 with 0: a second object
+                          [0.0, 0.0, 10.0, 10.0]])  # 4: class 1, same box and score as 2
+    labels = torch.tensor([0, 0, 1, 0, 1])
+    scores = torch.tensor([0.8, 0.9, 0.7, 0.6, 0.7])
+    assert suppress_duplicates(boxes, labels, scores).tolist() == [1, 2, 3]  # tie: the lower index
+    assert suppress_duplicates(boxes, labels, scores, iou_threshold=0.95).tolist() == [1, 0, 2, 3]
+    assert suppress_duplicates(boxes[:0], labels[:0], scores[:0]).tolist() == []
+    assert DUPLICATE_IOU == 0.7
+
+
+def _outputs(class_probs: list[list[float]], boxes: list[list[float]]) -> dict:
+    """Raw outputs of one image whose queries have these class probabilities (last: no object)
+    and cxcywh boxes."""
+    n = len(boxes)
+    return {"pred_logits": torch.tensor(class_probs).log()[None], "pred_boxes": torch.tensor(boxes)[None],
+            "pred_keypoints": torch.full((1, n, 32, 2), 0.5), "pred_R": torch.eye(3).expand(1, n, 3, 3),
+            "pred_t": torch.tensor([[[0.0, 0.0, 1.0]] * n])}
+
+
+def test_postprocess_suppresses_duplicates_before_the_known_object_limits():
+    probs = [[0.90, 0.05, 0.05],  # query 0: obj 1 at the left
+             [0.85, 0.05, 0.10],  # query 1: obj 1 again, nearly the same box: a duplicate
+             [0.80, 0.05, 0.15],  # query 2: a second obj 1 at the right
+             [0.05, 0.90, 0.05],  # query 3: obj 2, the same box as query 0
+             [0.05, 0.85, 0.10]]  # query 4: obj 2 at the right, IoU 0 with query 3
+    boxes = [[0.2, 0.5, 0.2, 0.4], [0.21, 0.5, 0.2, 0.4], [0.7, 0.5, 0.2, 0.4], [0.2, 0.5, 0.2, 0.4],
+             [0.7, 0.5, 0.2, 0.4]]
+    out = _outputs(probs, boxes)
+    dets = postprocess(out, (100, 50))[0]
+    assert [(d.obj_id, d.query) for d in dets] == [(1, 0), (2, 3), (2, 4), (1, 2)]
+    assert len(postprocess(out, (100, 50), duplicate_iou=None)[0]) == 5
+    known = postprocess(out, (100, 50), known=Counter({1: 2}))[0]  # the duplicate takes no slot
+    assert [(d.obj_id, d.query) for d in known] == [(1, 0), (1, 2)]
+    known = postprocess(out, (100, 50), known=Counter({1: 1, 2: 1}))[0]
+    assert [(d.obj_id, d.query) for d in known] == [(1, 0), (2, 3)]
 
 
 def test_pnp_recovers_the_pose_from_exact_keypoints(catalog):

@@ -1,8 +1,16 @@
-"""Turning raw model outputs into detections: scores, known-object filtering, pixel units.
+"""Turning raw model outputs into detections: scores, duplicate suppression, known-object filtering,
+pixel units.
 
 `apply_known_objects` is shared by evaluation, the streaming predictor and the ROS node: when the
 objects in the scene are known (a list of object ids, with repetition for several instances),
 other classes cannot be predicted and no class gets more instances than listed.
+
+`suppress_duplicates` removes the duplicates an under-trained DETR gives (several queries on one
+object): among detections of the same class whose 2-D boxes overlap with IoU above
+`DUPLICATE_IOU` (0.7), only the highest-scoring one stays (greedy class-wise non-maximum
+suppression; ties go to the lower query index, so the result is deterministic). Distinct objects of
+one class rarely overlap that much: their visible boxes differ. `postprocess` applies it after the
+score threshold and before the known-object limits, so a duplicate never takes an instance slot.
 """
 
 from __future__ import annotations
@@ -13,7 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from motpose_core.model.matcher import box_cxcywh_to_xyxy
+from motpose_core.model.matcher import box_cxcywh_to_xyxy, box_iou
+
+DUPLICATE_IOU = 0.7  # same-class boxes overlapping more than this are one object
 
 
 @dataclass
@@ -65,11 +75,30 @@ def _like(x: torch.Tensor, is_numpy: bool) -> Mask:
     return x.cpu().numpy() if is_numpy else x
 
 
+def suppress_duplicates(boxes: torch.Tensor, labels: torch.Tensor, scores: torch.Tensor,
+                        iou_threshold: float = DUPLICATE_IOU) -> torch.Tensor:
+    """Class-wise greedy NMS: xyxy boxes (n, 4), labels (n,), scores (n,) -> indices of the kept
+    detections (k,), best first. A detection is dropped when a kept one of its class with a higher
+    score (equal: a lower index) overlaps its box with IoU > `iou_threshold`."""
+    order = torch.sort(scores, descending=True, stable=True).indices  # (n,)
+    iou, _ = box_iou(boxes[order].float(), boxes[order].float())  # (n, n)
+    sorted_labels = labels[order]
+    duplicate = (iou > iou_threshold) & (sorted_labels[:, None] == sorted_labels[None, :])  # (n, n)
+    keep = torch.ones(len(order), dtype=torch.bool)
+    for i in range(len(order)):
+        if keep[i]:
+            keep[i + 1:] &= ~duplicate[i, i + 1:]
+    return order[keep]
+
+
 def postprocess(outputs: dict, image_size: tuple[int, int], score_threshold: float = 0.5,
-                known: Counter | None = None) -> list[list[Detection]]:
+                known: Counter | None = None, duplicate_iou: float | None = DUPLICATE_IOU
+                ) -> list[list[Detection]]:
     """Batched outputs -> per image the detections with score >= threshold, best first.
 
-    `image_size` (W, H) is the size of the images the pixel coordinates refer to.
+    `image_size` (W, H) is the size of the images the pixel coordinates refer to. Duplicates (same
+    class, box IoU > `duplicate_iou`) are suppressed before the known-object limits apply; None
+    keeps every query.
     """
     w, h = image_size
     scale = torch.tensor([w, h], dtype=torch.float32)
@@ -80,10 +109,15 @@ def postprocess(outputs: dict, image_size: tuple[int, int], score_threshold: flo
     t = outputs["pred_t"].detach().double().cpu().numpy()  # (B, N, 3)
     results = []
     for b in range(probs.shape[0]):
-        keep, labels = apply_known_objects(probs[b], known)
+        _, labels = apply_known_objects(probs[b], known)  # (N,) the known classes' argmax
         scores = probs[b].gather(1, labels[:, None]).squeeze(1)  # (N,)
-        chosen = torch.nonzero(keep & (scores >= score_threshold)).flatten()
-        chosen = chosen[scores[chosen].argsort(descending=True)]
+        chosen = torch.nonzero(scores >= score_threshold).flatten()
+        if duplicate_iou is not None:
+            kept = suppress_duplicates(boxes[b, chosen], labels[chosen], scores[chosen], duplicate_iou)
+            chosen = chosen[kept]
+        keep, _ = apply_known_objects(probs[b, chosen], known)  # instance limits among the survivors
+        chosen = chosen[keep]
+        chosen = chosen[torch.sort(scores[chosen], descending=True, stable=True).indices]
         results.append([
             Detection(obj_id=int(labels[q]) + 1, score=float(scores[q]), R=R[b, q].copy(), t=t[b, q].copy(),
                       box_xyxy=boxes[b, q].double().numpy(), keypoints=keypoints[b, q].double().numpy(),

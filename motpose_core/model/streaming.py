@@ -25,7 +25,7 @@ from motpose_core.catalog import ObjectCatalog
 from motpose_core.device import resolve_device
 from motpose_core.model.motpose import FrameState, MOTPose
 from motpose_core.model.pnp import apply_pnp
-from motpose_core.model.postprocess import Detection, postprocess
+from motpose_core.model.postprocess import DUPLICATE_IOU, Detection, postprocess
 from motpose_core.model.preprocess import prepare_image
 from motpose_core.precision import autocast, autocast_dtype, precision_name
 
@@ -47,14 +47,15 @@ class StreamingPredictor:
     """Frame-by-frame MOTPose inference with a cache of the last T-1 single-frame states.
 
     `window` (T, None = `model.cfg.window`) may be shorter than the trained window, never longer;
-    `score_threshold` and `set_known_objects` may change between steps. `precision` is one of
+    `score_threshold`, `duplicate_iou` (same-class boxes overlapping more are one detection, None:
+    every query; `postprocess`) and `set_known_objects` may change between steps. `precision` is one of
     `motpose_core.precision.PRECISIONS`; `self.precision` is what it resolved to on this device.
     """
 
     def __init__(self, model: MOTPose, catalog: ObjectCatalog, device: str | torch.device = "cpu",
                  score_threshold: float = 0.5, pose_source: str = "regressed",
                  known_objects: Iterable[int | str] | None = None, window: int | None = None,
-                 precision: str = "auto") -> None:
+                 precision: str = "auto", duplicate_iou: float | None = DUPLICATE_IOU) -> None:
         if pose_source not in POSE_SOURCES:
             raise ValueError(f"pose_source must be one of {', '.join(POSE_SOURCES)}, got {pose_source!r}")
         if catalog.num_classes != model.cfg.num_classes:
@@ -67,6 +68,7 @@ class StreamingPredictor:
         self.model = model.to(self.device).eval()
         self.catalog = catalog
         self.score_threshold = float(score_threshold)
+        self.duplicate_iou = duplicate_iou
         self.pose_source = pose_source
         self.known: Counter | None = None
         self.set_known_objects(known_objects)
@@ -111,7 +113,7 @@ class StreamingPredictor:
         """Detections for a new frame (pixels of the given image, metres)."""
         out = self.step_raw(image_rgb, K)
         h, w = np.asarray(image_rgb).shape[:2]
-        detections = postprocess(out, (w, h), self.score_threshold, self.known)[0]
+        detections = postprocess(out, (w, h), self.score_threshold, self.known, self.duplicate_iou)[0]
         if self.pose_source == "pnp":
             detections = apply_pnp(detections, np.asarray(K, dtype=np.float64), self.catalog)
         return detections
