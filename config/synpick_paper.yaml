@@ -24,6 +24,7 @@ model:
   tofm_pose: true
   f_train: 1814.8           # (fx + fy) / 2 at 640x480 of the generator's SynPick camera (20 deg FOV)
   depth_prior: 1.9          # metres: the camera is about 2 m above the tote floor
+  dense_stride: 0           # no dense head (a convergence aid of the lite configs, not in the paper)
 
 data:
   root: data/synpick        # SynPick(-Ext) in BOP layout, or `motpose generate` output

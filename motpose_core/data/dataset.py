@@ -21,6 +21,7 @@ import torch
 from torch.utils.data import Dataset
 
 from motpose_core.catalog import ObjectCatalog, load_catalog
+from motpose_core.data.dense_targets import dense_frame_targets
 from motpose_core.data.reader import find_sequences, frame_K, load_image, read_sequence
 from motpose_core.data.types import Frame, Sequence
 from motpose_core.geometry import NUM_KEYPOINTS, ibb_keypoints, project_model
@@ -88,12 +89,14 @@ class WindowDataset(Dataset):
     """Windows of `window` consecutive frames of one sequence (never across sequences).
 
     Window starts are `stride` frames apart within each sequence. Item: (images (T, 3, H, W) float
-    RGB in [0, 1], list of T target dicts as `frame_targets`).
+    RGB in [0, 1], list of T target dicts as `frame_targets`). With `dense_stride` > 0 each target
+    dict also holds the per-pixel targets of a feature map of that stride (`dense_frame_targets`:
+    dense_labels, dense_coords, dense_coord_mask), read from the frame's depth and mask_visib.
     """
 
     def __init__(self, sequences: SequenceOf[Sequence | str | Path], window: int = 2, stride: int = 1,
                  image_size: tuple[int, int] = (640, 480), catalog: ObjectCatalog | None = None,
-                 min_visib: float = PAPER_MIN_VISIB, augment: bool = False) -> None:
+                 min_visib: float = PAPER_MIN_VISIB, augment: bool = False, dense_stride: int = 0) -> None:
         if window < 1 or stride < 1:
             raise ValueError(f"window and stride must be >= 1, got window={window}, stride={stride}")
         if len(image_size) != 2 or min(image_size) < 1:
@@ -108,6 +111,10 @@ class WindowDataset(Dataset):
         self.window, self.stride = int(window), int(stride)
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.min_visib, self.augment = float(min_visib), bool(augment)
+        if isinstance(dense_stride, bool) or not isinstance(dense_stride, int) or dense_stride < 0:
+            raise ValueError(f"dense_stride must be 0 (no dense targets) or a positive stride, "
+                             f"got {dense_stride!r}")
+        self.dense_stride = dense_stride
         self.index = [(si, start) for si, seq in enumerate(self.sequences)
                       for start in range(0, len(seq.frames) - self.window + 1, self.stride)]
         if not self.index:
@@ -125,7 +132,11 @@ class WindowDataset(Dataset):
         images = torch.stack([_image_tensor(load_image(f, self.image_size)) for f in frames])  # (T, 3, H, W)
         if self.augment:
             images = _jitter(images)
-        return images, [frame_targets(f, self.image_size, self.catalog, self.min_visib) for f in frames]
+        targets = [frame_targets(f, self.image_size, self.catalog, self.min_visib) for f in frames]
+        if self.dense_stride:
+            for frame, target in zip(frames, targets, strict=True):
+                target.update(dense_frame_targets(frame, self.image_size, self.dense_stride, self.catalog))
+        return images, targets
 
 
 def collate_windows(batch: list[tuple[torch.Tensor, list[dict]]]) -> tuple[torch.Tensor, list[list[dict]]]:

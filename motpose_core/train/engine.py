@@ -42,7 +42,9 @@ from motpose_core.train.config import ConfigError, TrainConfig
 # validate_fn(model, cfg, epoch) -> extra validation metrics (e.g. ADD(-S) AUC); runs on rank 0.
 ValidateFn = Callable[[nn.Module, TrainConfig, int], dict[str, float]]
 MAIN_TERMS = ("loss", "loss_ce", "loss_bbox", "loss_giou", "loss_kp", "loss_cr", "loss_t", "loss_rot",
-              "loss_temporal", "loss_enc_cls", "loss_enc_bbox", "loss_enc_giou", "class_error")
+              "loss_temporal", "loss_enc_cls", "loss_enc_bbox", "loss_enc_giou", "loss_dense_cls",
+              "loss_dense_coords", "class_error")
+DENSE_HEAD_PREFIX = "dense_head."  # the training-only dense head (model.dense_stride)
 BACKBONE_PREFIX = "backbone.body."  # the ResNet trunk; its 1x1 projection trains at the full lr
 
 
@@ -128,7 +130,7 @@ def compute_losses(model: nn.Module, criterion: SetCriterion, images: torch.Tens
     """Forward under autocast and the criterion in fp32; `targets` as `prepare_batch` returns them."""
     with autocast(images.device, dtype):
         outputs = model(images, K, all_frames=all_frames)
-    return criterion(outputs, targets[-1], targets[:-1] if all_frames else None)
+    return criterion(outputs, targets[-1], targets[:-1] if all_frames else None, targets)
 
 
 def check_finite(losses: dict[str, torch.Tensor]) -> None:
@@ -214,21 +216,26 @@ def split_sequences(cfg: TrainConfig, catalog) -> tuple[list, list]:
 
 def build_datasets(cfg: TrainConfig, catalog, sequences: tuple[list, list] | None = None
                    ) -> tuple[Dataset, Dataset | None]:
-    """Training and validation WindowDatasets of `split_sequences` (read here unless given)."""
+    """Training and validation WindowDatasets of `split_sequences` (read here unless given). With
+    `model.dense_stride` the training windows carry the dense head's targets (validation runs the
+    model in eval mode, without the head)."""
     from motpose_core.data.dataset import WindowDataset
 
     d = cfg.data
     train_seqs, val_seqs = sequences if sequences is not None else split_sequences(cfg, catalog)
 
-    def windows(sequences: list, stride: int, limit: int | None, what: str, augment: bool) -> Dataset:
+    def windows(sequences: list, stride: int, limit: int | None, what: str, augment: bool,
+                dense_stride: int = 0) -> Dataset:
         try:
             ds = WindowDataset(sequences, window=cfg.window, stride=stride, image_size=cfg.image_size,
-                               catalog=catalog, min_visib=d.min_visib, augment=augment)
+                               catalog=catalog, min_visib=d.min_visib, augment=augment,
+                               dense_stride=dense_stride)
         except ValueError as exc:
             raise ConfigError(f"{cfg.source}: model.window: no {what} window under {d.root} ({exc})") from exc
         return _limit(ds, limit)
 
-    train_ds = windows(train_seqs, d.stride, d.max_train_windows, "training", d.augment)
+    train_ds = windows(train_seqs, d.stride, d.max_train_windows, "training", d.augment,
+                       cfg.model.dense_stride)
     val_ds = windows(val_seqs, d.val_stride, d.max_val_windows, "validation", False) if val_seqs else None
     return train_ds, val_ds
 
@@ -417,14 +424,21 @@ class Trainer:
 
     def init_weights(self, path: str | Path) -> None:
         """Start from the weights of a checkpoint (a training or a shipped one) whose model config
-        equals the configured one; optimiser, schedule, epochs and early stopping start afresh."""
+        equals the configured one; optimiser, schedule, epochs and early stopping start afresh.
+        `dense_stride` may differ: the training-only dense head then starts at its initialisation,
+        or the checkpoint's is left out."""
         state, ckpt_cfg, _ = read_checkpoint(path)
         ours, theirs = self.cfg.model.to_dict(), ckpt_cfg.to_dict()
-        differ = sorted(k for k in ours if k != "pretrained" and ours[k] != theirs.get(k))
+        free = ("pretrained", "dense_stride")
+        differ = sorted(k for k in ours if k not in free and ours[k] != theirs.get(k))
         if differ:
             details = ", ".join(f"{k}: {theirs.get(k)!r} vs {ours[k]!r}" for k in differ)
             raise ConfigError(f"{path}: its model config differs from {self.cfg.source} ({details})")
-        self.model.load_state_dict(state)
+        if ours["dense_stride"] == theirs["dense_stride"]:
+            self.model.load_state_dict(state)
+        else:  # every key but the dense head's is in both (the configs agree on the rest)
+            kept = {k: v for k, v in state.items() if not k.startswith(DENSE_HEAD_PREFIX)}
+            self.model.load_state_dict(kept, strict=False)
         self.init_from = str(path)
 
     def resume(self, path: str | Path) -> None:
