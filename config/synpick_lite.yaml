@@ -71,7 +71,8 @@ optim:
   warmup_steps: 50          # DEVIATION: none
   patience: 0               # DEVIATION: 20 (no early stopping: the whole short schedule runs)
   steps_per_epoch: 150      # DEVIATION: a full pass (an "epoch" is 150 steps here)
-  monitor: val_add_s_auc    # best.pt follows the validation ADD(-S) AUC (the validation loss hardly moves)
+  monitor: val_add_or_adds_auc  # best.pt follows the validation ADD(-S) AUC (the validation loss
+                            # hardly moves)
   monitor_mode: max
   precision: auto           # bf16 on a CPU with bf16 units (AMX / AVX512-BF16), else fp32
 

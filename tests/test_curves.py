@@ -12,7 +12,7 @@ from motpose_ros.cli import main as cli_main
 
 def _log(path, val_metrics: bool) -> None:
     lines = [{"type": "step", "epoch": 0, "step": s, "loss": 30.0 - s} for s in (10, 20, 30)]
-    val = {"loss": 12.0, **({"val_add_s_auc": 40.0, "val_adds_auc": 50.0} if val_metrics else {})}
+    val = {"loss": 12.0, **({"val_add_or_adds_auc": 40.0, "val_adds_auc": 50.0} if val_metrics else {})}
     lines.append({"type": "epoch", "epoch": 0, "step": 30, "train": {"loss": 5.0}, "val": val})
     path.write_text("\n".join(json.dumps(x) for x in lines) + "\n")
 

@@ -116,9 +116,9 @@ def test_perfect_predictions_score_full_marks():
     assert rows[BOWL_ID]["symmetric"] and not rows[BOX_ID]["symmetric"]
     for row in rows.values():
         assert row["instances"] == 5 and row["detected"] == 5
-        for key in ("adds", "add_s", "adds_01d", "add_s_01d"):
+        for key in ("adds", "add_or_adds", "adds_01d", "add_or_adds_01d"):
             assert row[key] == pytest.approx(100.0)
-    assert result["pose"]["mean"]["add_s"] == pytest.approx(100.0)
+    assert result["pose"]["mean"]["add_or_adds"] == pytest.approx(100.0)
     assert result["cardinality"]["test_pick3"]["ce"] == 0.0
     assert result["cardinality"]["all"]["fn"] == 0.0
     assert result["coco"]["AP"] == pytest.approx(1.0)
@@ -161,9 +161,9 @@ def test_symmetric_object_rotated_about_its_axis_in_the_evaluator():
             p.R = p.R @ _rot_z(np.deg2rad(60.0))  # about the model's z axis
     result = evaluate_predictions([seq], preds, CATALOG, skip_first=0)
     rows = {r["obj_id"]: r for r in result["pose"]["per_object"]}
-    assert rows[BOWL_ID]["add_s"] == rows[BOWL_ID]["adds"] > 95.0  # ADD(-S) = ADD-S for the bowl
-    assert rows[BOX_ID]["add_s"] < rows[BOX_ID]["adds"] - 20.0  # the box is not symmetric: ADD counts
-    assert rows[BOWL_ID]["add_s_01d"] > rows[BOX_ID]["add_s_01d"]
+    assert rows[BOWL_ID]["add_or_adds"] == rows[BOWL_ID]["adds"] > 95.0  # ADD(-S) = ADD-S for the bowl
+    assert rows[BOX_ID]["add_or_adds"] < rows[BOX_ID]["adds"] - 20.0  # the box is not symmetric: ADD counts
+    assert rows[BOWL_ID]["add_or_adds_01d"] > rows[BOX_ID]["add_or_adds_01d"]
 
 
 def test_low_visibility_objects_are_neither_rewarded_nor_punished():

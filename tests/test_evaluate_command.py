@@ -140,7 +140,7 @@ def test_evaluate_checkpoint_smoke(split_dir, tiny_checkpoints, tmp_path, capsys
     assert result["frames"]["evaluated"] == FRAMES - 1
     assert result["source"]["window"] == 2
     assert {"pose", "cardinality", "coco", "informed", "frames", "settings"} <= set(result)
-    assert set(result["pose"]["mean"]) == {"adds", "add_s", "adds_01d", "add_s_01d"}
+    assert set(result["pose"]["mean"]) == {"adds", "add_or_adds", "adds_01d", "add_or_adds_01d"}
     assert set(result["cardinality"]) == {"test_pick3", "all"}
     rows = read_results_csv(csv_path)
     assert set(rows) <= {(3, i) for i in range(FRAMES)}

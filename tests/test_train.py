@@ -101,6 +101,18 @@ def test_config_base_errors(tmp_path, base, message):
     assert str(child) in str(err.value) and message in str(err.value)
 
 
+def test_renamed_monitor_metric_is_refused_in_a_config_and_updated_in_a_stored_one(tmp_path, repo_root):
+    path = tmp_path / "old.yaml"
+    path.write_text(yaml.safe_dump(tiny_config(tmp_path, optim={"monitor": "val_add_s_auc"})))
+    with pytest.raises(ConfigError, match=r"old\.yaml: optim\.monitor: 'val_add_s_auc' is now called "
+                                          r"'val_add_or_adds_auc' \(ADD\(-S\) AUC"):
+        load_train_config(path)
+    stored = train_config_from_dict(tiny_config(tmp_path, optim={"monitor": "val_add_s_auc"}), stored=True)
+    assert stored.optim.monitor == "val_add_or_adds_auc"
+    assert load_train_config(repo_root / "config" / "synpick_lite.yaml").optim.monitor == \
+        "val_add_or_adds_auc"
+
+
 def test_config_not_yaml(tmp_path):
     path = tmp_path / "broken.yaml"
     path.write_text("model: [unclosed\n")

@@ -43,16 +43,16 @@ def _config(root, out_dir, **optim):
 def test_training_logs_pose_metrics_and_can_monitor_them(dataset, tmp_path):
     from motpose_core.train.engine import split_sequences
 
-    cfg = _config(dataset, tmp_path / "run", monitor="val_add_s_auc", monitor_mode="max")
+    cfg = _config(dataset, tmp_path / "run", monitor="val_add_or_adds_auc", monitor_mode="max")
     cfg.data.val_score_threshold = 0.0
     result = train(cfg, progress=False)
     records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     epoch = next(r for r in records if r.get("type") == "epoch")
     for key in POSE_METRICS:
         assert key in epoch["val"], key
-    assert 0.0 <= epoch["val"]["val_add_s_auc"] <= 100.0
+    assert 0.0 <= epoch["val"]["val_add_or_adds_auc"] <= 100.0
     assert epoch["val"]["val_ce"] >= 0.0
-    assert result.best_metric == pytest.approx(epoch["val"]["val_add_s_auc"])
+    assert result.best_metric == pytest.approx(epoch["val"]["val_add_or_adds_auc"])
     # the set metrics count the detections above the configured validation threshold
     catalog = load_catalog()
     val_seqs = split_sequences(cfg, catalog)[1]
@@ -84,7 +84,7 @@ def test_validator_agrees_with_the_evaluation(dataset, tmp_path):
     predictor = StreamingPredictor(model, catalog, score_threshold=0.05)
     expected = evaluate_predictions(sequences, run_model(predictor, sequences, False, False), catalog,
                                     skip_first=1, score_threshold=0.0)
-    assert metrics["val_add_s_auc"] == pytest.approx(expected["pose"]["mean"]["add_s"])
+    assert metrics["val_add_or_adds_auc"] == pytest.approx(expected["pose"]["mean"]["add_or_adds"])
     assert metrics["val_ce"] == pytest.approx(expected["cardinality"]["all"]["ce"])
     with pytest.raises(ValueError, match="at least one validation sequence"):
         pose_validator([], catalog, 0.5)

@@ -38,7 +38,8 @@ def main() -> None:
     if "train_config" not in extra:
         parser.error(f"{args.checkpoint}: holds no training config; "
                      "give a checkpoint written by motpose train")
-    cfg = train_config_from_dict(extra["train_config"], f"{args.checkpoint} (its training config)")
+    cfg = train_config_from_dict(extra["train_config"], f"{args.checkpoint} (its training config)",
+                                 stored=True)
     catalog = load_catalog()
     seqs = [read_sequence(p, catalog=catalog) for p in find_sequences(args.data)[:args.sequences]]
     data = WindowDataset(seqs, window=mcfg.window, stride=8, image_size=mcfg.image_size, catalog=catalog,

@@ -35,7 +35,8 @@ def main() -> None:
     if "train_config" not in extra:
         parser.error(f"{args.checkpoint}: holds no training config (an exported model?); "
                      "give a checkpoint written by motpose train")
-    cfg = train_config_from_dict(extra["train_config"], f"{args.checkpoint} (its training config)")
+    cfg = train_config_from_dict(extra["train_config"], f"{args.checkpoint} (its training config)",
+                                 stored=True)
     catalog = load_catalog(cfg.data.catalog, cfg.data.models_dir)
     _, val_seqs = split_sequences(cfg, catalog)
     predictor = StreamingPredictor(model, catalog, score_threshold=min(CANDIDATES),
@@ -46,12 +47,13 @@ def main() -> None:
         result = evaluate_predictions(val_seqs, predictions, catalog, skip_first=predictor.window - 1,
                                       score_threshold=threshold)
         summary = pose_summary(result)
-        row = {"threshold": threshold, "add_s": summary["val_add_s_auc"], "adds": summary["val_adds_auc"],
+        row = {"threshold": threshold, "add_or_adds": summary["val_add_or_adds_auc"],
+               "adds": summary["val_adds_auc"],
                "ce": summary["val_ce"], "fn": summary["val_fn"]}
         rows.append(row)
-        print(f"threshold {threshold:.2f}: ADD(-S) {row['add_s']:.2f}  ADD-S {row['adds']:.2f}  "
+        print(f"threshold {threshold:.2f}: ADD(-S) {row['add_or_adds']:.2f}  ADD-S {row['adds']:.2f}  "
               f"CE {row['ce']:.3f}  FN {row['fn']:.3f}")
-    best = max(rows, key=lambda r: r["add_s"])
+    best = max(rows, key=lambda r: r["add_or_adds"])
     print(f"best threshold on the validation sequences: {best['threshold']}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"checkpoint": args.checkpoint, "pose_source": args.pose_source,

@@ -30,7 +30,7 @@ from motpose_core.geometry import project_model
 FrameKey = tuple[str, int, int]  # (split, scene_id, im_id)
 AUC_THRESHOLD_M = 0.1
 DIAMETER_FRACTION = 0.1
-POSE_COLUMNS = ("adds", "add_s", "adds_01d", "add_s_01d")  # ADD-S, ADD(-S), both @0.1d
+POSE_COLUMNS = ("adds", "add_or_adds", "adds_01d", "add_or_adds_01d")  # ADD-S, ADD(-S), both @0.1d
 GT_BOXES = ("visib", "obj")
 
 
@@ -79,7 +79,7 @@ class _PoseRecords:
         e_adds = np.asarray(self.adds, dtype=np.float64)
         e_add = np.asarray(self.add, dtype=np.float64)
         symmetric = np.array([catalog[int(i)].symmetric for i in ids], dtype=bool)
-        e_add_s = np.where(symmetric, e_adds, e_add)  # ADD(-S)
+        e_add_or_adds = np.where(symmetric, e_adds, e_add)  # ADD(-S)
         d01 = np.array([DIAMETER_FRACTION * catalog[int(i)].diameter_m for i in ids], dtype=np.float64)
         rows = []
         for obj_id in sorted(set(self.obj_ids)):
@@ -90,21 +90,22 @@ class _PoseRecords:
                 "obj_id": obj_id, "name": info.name, "symmetric": info.symmetric,
                 "instances": int(sel.sum()), "detected": int(np.isfinite(e_adds[sel]).sum()),
                 "adds": vocap_auc(e_adds[sel], AUC_THRESHOLD_M),
-                "add_s": vocap_auc(e_add_s[sel], AUC_THRESHOLD_M),
+                "add_or_adds": vocap_auc(e_add_or_adds[sel], AUC_THRESHOLD_M),
                 "adds_01d": vocap_auc(e_adds[sel], thr),
-                "add_s_01d": vocap_auc(e_add_s[sel], thr),
+                "add_or_adds_01d": vocap_auc(e_add_or_adds[sel], thr),
             })
         mean = {c: (float(np.mean([r[c] for r in rows])) if rows else None) for c in POSE_COLUMNS}
         pooled = {
             "instances": int(ids.size), "detected": int(np.isfinite(e_adds).sum()),
-            "adds": vocap_auc(e_adds, AUC_THRESHOLD_M), "add_s": vocap_auc(e_add_s, AUC_THRESHOLD_M),
+            "adds": vocap_auc(e_adds, AUC_THRESHOLD_M),
+            "add_or_adds": vocap_auc(e_add_or_adds, AUC_THRESHOLD_M),
             # per-instance thresholds: errors in units of 10 % of the diameter, curve up to 1
             "adds_01d": vocap_auc(e_adds / d01, 1.0) if ids.size else 0.0,
-            "add_s_01d": vocap_auc(e_add_s / d01, 1.0) if ids.size else 0.0,
+            "add_or_adds_01d": vocap_auc(e_add_or_adds / d01, 1.0) if ids.size else 0.0,
         }
         thresholds = np.linspace(0.0, AUC_THRESHOLD_M, 101)
         curve = {"thresholds_m": thresholds.tolist(), "adds": accuracy_curve(e_adds, thresholds).tolist(),
-                 "add_s": accuracy_curve(e_add_s, thresholds).tolist()}
+                 "add_or_adds": accuracy_curve(e_add_or_adds, thresholds).tolist()}
         return {"per_object": rows, "mean": mean, "all": pooled, "curve": curve}
 
 

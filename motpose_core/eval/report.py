@@ -13,7 +13,7 @@ from pathlib import Path
 SPLIT_LABELS = {"move3": "Move", "pick3": "Targeted pick", "pick_bad": "Untargeted pick"}
 SPLIT_ORDER = ("move3", "pick3", "pick_bad")
 POSE_HEADERS = ("ADD-S", "ADD(-S)", "ADD-S@0.1d", "ADD(-S)@0.1d")
-POSE_KEYS = ("adds", "add_s", "adds_01d", "add_s_01d")
+POSE_KEYS = ("adds", "add_or_adds", "adds_01d", "add_or_adds_01d")
 
 
 def _split_base(split: str) -> str:
@@ -88,7 +88,7 @@ def format_coco_table(results: Mapping[str, Mapping]) -> str:
 
 def format_ablation_table(results: Mapping[str, Mapping]) -> str:
     """Table VI: mean AUC of ADD-S and ADD(-S) per checkpoint."""
-    rows = [[name, _num(res["pose"]["mean"]["adds"], ".1f"), _num(res["pose"]["mean"]["add_s"], ".1f")]
+    rows = [[name, _num(res["pose"]["mean"]["adds"], ".1f"), _num(res["pose"]["mean"]["add_or_adds"], ".1f")]
             for name, res in results.items()]
     return _table(["Method", "AUC of ADD-S", "AUC of ADD(-S)"], rows, "Table VI: ablation")
 
@@ -126,7 +126,7 @@ def plot_accuracy_curves(results: Mapping[str, Mapping], path: str | Path) -> No
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
-    for ax, key, label in zip(axes, ("adds", "add_s"), ("ADD-S", "ADD(-S)"), strict=True):
+    for ax, key, label in zip(axes, ("adds", "add_or_adds"), ("ADD-S", "ADD(-S)"), strict=True):
         for name, res in results.items():
             curve = res["pose"]["curve"]
             auc = res["pose"]["all"][key]

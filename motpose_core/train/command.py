@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, help="overrides workers")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", dest="set_fields",
                         help="overrides any config field, VALUE in YAML (e.g. --set data.val_holdout=0.03 "
-                             "--set optim.monitor=val_adds_auc); repeatable")
+                             "--set optim.monitor=val_add_or_adds_auc); repeatable")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

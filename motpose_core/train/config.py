@@ -22,6 +22,8 @@ from motpose_core.precision import PRECISIONS
 from motpose_core.yamlfile import read_config_yaml
 
 SCHEDULES = ("step", "cosine", "none")
+# validation metric names of earlier versions -> today's (val_add_s_auc read as ADD-S; it is ADD(-S))
+RENAMED_METRICS = {"val_add_s_auc": "val_add_or_adds_auc"}
 MONITOR_MODES = ("min", "max")
 
 
@@ -147,11 +149,12 @@ def load_train_config(path: str | Path) -> TrainConfig:
     return train_config_from_dict(data if data is not None else {}, str(path))
 
 
-def train_config_from_dict(data: Any, source: str = "<dict>") -> TrainConfig:
-    """Build and validate a TrainConfig from a mapping (a parsed YAML file)."""
+def train_config_from_dict(data: Any, source: str = "<dict>", stored: bool = False) -> TrainConfig:
+    """Build and validate a TrainConfig from a mapping (a parsed YAML file). `stored`: the config a
+    checkpoint holds, written by any version; renamed metric names are updated instead of refused."""
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a mapping at the top level, got {type(data).__name__}")
-    values = _renamed_fields(dict(data))
+    values = _renamed_fields(dict(data), stored)
     model_data = values.pop("model", {}) or {}
     try:
         model = ModelConfig.from_dict(model_data, source)
@@ -164,9 +167,12 @@ def train_config_from_dict(data: Any, source: str = "<dict>") -> TrainConfig:
     return cfg
 
 
-def _renamed_fields(values: dict[str, Any]) -> dict[str, Any]:
-    """Configs stored in checkpoints before `optim.precision` name it `optim.amp` (off = fp32)."""
+def _renamed_fields(values: dict[str, Any], stored: bool = False) -> dict[str, Any]:
+    """Configs stored in checkpoints before `optim.precision` name it `optim.amp` (off = fp32); with
+    `stored`, an `optim.monitor` of RENAMED_METRICS gets its new name."""
     optim = values.get("optim")
+    if stored and isinstance(optim, dict) and str(optim.get("monitor")) in RENAMED_METRICS:
+        optim = values["optim"] = {**optim, "monitor": RENAMED_METRICS[optim["monitor"]]}
     if isinstance(optim, dict) and "amp" in optim and "precision" not in optim:
         optim = dict(optim)
         amp = optim.pop("amp")
@@ -292,3 +298,6 @@ def _validate(cfg: TrainConfig) -> None:
         _fail(src, "device", f"must be cpu, cuda or cuda:N, got {cfg.device!r}")
     if not d.root:
         _fail(src, "data.root", "must name the dataset folder")
+    if o.monitor in RENAMED_METRICS:
+        _fail(src, "optim.monitor", f"{o.monitor!r} is now called {RENAMED_METRICS[o.monitor]!r} "
+              "(ADD(-S) AUC: ADD-S for symmetric objects, ADD for the rest; val_adds_auc is ADD-S AUC)")

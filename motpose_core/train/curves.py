@@ -14,7 +14,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-VAL_METRICS = {"val_add_s_auc": "ADD(-S) AUC", "val_adds_auc": "ADD-S AUC"}  # logged key: plot label
+VAL_METRICS = {"val_add_or_adds_auc": "ADD(-S) AUC", "val_adds_auc": "ADD-S AUC"}  # logged key: plot label
 
 
 def read_metrics(path: str | Path) -> list[dict]:

@@ -3,9 +3,9 @@ deployed (StreamingPredictor, frame by frame), scored with the evaluation metric
 
 `pose_validator(...)` returns the `validate_fn(model, cfg, epoch) -> dict` hook of the training
 engine. Its keys can be watched by early stopping (`optim.monitor`): `val_adds_auc` (ADD-S AUC) and
-`val_add_s_auc` (ADD(-S) AUC), both means over objects in 0..100, `val_ce`, `val_fn` (all splits) and
-`val_ap` (COCO box AP). The pose and set metrics count the detections scoring at least
-`data.val_score_threshold`.
+`val_add_or_adds_auc` (ADD(-S) AUC: ADD-S for symmetric objects, ADD for the rest), both means over
+objects in 0..100, `val_ce`, `val_fn` (all splits) and `val_ap` (COCO box AP). The pose and set
+metrics count the detections scoring at least `data.val_score_threshold`.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from motpose_core.eval.inference import run_model
 from motpose_core.model.motpose import MOTPose
 from motpose_core.model.streaming import StreamingPredictor
 
-POSE_METRICS = ("val_add_s_auc", "val_adds_auc", "val_ce", "val_fn", "val_ap")
+POSE_METRICS = ("val_add_or_adds_auc", "val_adds_auc", "val_ce", "val_fn", "val_ap")
 DETECT_THRESHOLD = 0.05  # COCO AP sees low-score detections; pose and set metrics use score_threshold
 
 
@@ -32,7 +32,7 @@ def _value(x: float | None) -> float:
 def pose_summary(result: dict) -> dict[str, float]:
     """The POSE_METRICS of an `evaluate_predictions` result (NaN where undefined)."""
     mean, sets = result["pose"]["mean"], result["cardinality"]["all"]
-    return {"val_add_s_auc": _value(mean["add_s"]), "val_adds_auc": _value(mean["adds"]),
+    return {"val_add_or_adds_auc": _value(mean["add_or_adds"]), "val_adds_auc": _value(mean["adds"]),
             "val_ce": _value(sets["ce"]), "val_fn": _value(sets["fn"]),
             "val_ap": _value(result["coco"]["AP"])}
 
