@@ -40,6 +40,12 @@ model:
                             # centre in units of its size (results/ab_keypoints_in_box/)
   rotation_from_embedding: true  # DEVIATION: the rotation MLP also reads the object embedding (a variant
                             # of the authors' prototype; the paper's reads the 64 keypoint values only)
+  dense_stride: 0           # convergence aid, off until its A/B: 8 or 16 = a dense head on layer2's
+                            # stride-8 map or the stride-16 map the transformer reads, trained (in
+                            # training only) per pixel to the class and the normalised object
+                            # coordinates from depth + mask_visib + pose; needs loss dense_cls and/or
+                            # dense_coords > 0, e.g. --set model.dense_stride=16
+                            # --set loss.weights.dense_cls=1.0 --set loss.weights.dense_coords=1.0
 
 data:
   root: data/synpick_lite_marked_d8

@@ -274,6 +274,12 @@ def _validate(cfg: TrainConfig) -> None:
     for key in ("enc_bbox", "enc_giou"):
         if getattr(lo.weights, key) > 0 and not cfg.model.query_selection:
             _fail(src, f"loss.weights.{key}", "needs model.query_selection: true (the proposals it trains)")
+    dense = [key for key in ("dense_cls", "dense_coords") if getattr(lo.weights, key) > 0]
+    if dense and not cfg.model.dense_stride:
+        _fail(src, f"loss.weights.{dense[0]}", "needs model.dense_stride > 0 (the dense head it trains)")
+    if cfg.model.dense_stride and not dense:
+        _fail(src, "model.dense_stride", "needs loss.weights.dense_cls or dense_coords > 0 (the losses "
+              "that train the dense head)")
     if cfg.model.query_selection and lo.weights.enc_cls <= 0:
         _fail(src, "loss.weights.enc_cls", "must be > 0 with model.query_selection (it trains the "
               "scores that select the queries)")
