@@ -194,7 +194,7 @@ def test_outputs_match_the_model_and_copy_headers(live, checkpoint):
         for name in ("poses", "detections", "detections_2d"):
             _assert_header(out[name].header, stamp, "cam_a")
         dets, poses = out["detections"].detections, out["poses"].poses
-        assert len(dets) == len(poses) == len(out["detections_2d"].detections) == 8
+        assert len(dets) == len(poses) == len(out["detections_2d"].detections) == len(exp) >= 1
         ids = [d.id for d in dets]
         assert all(ids) and len(set(ids)) == len(ids)
         for det, pose, det2 in zip(dets, poses, out["detections_2d"].detections, strict=True):
@@ -319,7 +319,8 @@ def test_informed_detection_and_parameter_updates(live, checkpoint):
     [res] = set_parameters(h.node, NODE, {"known_objects": []})  # back to every object
     assert res.successful, res.reason
     out = h.send_and_wait(imgs[0], 71.0, "cam_known", K=K, timeout=OUTPUT_S)
-    assert out is not None and len(out["detections"].detections) == 8
+    assert out is not None
+    _assert_same_as_model(out, reference_detections(checkpoint, [*imgs, imgs[0]], [K] * 4)[-1])
 
 
 def test_debug_image_while_subscribed(live):
