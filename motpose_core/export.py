@@ -1,17 +1,26 @@
 """`motpose export`: turn a training checkpoint (best.pt / last.pt) into a shippable one: fp16
-weights, the model config and the training summary, without optimiser state (a few times smaller)."""
+weights, the model config and the training summary, without optimiser state (a few times smaller)
+and without the training-only dense head (`model.dense_stride`: inference never runs it)."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 from motpose_core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from motpose_core.model.motpose import MOTPose
 
 
 def export_checkpoint(src: str | Path, dst: str | Path, half: bool = True) -> Path:
     """Write the weights, config and `extra` of `src` to `dst` (float16 unless `half` is False)."""
     model, cfg, extra = load_checkpoint(src)
+    if cfg.dense_stride:
+        cfg = dataclasses.replace(cfg, dense_stride=0)
+        inference = MOTPose(cfg, load_pretrained=False)
+        state = {k: v for k, v in model.state_dict().items() if not k.startswith("dense_head.")}
+        inference.load_state_dict(state, strict=True)
+        model = inference
     return save_checkpoint(dst, model, cfg, {**extra, "exported_from": str(src)}, half=half)
 
 

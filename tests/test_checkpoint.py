@@ -112,3 +112,20 @@ def test_export_drops_training_state_and_halves_the_weights(tmp_path, capsys):
         assert torch.allclose(model(images, K)["pred_t"], loaded(images, K)["pred_t"], atol=2e-2)
     assert cli_main(["export", str(tmp_path / "missing.pt"), str(out)]) == 2
     assert "checkpoint not found" in capsys.readouterr().out
+
+
+def test_export_leaves_the_training_only_dense_head_out(tmp_path):
+    from motpose_core.export import export_checkpoint
+
+    cfg = tiny_cfg(backbone_stages=3, dense_stride=16)
+    model = trained_like(cfg)
+    assert any(k.startswith("dense_head.") for k in model.state_dict())
+    src = save_checkpoint(tmp_path / "best.pt", model, cfg)
+    out = export_checkpoint(src, tmp_path / "ship.pt", half=False)
+    loaded, cfg2, _ = load_checkpoint(out)
+    assert cfg2.dense_stride == 0 and loaded.dense_head is None
+    assert not any(k.startswith("dense_head.") for k in torch.load(out, weights_only=True)["state_dict"])
+    images, K = inputs()
+    model.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(images, K)["pred_t"], model(images, K)["pred_t"])
