@@ -386,7 +386,8 @@ class MotposeNode(LifecycleNode):
 
     def _subscribe_inputs(self, publishers_reliable: bool | None) -> None:
         """(Re)create the image and camera_info subscriptions with the QoS the parameters and the
-        publishers give (params.image_qos)."""
+        publishers give (params.image_qos). Live auto subscribes camera_info best effort, which hears
+        every publisher (a driver may offer the two topics differently; each camera_info repeats K)."""
         for sub in self._subs:
             self.destroy_subscription(sub)
         qos = image_qos(self.params, publishers_reliable)
@@ -395,7 +396,9 @@ class MotposeNode(LifecycleNode):
             image = self.create_subscription(CompressedImage, self._image_topic(), self._on_compressed, qos)
         else:
             image = self.create_subscription(Image, "image", self._on_image, qos)
-        self._subs = [image, self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos)]
+        info_qos = image_qos(self.params, None) if not self.params.lossless else qos
+        self._subs = [image, self.create_subscription(CameraInfo, "camera_info", self._on_camera_info,
+                                                      info_qos)]
 
     def _qos_text(self) -> str:
         sub = self._subs[0] if self._subs else None
