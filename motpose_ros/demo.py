@@ -134,7 +134,8 @@ def overlay_frames(result_bag: Path, catalog: ObjectCatalog, fallback: Camera) -
     K is the image's camera_info, else `fallback` rescaled to the image.
     """
     from motpose_ros.bag.reader import BagReader
-    from motpose_ros.overlay import caption, detections_from_msg, draw_detections
+    from motpose_ros.messages import detections_from_msg
+    from motpose_ros.overlay import caption, draw_detections
     from motpose_ros.pipeline import K_for_size
     from motpose_ros.replay import iter_frames, output_topic, scan_bag
 

@@ -1,5 +1,6 @@
-"""Model detections -> ROS messages: PoseArray, vision_msgs Detection3D/2D arrays, RViz markers,
-tf2 transforms (TFMessage), LabelInfo, the debug overlay and the diagnostics status.
+"""Model detections <-> ROS messages: PoseArray, vision_msgs Detection3D/2D arrays, RViz markers,
+tf2 transforms (TFMessage), LabelInfo and the diagnostics status; and back, a Detection3DArray's
+poses (`detections_from_msg`) for replay's evaluation and the demo's overlay.
 
 Every output header is the source image's header (stamp and frame_id copied, never now()). A
 detection is anything with `obj_id, score, R (3, 3), t (3,), box_xyxy (4,)` (the model's
@@ -15,9 +16,9 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import (
@@ -49,7 +50,6 @@ from vision_msgs.msg import (
 from visualization_msgs.msg import Marker, MarkerArray
 
 from motpose_core.catalog import ObjectCatalog
-from motpose_core.geometry import BOX_EDGES, box_corners, project, transform
 
 MARKER_NAMESPACES = ("boxes", "labels")
 
@@ -137,6 +137,38 @@ def detection2d_array(detections: Sequence[Any], track_ids: Sequence[int], heade
     return _new(Detection2DArray, header=copy_header(header), detections=out)
 
 
+@dataclass(frozen=True)
+class PoseDetection:
+    """One object's pose in the camera frame (x_cam = R x_model + t, metres) with its score."""
+
+    obj_id: int
+    score: float
+    R: np.ndarray  # (3, 3)
+    t: np.ndarray  # (3,)
+    track_id: int | None = None
+
+
+def detection_from_msg(det: Any, catalog: ObjectCatalog) -> PoseDetection | None:
+    """A vision_msgs Detection3D (rclpy or rosbags message) -> its first hypothesis's pose and score
+    with the track id of `det.id` (None when not a number); None without hypotheses."""
+    if not det.results:
+        return None
+    hyp = det.results[0]
+    pose = hyp.pose.pose
+    q = pose.orientation
+    R = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    t = np.array([pose.position.x, pose.position.y, pose.position.z], dtype=np.float64)
+    track = str(det.id).strip()
+    return PoseDetection(catalog.resolve(hyp.hypothesis.class_id), float(hyp.hypothesis.score), R, t,
+                         int(track) if track.lstrip("-").isdigit() else None)
+
+
+def detections_from_msg(msg: Any, catalog: ObjectCatalog) -> list[PoseDetection]:
+    """A vision_msgs Detection3DArray (rclpy or rosbags message) -> its detections (first hypothesis)."""
+    decoded = (detection_from_msg(det, catalog) for det in msg.detections)
+    return [d for d in decoded if d is not None]
+
+
 def tf_frame(catalog: ObjectCatalog, obj_id: int, track_id: int) -> str:
     """The tf2 child frame of a detection: `<class>_<track id>`, e.g. `003_cracker_box_4`."""
     return f"{catalog[int(obj_id)].name}_{int(track_id)}"
@@ -196,29 +228,6 @@ def label_info(catalog: ObjectCatalog, header: Header, threshold: float) -> Labe
     """The class map (object id -> name) of the catalogue and the score threshold."""
     classes = [VisionClass(class_id=o.obj_id, class_name=o.name) for o in catalog.objects]
     return LabelInfo(header=copy_header(header), class_map=classes, threshold=float(threshold))
-
-
-def draw_detections(rgb: np.ndarray, detections: Sequence[Any], track_ids: Sequence[int], K: np.ndarray,
-                    catalog: ObjectCatalog) -> np.ndarray:
-    """A copy of the RGB image with each detection's 3-D box (12 projected edges) and label drawn."""
-    out = np.ascontiguousarray(rgb).copy()
-    for det, tid in zip(detections, track_ids, strict=True):
-        info = catalog[int(det.obj_id)]
-        corners = transform(box_corners(info.size_m), det.R, det.t)  # (8, 3) camera frame
-        color = tuple(int(c) for c in info.proxy_color)
-        if np.any(corners[:, 2] <= 1e-6):
-            continue  # behind or at the camera: no valid projection
-        px = project(corners, K)
-        if not np.all(np.isfinite(px)) or np.abs(px).max() > 1e5:
-            continue
-        pts = np.round(px).astype(np.int32)
-        for a, b in BOX_EDGES:
-            cv2.line(out, (int(pts[a, 0]), int(pts[a, 1])), (int(pts[b, 0]), int(pts[b, 1])), color, 2,
-                     cv2.LINE_AA)
-        x, y = int(pts[:, 0].min()), int(pts[:, 1].min())
-        cv2.putText(out, f"{info.name} #{tid} {float(det.score):.2f}", (x, max(y - 4, 10)),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, color, 1, cv2.LINE_AA)
-    return out
 
 
 def diagnostics(header_stamp, name: str, level: int | bytes, message: str,

@@ -1,62 +1,54 @@
-"""Overlay drawing for recorded results: poses from a Detection3DArray drawn over the camera image.
+"""Overlay drawing: detections' poses drawn over the camera image, for the node's debug image and
+for recorded results (`motpose demo`).
 
-The drawing itself is the node's debug overlay (`motpose_ros.messages.draw_detections`: the 12
-projected edges of each object's catalogue box in its `proxy_color`, with a name / track / score
-label, as the paper's Figure 3); this module turns recorded `/motpose/detections` messages back into
-detections for it and adds a caption banner.
+Each object is the 12 projected edges of its catalogue box in its `proxy_color`, with a name /
+track / score label, as the paper's Figure 3; `caption` adds a banner. Recorded
+`/motpose/detections` messages are decoded back into detections by
+`motpose_ros.messages.detections_from_msg`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from motpose_core.catalog import ObjectCatalog
-from motpose_ros import messages
+from motpose_core.geometry import BOX_EDGES, box_corners, project, transform
 
 
-@dataclass(frozen=True)
-class PoseDetection:
-    """One object's pose in the camera frame (x_cam = R x_model + t, metres) with its score."""
+def draw_detections(image_rgb: np.ndarray, detections: Sequence[Any], K: np.ndarray, catalog: ObjectCatalog,
+                    track_ids: Sequence[int] | None = None) -> np.ndarray:
+    """A copy of the (H, W, 3) uint8 RGB image with each detection's 3-D box (12 projected edges)
+    and label drawn.
 
-    obj_id: int
-    score: float
-    R: np.ndarray  # (3, 3)
-    t: np.ndarray  # (3,)
-    track_id: int | None = None
-
-
-def detections_from_msg(msg: Any, catalog: ObjectCatalog) -> list[PoseDetection]:
-    """A vision_msgs Detection3DArray (rclpy or rosbags message) -> its detections (first hypothesis)."""
-    out = []
-    for det in msg.detections:
-        if not det.results:
-            continue
-        hyp = det.results[0]
-        pose = hyp.pose.pose
-        q = pose.orientation
-        R = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-        t = np.array([pose.position.x, pose.position.y, pose.position.z], dtype=np.float64)
-        track = str(det.id).strip()
-        out.append(PoseDetection(catalog.resolve(hyp.hypothesis.class_id), float(hyp.hypothesis.score), R, t,
-                                 int(track) if track.lstrip("-").isdigit() else None))
-    return out
-
-
-def draw_detections(image_rgb: np.ndarray, detections: Sequence[Any], K: np.ndarray,
-                    catalog: ObjectCatalog) -> np.ndarray:
-    """A copy of the (H, W, 3) uint8 RGB image with each detection's projected 3-D box and label.
-
-    A detection is anything with `obj_id, score, R, t`; its label shows `track_id` when it has one,
-    else its position in the list.
+    A detection is anything with `obj_id, score, R, t`; its label shows `track_ids[i]` when given,
+    else its `track_id` when it has one, else its position in the list.
     """
-    ids = [d.track_id if getattr(d, "track_id", None) is not None else i for i, d in enumerate(detections)]
-    return messages.draw_detections(image_rgb, detections, ids, np.asarray(K, dtype=np.float64), catalog)
+    if track_ids is None:
+        track_ids = [d.track_id if getattr(d, "track_id", None) is not None else i
+                     for i, d in enumerate(detections)]
+    K = np.asarray(K, dtype=np.float64)
+    out = np.ascontiguousarray(image_rgb).copy()
+    for det, tid in zip(detections, track_ids, strict=True):
+        info = catalog[int(det.obj_id)]
+        corners = transform(box_corners(info.size_m), det.R, det.t)  # (8, 3) camera frame
+        color = tuple(int(c) for c in info.proxy_color)
+        if np.any(corners[:, 2] <= 1e-6):
+            continue  # behind or at the camera: no valid projection
+        px = project(corners, K)
+        if not np.all(np.isfinite(px)) or np.abs(px).max() > 1e5:
+            continue
+        pts = np.round(px).astype(np.int32)
+        for a, b in BOX_EDGES:
+            cv2.line(out, (int(pts[a, 0]), int(pts[a, 1])), (int(pts[b, 0]), int(pts[b, 1])), color, 2,
+                     cv2.LINE_AA)
+        x, y = int(pts[:, 0].min()), int(pts[:, 1].min())
+        cv2.putText(out, f"{info.name} #{tid} {float(det.score):.2f}", (x, max(y - 4, 10)),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, color, 1, cv2.LINE_AA)
+    return out
 
 
 def caption(image_rgb: np.ndarray, text: str) -> np.ndarray:

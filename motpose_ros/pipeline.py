@@ -30,6 +30,7 @@ from motpose_core.catalog import ObjectCatalog
 from motpose_core.geometry import scale_intrinsics
 from motpose_ros import messages
 from motpose_ros.image_conversion import camera_info_to_K, rgb_to_image
+from motpose_ros.overlay import draw_detections
 from motpose_ros.params import NodeParams, resolve_known_objects
 
 FRAME_OUTPUTS = ("poses", "detections", "detections_2d", "tf", "markers", "debug_image")
@@ -334,6 +335,6 @@ class FramePipeline:
             put("markers", markers)
         self._marker_ids = current
         if "debug_image" in wanted:
-            overlay = messages.draw_detections(rgb, detections, track_ids, K, catalog)
+            overlay = draw_detections(rgb, detections, K, catalog, track_ids)
             put("debug_image", rgb_to_image(overlay, messages.copy_header(header), "rgb8"))
         return out

@@ -39,7 +39,6 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from motpose_core.catalog import CatalogError, ObjectCatalog, load_catalog
@@ -545,6 +544,7 @@ def frame_keys(inp: BagInput, stamp: int, index: int) -> tuple[str, int, int]:
 def predictions_from_msgs(det3d, det2d, catalog: ObjectCatalog, seconds: float) -> list:
     """Predictions (pose, score, box) rebuilt from the node's Detection3DArray and Detection2DArray."""
     from motpose_core.eval.prediction import Prediction
+    from motpose_ros.messages import detection_from_msg
 
     boxes = {}
     for d in det2d.detections if det2d is not None else ():
@@ -552,21 +552,9 @@ def predictions_from_msgs(det3d, det2d, catalog: ObjectCatalog, seconds: float) 
         boxes[d.id] = np.array([cx - w / 2.0, cy - h / 2.0, cx + w / 2.0, cy + h / 2.0])
     out = []
     for det in det3d.detections:
-        hyp = det.results[0]
-        pose = hyp.pose.pose
-        q = pose.orientation
-        R = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-        t = np.array([pose.position.x, pose.position.y, pose.position.z])
-        out.append(
-            Prediction(
-                catalog.resolve(hyp.hypothesis.class_id),
-                float(hyp.hypothesis.score),
-                R,
-                t,
-                boxes.get(det.id),
-                float(seconds),
-            )
-        )
+        pose = detection_from_msg(det, catalog)
+        if pose is not None:
+            out.append(Prediction(pose.obj_id, pose.score, pose.R, pose.t, boxes.get(det.id), float(seconds)))
     return out
 
 

@@ -20,7 +20,8 @@ from motpose_core.geometry import BOX_EDGES, box_corners, project_model
 from motpose_ros import demo
 from motpose_ros.bag.reader import BagReader
 from motpose_ros.cli import main as cli_main
-from motpose_ros.overlay import PoseDetection, detections_from_msg, draw_detections
+from motpose_ros.messages import PoseDetection, detections_from_msg
+from motpose_ros.overlay import draw_detections
 
 isolate_ros_env()
 

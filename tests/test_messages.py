@@ -15,7 +15,7 @@ from visualization_msgs.msg import Marker
 
 from motpose_core.catalog import load_catalog
 from motpose_core.geometry import box_corners, project, transform
-from motpose_ros import messages
+from motpose_ros import messages, overlay
 
 CATALOG = load_catalog()
 K = np.array([[500.0, 0.0, 160.0], [0.0, 500.0, 120.0], [0.0, 0.0, 1.0]])
@@ -181,14 +181,14 @@ def test_label_info():
 def test_draw_detections_draws_the_projected_box():
     image = np.zeros((240, 320, 3), np.uint8)
     det = Det(2, 0.9, np.eye(3), np.array([0.0, 0.0, 0.6]))
-    out = messages.draw_detections(image, [det], [1], K, CATALOG)
+    out = overlay.draw_detections(image, [det], K, CATALOG, [1])
     assert image.max() == 0  # input untouched
     px = project(transform(box_corners(CATALOG[2].size_m), det.R, det.t), K)
     for u, v in np.round(px).astype(int):
         assert out[v - 2:v + 3, u - 2:u + 3].max() > 0  # every corner has ink
     assert out[120, 160].max() == 0  # the box centre is not filled
     behind = Det(2, 0.9, np.eye(3), np.array([0.0, 0.0, -0.5]))
-    assert messages.draw_detections(image, [behind], [1], K, CATALOG).max() == 0
+    assert overlay.draw_detections(image, [behind], K, CATALOG, [1]).max() == 0
 
 
 def test_diagnostics():
