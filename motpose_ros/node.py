@@ -346,9 +346,9 @@ class MotposeNode(LifecycleNode):
                 for w in caught:
                     self.get_logger().warning(str(w.message))
         self._pipeline = pipeline
-        cfg, window = pipeline.model_cfg, pipeline.predictor.window
+        cfg, window = pipeline.model_cfg, pipeline.window
         self.get_logger().info(
-            f"loaded {pipeline.checkpoint} on {pipeline.device} ({pipeline.predictor.precision}): "
+            f"loaded {pipeline.checkpoint} on {pipeline.device} ({pipeline.precision}): "
             f"{cfg.backbone}, {cfg.num_queries} queries, "
             f"input {cfg.image_size[0]}x{cfg.image_size[1]}, window {window} (trained {cfg.window}), "
             f"temporal fusion {'on' if window > 1 else 'off'}, poses {p.pose_source}, "
@@ -579,13 +579,7 @@ class MotposeNode(LifecycleNode):
     def _apply_pending(self) -> None:
         with self._lock:
             pending, self._pending = self._pending, {}
-        predictor = self._pipeline.predictor
-        if "known_objects" in pending:
-            predictor.set_known_objects(pending["known_objects"])
-        if "score_threshold" in pending:
-            predictor.score_threshold = pending["score_threshold"]
-        if "max_gap_s" in pending:
-            self._pipeline.max_gap_s = pending["max_gap_s"]
+        self._pipeline.update(pending)
 
     def _process(self, frame: QueuedFrame) -> None:
         rgb = self._decode(frame)
@@ -629,7 +623,7 @@ class MotposeNode(LifecycleNode):
         values["frame_period_ms"] = round(period * 1e3, 1) if period is not None else 0.0
         pipeline = self._pipeline
         camera = pipeline.camera if pipeline is not None else self._camera
-        values["frames_in_window"] = pipeline.predictor.frames_in_window if pipeline is not None else 0
+        values["frames_in_window"] = pipeline.frames_in_window if pipeline is not None else 0
         values["camera_info"] = "received" if camera is not None else "fallback (training camera)"
         level, message = DiagnosticStatus.OK, "ok"
         if not self._active:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -187,9 +187,11 @@ class FramePipeline:
     `on_rescale(info_wh, image_wh)` the first time a camera_info of one size is used for images of
     another (K is scaled to the image).
 
-    `set_camera_info` may be called from another thread than `process`; `max_gap_s`,
-    `predictor.score_threshold` and `predictor.set_known_objects` may change between frames.
+    `set_camera_info` may be called from another thread than `process`; `update` changes the
+    parameters that may change between frames.
     """
+
+    UPDATABLE = ("known_objects", "score_threshold", "max_gap_s")
 
     def __init__(self, params: NodeParams, catalog: ObjectCatalog, camera: Camera | None = None,
                  on_reset: Callable[[str], None] | None = None,
@@ -217,6 +219,34 @@ class FramePipeline:
         self._lock = threading.Lock()  # guards the camera
         self._camera = camera
         self.reset()
+
+    @property
+    def window(self) -> int:
+        """Frames the temporal buffer holds (1: temporal fusion off)."""
+        return self.predictor.window
+
+    @property
+    def frames_in_window(self) -> int:
+        """Frames in the temporal buffer now."""
+        return self.predictor.frames_in_window
+
+    @property
+    def precision(self) -> str:
+        """The compute precision the model runs in on this device."""
+        return self.predictor.precision
+
+    def update(self, changes: Mapping[str, Any]) -> None:
+        """Apply parameter changes between frames: `known_objects` (object ids, None = all objects),
+        `score_threshold`, `max_gap_s`; ValueError for another name."""
+        unknown = set(changes) - set(self.UPDATABLE)
+        if unknown:
+            raise ValueError(f"cannot update {sorted(unknown)}; updatable: {', '.join(self.UPDATABLE)}")
+        if "known_objects" in changes:
+            self.predictor.set_known_objects(changes["known_objects"])
+        if "score_threshold" in changes:
+            self.predictor.score_threshold = changes["score_threshold"]
+        if "max_gap_s" in changes:
+            self.max_gap_s = changes["max_gap_s"]
 
     @property
     def camera(self) -> Camera | None:

@@ -723,7 +723,7 @@ def _run_direct(bag, inp, settings, catalog, writer, outputs, progress, domain_i
             model_ms += result.model_ms
             frames += 1
             bar.update(1)
-    return results, frames, skipped, time.perf_counter() - t_start, pipeline.predictor.window, model_ms / 1e3
+    return results, frames, skipped, time.perf_counter() - t_start, pipeline.window, model_ms / 1e3
 
 
 def _label_header(image_msg):
