@@ -27,8 +27,6 @@ import argparse
 import json
 import os
 import platform
-import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -40,6 +38,7 @@ import numpy as np
 
 from motpose_core.precision import PRECISIONS
 from motpose_ros.environment import LOCAL_DISCOVERY, node_process_env, scoped_environ
+from motpose_ros.node_client import NodeProcess, RosClient, private_domain_id
 
 REPO = Path(__file__).resolve().parent.parent
 OVERHEAD_GOAL = 0.10
@@ -61,16 +60,6 @@ def _pct(values, q: float) -> float:
 def _summary(ms: list[float]) -> dict[str, float]:
     return {"p50": round(_pct(ms, 50), 3), "p99": round(_pct(ms, 99), 3),
             "max": round(max(ms), 3) if ms else None, "count": len(ms)}
-
-
-def _rss_mb(pid: int) -> float:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return round(int(line.split()[1]) / 1024.0, 1)
-    except OSError:
-        pass
-    return float("nan")
 
 
 def bench_checkpoint(path: Path) -> Path:
@@ -123,18 +112,14 @@ class _Client:
     """Publisher of images and subscriber of detections/diagnostics, in an isolated rclpy context."""
 
     def __init__(self, domain_id: int, reliable: bool) -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
         from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import CameraInfo, Image
         from vision_msgs.msg import Detection3DArray
 
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("motpose_bench_client", context=self.context)
+        self.ros = RosClient("motpose_bench_client", domain_id)
+        self.node = self.ros.node
         in_qos = qos_profile_sensor_data
         if reliable:
             in_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
@@ -151,15 +136,6 @@ class _Client:
         self.node.create_subscription(Detection3DArray, "/motpose_node/detections", self._on_detections,
                                       out_qos, raw=True)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, out_qos)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
 
     def _on_detections(self, raw: bytes) -> None:
         """Received = taken from DDS here, before rclpy converts the message to Python objects (~3 ms
@@ -246,37 +222,17 @@ class _Client:
         return float(np.median(model)), float(np.median(inside))
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5.0)
-        self.executor.shutdown(timeout_sec=2.0)
-        self.node.destroy_node()
-        self.context.shutdown()
+        self.ros.shutdown()
 
 
 def _node_process(checkpoint: Path, device: str, score_threshold: float, domain_id: int, reliable: bool,
-                  threads: int, log_path: Path, precision: str) -> subprocess.Popen:
+                  threads: int, log_path: Path, precision: str) -> NodeProcess:
     # discovery and transport come from this process's environment (measure_node_latency sets them)
-    env = node_process_env(ROS_DOMAIN_ID=str(domain_id), OMP_NUM_THREADS=str(threads))
-    args = [sys.executable, "-m", "motpose_ros.node", "--ros-args", "--params-file",
-            str(REPO / "config" / "node.yaml"), "-p", f"checkpoint:={checkpoint}", "-p", f"device:={device}",
-            "-p", f"score_threshold:={score_threshold}", "-p", "max_gap_s:=5.0",
-            "-p", f"precision:={precision}",
-            "-p", f"qos_reliability:={'reliable' if reliable else 'best_effort'}"]
-    log = open(log_path, "w")  # noqa: SIM115 - closed with the process
-    proc = subprocess.Popen(args, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
-    proc.log_file = log  # type: ignore[attr-defined]
-    return proc
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
-    proc.log_file.close()  # type: ignore[attr-defined]
+    params = {"checkpoint": checkpoint, "device": device, "score_threshold": score_threshold,
+              "max_gap_s": 5.0, "precision": precision,
+              "qos_reliability": "reliable" if reliable else "best_effort"}
+    return NodeProcess(params, log_path, params_file=REPO / "config" / "node.yaml", cwd=REPO,
+                       env=node_process_env(ROS_DOMAIN_ID=str(domain_id), OMP_NUM_THREADS=str(threads)))
 
 
 def _messages(images: list[np.ndarray], K: np.ndarray, count: int) -> list:
@@ -338,7 +294,7 @@ def _measure(checkpoint: str | Path, frames: int, rate_hz: float | None, image_s
     images = [rng.integers(0, 256, size=(image_size[1], image_size[0], 3), dtype=np.uint8) for _ in range(8)]
     K, model_info = _camera(checkpoint, image_size)
     model_ms = measure_model_time(checkpoint, images, K, device, score_threshold, 5, precision)
-    domain_id = 1 + os.getpid() % 200
+    domain_id = private_domain_id()
     with tempfile.TemporaryDirectory() as tmp:
         log_path = Path(tmp) / "node.log"
         proc = _node_process(checkpoint, device, score_threshold, domain_id, reliable, threads, log_path,
@@ -346,7 +302,7 @@ def _measure(checkpoint: str | Path, frames: int, rate_hz: float | None, image_s
         client = _Client(domain_id, reliable)
         try:
             if not client.wait_ready(120.0):
-                raise RuntimeError(f"motpose_node did not start:\n{log_path.read_text()}")
+                raise RuntimeError(f"motpose_node did not start:\n{proc.log()}")
             # warm-up (fills the window) at a third of the model's rate measured here
             client.run(_messages(images, K, 12), 1000.0 / _pct(model_ms, 50) / 3.0)
             time.sleep(1.5)
@@ -362,7 +318,7 @@ def _measure(checkpoint: str | Path, frames: int, rate_hz: float | None, image_s
                 overload = _overload(client, proc, images, K, overload_factor * model_rate, overload_s)
         finally:
             client.close()
-            _stop(proc)
+            proc.stop(15.0)
     lat = live.pop("latency_ms")
     overhead = _pct(lat, 50) - node_model
     return {
@@ -388,11 +344,11 @@ def _measure(checkpoint: str | Path, frames: int, rate_hz: float | None, image_s
     }
 
 
-def _overload(client: _Client, proc: subprocess.Popen, images: list[np.ndarray], K: np.ndarray,
+def _overload(client: _Client, proc: NodeProcess, images: list[np.ndarray], K: np.ndarray,
               rate_hz: float, seconds: float) -> dict[str, Any]:
     """Publish at `rate_hz` (faster than the node runs) for `seconds`: latency over the run (first vs
     last third), frames dropped (from the node's diagnostics) and the node's resident memory."""
-    rss_start = _rss_mb(proc.pid)
+    rss_start = proc.rss_mb()
     dropped_before = int(client.diag_values.get("dropped_frames", 0))
     over = client.run(_messages(images, K, int(rate_hz * seconds)), rate_hz)
     time.sleep(1.5)
@@ -403,7 +359,7 @@ def _overload(client: _Client, proc: subprocess.Popen, images: list[np.ndarray],
             "latency_ms": _summary(lat),
             "latency_ms_p50_first_third": round(_pct(lat[:third], 50), 3),
             "latency_ms_p50_last_third": round(_pct(lat[-third:], 50), 3),
-            "rss_mb_start": rss_start, "rss_mb_end": _rss_mb(proc.pid)}
+            "rss_mb_start": rss_start, "rss_mb_end": proc.rss_mb()}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -57,7 +57,8 @@ from motpose_ros.bag.reader import (
 )
 from motpose_ros.bag.typestore import COMPRESSED_IMAGE, DETECTION_2D_ARRAY, DETECTION_3D_ARRAY
 from motpose_ros.bag.writer import AtomicBagWriter, OutputExistsError, check_destination, temp_sibling
-from motpose_ros.environment import LOCAL_DISCOVERY, node_process_env, set_environ
+from motpose_ros.environment import LOCAL_DISCOVERY, set_environ
+from motpose_ros.node_client import NodeProcess, RosClient, private_domain_id
 
 NODE_NAME = "motpose"  # the node runs under this name, so its `~/x` outputs are /motpose/x
 PER_FRAME_OUTPUTS: dict[str, str] = {  # published once per processed image, in this order
@@ -290,11 +291,6 @@ def prefetched(items: Iterator[T], depth: int = 2) -> Iterator[T]:
 PRIVATE_DOMAIN = -1  # replay(domain_id=PRIVATE_DOMAIN): a private, localhost-only domain
 
 
-def private_domain_id() -> int:
-    """A DDS domain for this replay (1..200 from the process id), used with localhost-only discovery."""
-    return 1 + os.getpid() % 200
-
-
 def environment_domain_id() -> int:
     """The environment's ROS_DOMAIN_ID (0 when unset or not a number, as rmw does)."""
     try:
@@ -319,90 +315,50 @@ class NodeRunner:
         self._lock = threading.Lock()
         self._received: dict[str, list[bytes]] = {name: [] for name in [*self.outputs, LABEL_INFO[0]]}
         self._recv_times: list[float] = []
-        self.process = None
-        self._spin_error: Exception | None = None
+        self.process: NodeProcess | None = None
+        self.client: RosClient | None = None
 
-    # node process
-    def _command(self) -> list[str]:
+    def _params(self) -> dict[str, object]:
         p, s = self.settings.node_params(), self.settings
-        params = {
+        params: dict[str, object] = {
             "checkpoint": p.checkpoint,
             "device": p.device,
-            "score_threshold": repr(p.score_threshold),
+            "score_threshold": p.score_threshold,
             "pose_source": p.pose_source,
             "precision": p.precision,
-            "lossless": "true",
+            "lossless": True,
             "qos_reliability": "reliable",
-            "qos_depth": str(p.qos_depth),
-            "compressed": "true" if self.inp.compressed else "false",
-            "autostart": "true",
+            "qos_depth": p.qos_depth,
+            "compressed": self.inp.compressed,
+            "autostart": True,
         }
         if p.catalog:
             params["catalog"] = p.catalog
         if s.known_objects:
-            params["known_objects"] = "[" + ",".join(s.known_objects) + "]"
-        args = [
-            sys.executable,
-            "-m",
-            "motpose_ros.node",
-            "--ros-args",
-            "-r",
-            f"__node:={NODE_NAME}",
-            "-r",
-            f"image:={image_base(self.inp.image.name)}",
-        ]
-        if self.inp.camera_info is not None:
-            args += ["-r", f"camera_info:={self.inp.camera_info.name}"]
-        for name, value in params.items():
-            args += ["-p", f"{name}:={value}"]
-        return args
+            params["known_objects"] = list(s.known_objects)
+        return params
 
-    def log_tail(self, lines: int = 15) -> str:
-        try:
-            text = self.log_path.read_text(errors="replace").splitlines()
-        except OSError:
-            return ""
-        return "\n".join(text[-lines:])
+    def _remaps(self) -> dict[str, str]:
+        remaps = {"__node": NODE_NAME, "image": image_base(self.inp.image.name)}
+        if self.inp.camera_info is not None:
+            remaps["camera_info"] = self.inp.camera_info.name
+        return remaps
 
     def _fail(self, what: str) -> ReplayError:
-        return ReplayError(f"{what}\nnode log ({self.log_path}):\n{self.log_tail()}")
+        return ReplayError(f"{what}\nnode log ({self.log_path}):\n{self.process.log_tail()}")
 
     def __enter__(self) -> NodeRunner:
-        import subprocess
-
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
         # this process's participant joins the node's domain; __exit__ restores the environment
         self._saved_env = set_environ({"ROS_DOMAIN_ID": str(self.domain_id),
                                        **(LOCAL_DISCOVERY if self.local_only else {})})
-        self._log = self.log_path.open("w")
-        self.process = subprocess.Popen(
-            self._command(), env=node_process_env(), stdout=self._log, stderr=subprocess.STDOUT
-        )
-        self._stop = threading.Event()
         try:
-            self.context = Context()
-            rclpy.init(context=self.context, domain_id=self.domain_id)
-            self.node = rclpy.create_node("motpose_replay", context=self.context)
-            self.executor = SingleThreadedExecutor(context=self.context)
-            self.executor.add_node(self.node)
+            self.process = NodeProcess(self._params(), self.log_path, remaps=self._remaps())
+            self.client = RosClient("motpose_replay", self.domain_id)
             self._create_endpoints()
-            self._thread = threading.Thread(target=self._spin, name="replay-spin", daemon=True)
-            self._thread.start()
         except BaseException:
             self.__exit__(None, None, None)
             raise
         return self
-
-    def _spin(self) -> None:
-        while not self._stop.is_set() and self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception as exc:  # reported by _wait instead of a bare timeout
-                self._spin_error = exc
-                return
 
     def _create_endpoints(self) -> None:
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -413,20 +369,21 @@ class NodeRunner:
         latched = QoSProfile(
             depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
         )
+        node = self.client.node
         self.subs = []
         for name, msgtype in [*self.outputs.items(), LABEL_INFO]:
             qos = latched if name == LABEL_INFO[0] else reliable
             self.subs.append(
-                self.node.create_subscription(
+                node.create_subscription(
                     _rclpy_type(msgtype), output_topic(name), self._recorder(name), qos, raw=True
                 )
             )
-        self.image_pub = self.node.create_publisher(
+        self.image_pub = node.create_publisher(
             _rclpy_type(self.inp.image.msgtype), self.inp.image.name, reliable
         )
         self.info_pub = None
         if self.inp.camera_info is not None:
-            self.info_pub = self.node.create_publisher(
+            self.info_pub = node.create_publisher(
                 _rclpy_type(self.inp.camera_info.msgtype), self.inp.camera_info.name, reliable
             )
 
@@ -446,11 +403,12 @@ class NodeRunner:
     def _wait(self, predicate: Callable[[], bool], timeout: float, what: str) -> None:
         deadline = time.monotonic() + timeout
         while not predicate():
-            if self._spin_error is not None:
+            error = self.client.spin_error
+            if error is not None:
                 raise self._fail(f"receiving the node's outputs failed while {what}: "
-                                 f"{type(self._spin_error).__name__}: {self._spin_error}")
-            if self.process.poll() is not None:
-                raise self._fail(f"the node exited (code {self.process.returncode}) while {what}")
+                                 f"{type(error).__name__}: {error}")
+            if not self.process.alive():
+                raise self._fail(f"the node exited (code {self.process.process.returncode}) while {what}")
             if time.monotonic() > deadline:
                 raise self._fail(f"timed out after {timeout:.0f} s {what}")
             time.sleep(0.005)
@@ -503,26 +461,10 @@ class NodeRunner:
             return self._recv_times[index] if index < len(self._recv_times) else None
 
     def __exit__(self, *exc: object) -> None:
-        import signal
-        import subprocess
-
-        self._stop.set()
-        if getattr(self, "_thread", None) is not None:
-            self._thread.join(timeout=5.0)
-        if getattr(self, "node", None) is not None and getattr(self, "executor", None) is not None:
-            self.executor.remove_node(self.node)
-            self.node.destroy_node()
-            self.executor.shutdown(timeout_sec=2.0)
-        if getattr(self, "context", None) is not None and self.context.ok():
-            self.context.shutdown()
-        if self.process is not None and self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(timeout=15.0)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(timeout=5.0)
-        self._log.close()
+        if self.client is not None:
+            self.client.shutdown()
+        if self.process is not None:
+            self.process.stop(15.0)
         set_environ(getattr(self, "_saved_env", {}))
 
 

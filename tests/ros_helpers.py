@@ -2,9 +2,11 @@
 
 - Isolation: every test process gets its own ROS domain id (from its pid, 1..200) and discovery
   limited to localhost, so parallel test runs of other engineers never see each other's topics.
-- `RosTestContext`: an rclpy context + one test node + an executor, with bounded waits.
+- `RosTestContext`: `motpose_ros.node_client.RosClient` (an rclpy context + one test node + an
+  executor) in that isolated environment.
 - `Collector`: a subscription that keeps what it received (thread-safe, queried by stamp).
-- `NodeProcess`: `motpose_node` started as a separate process with `--ros-args`, its log in a file.
+- `NodeProcess`: `motpose_ros.node_client.NodeProcess` (`motpose_node` started as a separate
+  process with `--ros-args`, its log in a file), isolated like this process.
 - Message builders: `stamp_msg`, `image_msg`, `camera_info_msg`; `foreign_bag` writes a bag that is
   not ours (sqlite3, other topic names, raw images, no ground truth).
 Every wait here is bounded by a timeout; nothing blocks forever.
@@ -14,30 +16,25 @@ from __future__ import annotations
 
 import array
 import os
-import signal
-import subprocess
-import sys
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from motpose_ros import node_client
+from motpose_ros.environment import node_process_env
+
 REPO = Path(__file__).resolve().parent.parent
 NODE_NAME = "motpose_node"
-
-
-def ros_domain_id(pid: int | None = None) -> int:
-    """A domain id in 1..200 derived from the process id (one per test process)."""
-    return 1 + (os.getpid() if pid is None else pid) % 200
 
 
 def isolate_ros_env(env: dict[str, str] | None = None, domain_id: int | None = None) -> dict[str, str]:
     """Set (in `env`, default os.environ) the variables that keep DDS traffic in this test run."""
     env = os.environ if env is None else env
-    env["ROS_DOMAIN_ID"] = str(ros_domain_id() if domain_id is None else domain_id)
+    env["ROS_DOMAIN_ID"] = str(node_client.private_domain_id() if domain_id is None else domain_id)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated in Jazzy; the range above replaces it
     env.pop("ROS_STATIC_PEERS", None)
@@ -61,59 +58,12 @@ def wait_until(predicate: Callable[[], bool], timeout: float, spin: Callable[[fl
             time.sleep(period)
 
 
-class RosTestContext:
-    """An isolated rclpy context with one node and a background executor thread."""
+class RosTestContext(node_client.RosClient):
+    """A `RosClient` on this test process's isolated domain (`isolate_ros_env`), or on `domain_id`."""
 
     def __init__(self, node_name: str = "test_client", domain_id: int | None = None) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
         isolate_ros_env(domain_id=domain_id)
-        self.domain_id = int(os.environ["ROS_DOMAIN_ID"])
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=self.domain_id)
-        self.node = rclpy.create_node(node_name, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, name=f"{node_name}-spin", daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while not self._stop.is_set() and self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception:
-                if self._stop.is_set() or not self.context.ok():
-                    return
-                raise
-
-    def add_node(self, node) -> None:
-        self.executor.add_node(node)
-
-    def create_node(self, name: str):
-        import rclpy
-
-        node = rclpy.create_node(name, context=self.context)
-        self.executor.add_node(node)
-        return node
-
-    def shutdown(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5.0)
-        for node in list(self.executor.get_nodes()):
-            self.executor.remove_node(node)
-            node.destroy_node()
-        self.executor.shutdown(timeout_sec=2.0)
-        if self.context.ok():
-            self.context.shutdown()
-
-    def __enter__(self) -> RosTestContext:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.shutdown()
+        super().__init__(node_name, int(os.environ["ROS_DOMAIN_ID"]))
 
 
 def stamp_key(stamp) -> int:
@@ -242,83 +192,13 @@ def message_to_dict(msg: Any) -> Any:
 # The node as a separate process
 
 
-def _param_text(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, list | tuple):
-        return "[" + ",".join(_param_text(v) for v in value) + "]"
-    if isinstance(value, str) and value == "":
-        return "''"
-    return str(value)
-
-
-class NodeProcess:
+class NodeProcess(node_client.NodeProcess):
     """`python -m motpose_ros.node --ros-args ...` in its own process, isolated like this one."""
 
     def __init__(self, params: dict[str, Any] | None = None, log_path: str | Path | None = None,
-                 params_file: str | Path | None = None, remaps: dict[str, str] | None = None,
-                 extra_args: Iterable[str] = ()) -> None:
-        self.params = dict(params or {})
-        args = [sys.executable, "-m", "motpose_ros.node", "--ros-args"]
-        if params_file is not None:
-            args += ["--params-file", str(params_file)]
-        for name, value in self.params.items():
-            args += ["-p", f"{name}:={_param_text(value)}"]
-        for src, dst in (remaps or {}).items():
-            args += ["-r", f"{src}:={dst}"]
-        args += list(extra_args)
-        self.args = args
-        self.log_path = Path(log_path) if log_path is not None else None
-        self._log = open(self.log_path, "w") if self.log_path is not None else subprocess.DEVNULL  # noqa: SIM115
-        env = isolate_ros_env(dict(os.environ))
-        env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-        self.process = subprocess.Popen(args, cwd=REPO, env=env, stdout=self._log, stderr=subprocess.STDOUT)
-
-    @property
-    def pid(self) -> int:
-        return self.process.pid
-
-    def alive(self) -> bool:
-        return self.process.poll() is None
-
-    def log(self) -> str:
-        return self.log_path.read_text(errors="replace") if self.log_path is not None else ""
-
-    def wait_for_log(self, text: str, timeout: float) -> bool:
-        return wait_until(lambda: text in self.log() or not self.alive(), timeout) and text in self.log()
-
-    def wait_exit(self, timeout: float) -> int | None:
-        try:
-            return self.process.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            return None
-
-    def rss_bytes(self) -> int:
-        """Resident memory of the process (from /proc), 0 when it is gone."""
-        try:
-            for line in Path(f"/proc/{self.pid}/status").read_text().splitlines():
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) * 1024
-        except OSError:
-            return 0
-        return 0
-
-    def stop(self, timeout: float = 10.0) -> int | None:
-        """SIGINT (a clean shutdown), then SIGKILL after `timeout`; returns the exit code."""
-        if self.alive():
-            self.process.send_signal(signal.SIGINT)
-            if self.wait_exit(timeout) is None:
-                self.process.kill()
-                self.wait_exit(5.0)
-        if self._log is not subprocess.DEVNULL:
-            self._log.close()
-        return self.process.returncode
-
-    def __enter__(self) -> NodeProcess:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
+                 params_file: str | Path | None = None, remaps: dict[str, str] | None = None) -> None:
+        super().__init__(params, log_path, params_file, remaps, env=isolate_ros_env(node_process_env()),
+                         cwd=REPO)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -11,12 +11,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from ros_helpers import foreign_bag, isolate_ros_env, message_to_dict, ros_domain_id
+from ros_helpers import foreign_bag, isolate_ros_env, message_to_dict
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from motpose_ros.bag.reader import GROUND_TRUTH_TOPIC, BagReader
 from motpose_ros.bag.typestore import typestore
 from motpose_ros.cli import main as cli_main
+from motpose_ros.node_client import private_domain_id
 from motpose_ros.replay import PER_FRAME_OUTPUTS, ReplaySettings, output_topic, replay
 
 isolate_ros_env()
@@ -113,7 +114,7 @@ def test_through_node_equals_direct(tmp_path, checkpoint, monkeypatch):
         out=tmp_path / "node",
         through_node=True,
         progress=False,
-        domain_id=ros_domain_id(),
+        domain_id=private_domain_id(),
         log=lambda _: None,
     )
     assert direct.frames == node.frames > 0
