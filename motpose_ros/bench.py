@@ -5,7 +5,7 @@ Entries (`--only` picks some; each records its settings):
 - `node`: node end-to-end latency p50 / p99 vs the node's model time (motpose_ros.bench_node), with the
   Fast DDS profile for large images the README recommends (config/fastdds_large_images.xml), then
   the live run with Fast DDS's default transports and its builtin large-data mode;
-- `replay`: direct replay throughput of bags/pick_targeted vs the model's rate (motpose_ros.replay);
+- `replay`: direct replay throughput of bags/pick_targeted vs the model's rate (`measure_replay`);
 - `generation`: `motpose generate` frames/s at 640x480 and 320x240 (motpose_core.synth.bench);
 - `training`: training frames/s, forward + loss + backward + step (motpose_core.train.bench);
 - `precision`: the single-frame model pass and the training step at fp32, bf16 and auto
@@ -139,9 +139,63 @@ def bench_node(src: ModelSource, device: str, s: dict, precision: str = "auto") 
     return result
 
 
-def bench_replay(src: ModelSource, device: str, s: dict, precision: str = "auto") -> dict:
-    from motpose_ros.replay import measure_replay
+def measure_replay(bag: str | Path, checkpoint: str | Path, device: str = "cpu", repeats: int = 2,
+                   precision: str = "auto") -> dict:
+    """Direct-mode replay throughput vs the model's own single-frame rate on the same images.
 
+    The model rate steps a StreamingPredictor over the bag's images, decoded beforehand and held in
+    memory; the replay rate is a full direct `replay` (bag reading, decoding, model, tracker,
+    messages, result-bag writing) in frames per second of its processing loop. The rate including
+    start-up (model loading, bag scan, input copy, CSV, evaluation) is reported beside it. Each is
+    the best of `repeats` runs, alternated so both see the same machine load. `ratio_in_loop` is
+    immune to the machine's speed changing between those runs: the time of the model's steps inside
+    the replay loop over the loop's time, from the same frames at the same time (best run).
+    """
+    from motpose_core.catalog import load_catalog
+    from motpose_core.checkpoint import load_checkpoint
+    from motpose_core.model.streaming import StreamingPredictor
+    from motpose_ros.bag.frames import model_inputs
+    from motpose_ros.pipeline import fallback_camera
+    from motpose_ros.replay import ReplaySettings, replay
+
+    settings = ReplaySettings(Path(checkpoint), device=device, precision=precision)
+    catalog = load_catalog()
+    model, cfg, extra = load_checkpoint(checkpoint, device)
+    predictor = StreamingPredictor(model, catalog, device, settings.score_threshold, precision=precision)
+    inputs = model_inputs(bag, fallback_camera(cfg, extra))
+    model_rates, replay_rates, total_rates, in_loop = [], [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(repeats):
+            predictor.reset()
+            t0 = time.perf_counter()
+            for rgb, K in inputs:
+                predictor.step(rgb, K)
+            model_rates.append(len(inputs) / (time.perf_counter() - t0))
+            t0 = time.perf_counter()
+            res = replay(bag, settings, out=Path(tmp) / f"out{r}", progress=False, log=lambda _: None)
+            total_rates.append(res.frames / (time.perf_counter() - t0))
+            replay_rates.append(res.fps)
+            in_loop.append(res.model_seconds / res.seconds)
+    model_fps, replay_fps = max(model_rates), max(replay_rates)
+    return {
+        "bag": str(bag),
+        "frames": len(inputs),
+        "device": device,
+        "torch_threads": torch.get_num_threads(),
+        "model": {"backbone": cfg.backbone, "image_size": list(cfg.image_size), "window": cfg.window,
+                  "d_model": cfg.d_model, "enc_layers": cfg.enc_layers, "dec_layers": cfg.dec_layers,
+                  "num_queries": cfg.num_queries},
+        "model_fps": model_fps,
+        "replay_fps": replay_fps,
+        "ratio": replay_fps / model_fps,
+        "ratio_in_loop": max(in_loop),
+        "replay_fps_including_startup": max(total_rates),
+        "goal_ratio": 0.9,
+        "repeats": repeats,
+    }
+
+
+def bench_replay(src: ModelSource, device: str, s: dict, precision: str = "auto") -> dict:
     return measure_replay(s["bag"], src.checkpoint, device, repeats=s["repeats"], precision=precision)
 
 

@@ -133,11 +133,12 @@ def overlay_frames(result_bag: Path, catalog: ObjectCatalog, fallback: Camera) -
     Detections are paired with images by log time (replay logs the i-th output at the i-th image's);
     K is the image's camera_info, else `fallback` rescaled to the image.
     """
+    from motpose_ros.bag.frames import iter_frames, scan_bag
     from motpose_ros.bag.reader import BagReader
     from motpose_ros.messages import detections_from_msg
     from motpose_ros.overlay import caption, draw_detections
     from motpose_ros.pipeline import K_for_size
-    from motpose_ros.replay import iter_frames, output_topic, scan_bag
+    from motpose_ros.replay_node import output_topic
 
     name = result_bag.name.removesuffix("_result")
     with BagReader(result_bag) as bag:
@@ -158,7 +159,7 @@ def write_video(result_bag: Path, stem: Path, catalog: ObjectCatalog, fallback: 
                 keep: set[int]) -> tuple[Path, dict[int, np.ndarray]]:
     """Overlay video of a result bag at `stem` (.mp4 or .avi); also returns the frames listed in `keep`."""
     from motpose_ros.bag.reader import BagReader
-    from motpose_ros.replay import output_topic
+    from motpose_ros.replay_node import output_topic
 
     with BagReader(result_bag) as bag:
         custom = dict(bag.custom_data)
@@ -298,7 +299,7 @@ def run(args: argparse.Namespace) -> int:
     from motpose_ros.bag.reader import BagError
     from motpose_ros.bag.writer import OutputExistsError
     from motpose_ros.params import ParamError
-    from motpose_ros.replay import PRIVATE_DOMAIN, ReplayError
+    from motpose_ros.replay_node import PRIVATE_DOMAIN, ReplayError
 
     try:
         if args.sheet_frames < 1:

@@ -335,11 +335,13 @@ def test_replay_through_node_runs_on_the_environments_domain(checkpoint, tmp_pat
     node's detections; --private-domain still gives the private, localhost-only one."""
     from vision_msgs.msg import Detection3DArray
 
-    from motpose_ros.replay import PRIVATE_DOMAIN, ReplaySettings, _domain, private_domain_id, replay
+    from motpose_ros.node_client import private_domain_id
+    from motpose_ros.replay import ReplaySettings, replay
+    from motpose_ros.replay_node import PRIVATE_DOMAIN, node_domain
 
     domain = 1 + (private_domain_id() + 100) % 200  # never the private domain of this process
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
-    assert _domain(None) == (domain, False) and _domain(PRIVATE_DOMAIN) == (private_domain_id(), True)
+    assert node_domain(None) == (domain, False) and node_domain(PRIVATE_DOMAIN) == (private_domain_id(), True)
     bag = foreign_bag(tmp_path / "bag")
     with RosTestContext("domain_listener", domain_id=domain) as listener:
         heard = Collector(listener.node, Detection3DArray, "/motpose/detections", 100)

@@ -18,7 +18,8 @@ from motpose_ros.bag.reader import GROUND_TRUTH_TOPIC, BagReader
 from motpose_ros.bag.typestore import typestore
 from motpose_ros.cli import main as cli_main
 from motpose_ros.node_client import private_domain_id
-from motpose_ros.replay import PER_FRAME_OUTPUTS, ReplaySettings, output_topic, replay
+from motpose_ros.replay import ReplaySettings, replay
+from motpose_ros.replay_node import PER_FRAME_OUTPUTS, output_topic
 
 isolate_ros_env()
 
@@ -126,12 +127,12 @@ def test_through_node_equals_direct(tmp_path, checkpoint, monkeypatch):
     assert sorted(a) == sorted(b)
     from rclpy.serialization import deserialize_message
 
-    from motpose_ros.replay import _rclpy_type
+    from motpose_ros.bag.frames import rclpy_type
 
     for name, msgtype in PER_FRAME_OUTPUTS.items():
         topic = output_topic(name)
         assert [t for t, _ in a[topic]] == [t for t, _ in b[topic]]
-        cls = _rclpy_type(msgtype)
+        cls = rclpy_type(msgtype)
         with BagReader(direct.out) as ra, BagReader(node.out) as rb:
             ma = [deserialize_message(m.data, cls) for m in ra.messages([topic])]
             mb = [deserialize_message(m.data, cls) for m in rb.messages([topic])]
@@ -295,7 +296,7 @@ def test_replay_defaults_to_the_shipped_checkpoint(tmp_path, checkpoint, monkeyp
 def test_prefetched_keeps_order_and_runs_ahead():
     import threading
 
-    from motpose_ros.replay import prefetched
+    from motpose_ros.bag.frames import prefetched
 
     produced: list[int] = []
     ahead = threading.Event()
@@ -316,7 +317,7 @@ def test_prefetched_keeps_order_and_runs_ahead():
 
 
 def test_prefetched_raises_the_producers_error_and_stops_on_early_exit():
-    from motpose_ros.replay import prefetched
+    from motpose_ros.bag.frames import prefetched
 
     def failing():
         yield 1

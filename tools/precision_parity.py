@@ -29,19 +29,10 @@ NODE_THRESHOLD = 0.5
 
 def bag_inputs(bag: Path, cfg, extra) -> list[tuple[np.ndarray, np.ndarray]]:
     """(rgb, K at the image's size) of every image of `bag`, in log order."""
-    from motpose_ros.bag.reader import BagReader
-    from motpose_ros.pipeline import K_for_size, fallback_camera
-    from motpose_ros.replay import _camera_of, iter_frames, scan_bag
+    from motpose_ros.bag.frames import model_inputs
+    from motpose_ros.pipeline import fallback_camera
 
-    K0, size0 = fallback_camera(cfg, extra)
-    with BagReader(bag) as reader:
-        frames = list(iter_frames(reader, scan_bag(reader, None, None), []))
-    out = []
-    for f in frames:
-        camera = _camera_of(f.camera_info[1]) if f.camera_info is not None else None
-        K, size = camera or (K0, size0)
-        out.append((f.rgb, K_for_size(K, size, (f.rgb.shape[1], f.rgb.shape[0]))))
-    return out
+    return model_inputs(bag, fallback_camera(cfg, extra))
 
 
 def compare_bag(bag: Path, checkpoint: Path, threshold: float) -> dict:
