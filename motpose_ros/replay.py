@@ -212,8 +212,13 @@ def _run_direct(bag, inp, settings, catalog, writer, outputs, progress, domain_i
     skipped: list[str] = []
     frames, model_ms = 0, 0.0
     t_start = time.perf_counter()
+    frames_in = iter_frames(bag, inp, skipped)
+    if pipeline.device.type == "cuda":
+        # Decoding the next frame overlaps the GPU's work. On the CPU it competes with the model's
+        # threads for the same cores: measured 5 % slower on 2 cores (docs/EXPERIMENTS.md).
+        frames_in = prefetched(frames_in)
     with _bar(inp, progress, "direct") as bar:
-        for frame in prefetched(iter_frames(bag, inp, skipped)):
+        for frame in frames_in:
             if frame.camera_info is not None:
                 with contextlib.suppress(ImageConversionError):  # the node skips it too
                     pipeline.set_camera_info(frame.camera_info[1])
