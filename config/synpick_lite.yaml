@@ -2,9 +2,10 @@
 # 3.5 hours (two schedules; half that on faster cores) on generated SynPick-style data. Same
 # method, losses and loss weights as the paper; every deviation from the paper's setting is marked
 # "DEVIATION" below.
-# Data (320x240, as here; face marks on every proxy, the generator's default):
+# Data of the shipped pair (320x240, as here; one corner mark per proxy face, the generator's
+# default then; the faces look is the default now, tools/generate_benchmark.sh):
 #   motpose generate --out data/synpick_lite_marked_d8 --split train_pick3 train_move3 train_pick_bad \
-#     --sequences 1536 --frames 6 --resolution 320x240 --objects 6 --seed 4 --workers 2
+#     --sequences 1536 --frames 6 --resolution 320x240 --objects 6 --seed 4 --workers 2 --look marked
 #   (many short sequences: distinct scenes are what the rotation needs, results/rotation_probe/)
 # Train (the shipped model: a schedule from scratch, then a second, shorter one from its last.pt):
 #   OMP_NUM_THREADS=2 motpose train --config config/synpick_lite.yaml
