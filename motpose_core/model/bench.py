@@ -19,6 +19,7 @@ import json
 import platform
 import statistics
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -48,33 +49,51 @@ def _dummy_catalog(num_classes: int) -> ObjectCatalog:
                           for i in range(1, num_classes + 1)])
 
 
-def measure_streaming(cfg: ModelConfig, frames: int = 40, device: str | torch.device = "cpu",
-                      warmup: int | None = None, precision: str = "auto") -> dict:
-    """Time single-frame vs fused streaming inference for `frames` frames; a JSON-ready dict."""
-    device = resolve_device(device)
+def _bench_model(cfg: ModelConfig, device: torch.device) -> tuple[MOTPose, ObjectCatalog, np.ndarray]:
+    """A randomly initialised model of `cfg` in eval mode (speed does not depend on the weights), a
+    catalogue of its classes and the training camera's K at the model's input size."""
     cfg = dataclasses.replace(cfg, pretrained=None)
     torch.manual_seed(0)
     model = MOTPose(cfg).to(device).eval()
-    predictor = StreamingPredictor(model, _dummy_catalog(cfg.num_classes), device=device, precision=precision)
-    single_frame = StreamingPredictor(model, predictor.catalog, device=device, window=1, precision=precision)
     w, h = cfg.image_size
     K = np.array([[cfg.f_train, 0.0, (w - 1) / 2], [0.0, cfg.f_train, (h - 1) / 2], [0.0, 0.0, 1.0]])
-    rng = np.random.default_rng(0)
-    images = [rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for _ in range(8)]
-    warmup = cfg.window if warmup is None else warmup  # fills the cache before timing
-    runs = {"single": lambda image: single_frame.step_raw(image, K),
-            "fused": lambda image: predictor.step_raw(image, K)}
-    times: dict[str, list[float]] = {"single": [], "fused": []}
+    return model, _dummy_catalog(cfg.num_classes), K
+
+
+def _alternating_ms(runs: dict[str, Callable[[np.ndarray], object]], images: list[np.ndarray], frames: int,
+                    warmup: int, device: torch.device) -> dict[str, list[float]]:
+    """Milliseconds of each run per frame, the runs alternating in order (reversed every other
+    frame) so that all see the same machine load; the first `warmup` frames are not timed."""
+    times: dict[str, list[float]] = {name: [] for name in runs}
+    order = list(runs)
     with torch.inference_mode():
         for i in range(warmup + frames):
             image = images[i % len(images)]
-            for name in ("single", "fused") if i % 2 == 0 else ("fused", "single"):
+            for name in order if i % 2 == 0 else order[::-1]:
                 _synchronize(device)
                 t0 = time.perf_counter()
                 runs[name](image)
                 _synchronize(device)
                 if i >= warmup:
                     times[name].append((time.perf_counter() - t0) * 1e3)
+    return times
+
+
+def measure_streaming(cfg: ModelConfig, frames: int = 40, device: str | torch.device = "cpu",
+                      warmup: int | None = None, precision: str = "auto") -> dict:
+    """Time single-frame vs fused streaming inference for `frames` frames; a JSON-ready dict."""
+    device = resolve_device(device)
+    model, catalog, K = _bench_model(cfg, device)
+    cfg = model.cfg
+    predictor = StreamingPredictor(model, catalog, device=device, precision=precision)
+    single_frame = StreamingPredictor(model, catalog, device=device, window=1, precision=precision)
+    w, h = cfg.image_size
+    rng = np.random.default_rng(0)
+    images = [rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for _ in range(8)]
+    warmup = cfg.window if warmup is None else warmup  # fills the cache before timing
+    runs = {"single": lambda image: single_frame.step_raw(image, K),
+            "fused": lambda image: predictor.step_raw(image, K)}
+    times = _alternating_ms(runs, images, frames, warmup, device)
     single_ms, fused_ms = times["single"], times["fused"]
     single, fused = statistics.median(single_ms), statistics.median(fused_ms)
     paired = statistics.median(f / s for f, s in zip(fused_ms, single_ms, strict=True))
@@ -113,24 +132,13 @@ def measure_precisions(cfg: ModelConfig, precisions: tuple[str, ...], frames: in
     transformer, heads) at each of `precisions`, alternating per frame on one randomly initialised
     model; `<p>_over_<first>` is the speed of each against the first (median of per-frame ratios)."""
     device = resolve_device(device)
-    cfg = dataclasses.replace(cfg, pretrained=None)
-    torch.manual_seed(0)
-    model = MOTPose(cfg).to(device).eval()
-    catalog = _dummy_catalog(cfg.num_classes)
+    model, catalog, K = _bench_model(cfg, device)
     predictors = {p: StreamingPredictor(model, catalog, device=device, window=1, precision=p)
                   for p in precisions}
-    w, h = cfg.image_size
-    K = np.array([[cfg.f_train, 0.0, (w - 1) / 2], [0.0, cfg.f_train, (h - 1) / 2], [0.0, 0.0, 1.0]])
+    w, h = model.cfg.image_size
     image = np.random.default_rng(0).integers(0, 256, (h, w, 3), dtype=np.uint8)
-    times: dict[str, list[float]] = {p: [] for p in precisions}
-    for i in range(warmup + frames):
-        for p in precisions if i % 2 == 0 else precisions[::-1]:
-            _synchronize(device)
-            t0 = time.perf_counter()
-            predictors[p].step_raw(image, K)
-            _synchronize(device)
-            if i >= warmup:
-                times[p].append((time.perf_counter() - t0) * 1e3)
+    runs = {p: lambda image, p=p: predictors[p].step_raw(image, K) for p in precisions}
+    times = _alternating_ms(runs, [image], frames, warmup, device)
     first = precisions[0]
     result: dict = {"device": str(device), "device_name": _device_name(device), "frames": frames,
                     "image_size": [w, h], "torch_threads": torch.get_num_threads(),
