@@ -227,9 +227,8 @@ def bench_training(src: ModelSource, device: str, s: dict, precision: str = "aut
 
 def bench_precision(src: ModelSource, device: str, s: dict, precision: str = "auto") -> dict:
     """Inference and training at fp32, bf16 and auto; `<p>_over_fp32` = speed-up of p over fp32."""
-    from motpose_core.device import resolve_device
     from motpose_core.model.bench import measure_precisions
-    from motpose_core.precision import autocast_dtype, cpu_flags, cpu_has_bf16, precision_name
+    from motpose_core.precision import cpu_flags, cpu_has_bf16
     from motpose_core.train.bench import measure_training
 
     cfg = _train_config(src, device, s["config"])
@@ -238,8 +237,7 @@ def bench_precision(src: ModelSource, device: str, s: dict, precision: str = "au
     fp32_fps = training["runs"]["fp32"]["frames_per_s"]
     for p in PRECISION_RUNS[1:]:
         training[f"{p}_over_fp32"] = round(training["runs"][p]["frames_per_s"] / fp32_fps, 4)
-    auto = precision_name(autocast_dtype("auto", resolve_device(device)))
-    return {"auto_is": auto, "cpu_bf16_units": cpu_has_bf16(),
+    return {"auto_is": inference["runs"]["auto"]["precision_used"], "cpu_bf16_units": cpu_has_bf16(),
             "cpu_bf16_flags": sorted(f for f in cpu_flags() if "bf16" in f or f.startswith("amx")),
             "inference": inference, "training": training}
 
