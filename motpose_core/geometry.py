@@ -73,6 +73,14 @@ def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
     return K2
 
 
+def centred_pinhole(f: float, image_size: tuple[int, int]) -> np.ndarray:
+    """K (3, 3) of a pinhole camera with focal length `f` px and its principal point at the centre of
+    an image of `image_size` (W, H): a model config's training camera (f_train, image_size)."""
+    w, h = image_size
+    f = float(f)
+    return np.array([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
+
+
 def is_rotation(R: np.ndarray, tol: float = 1e-3) -> bool:
     """True when R is a proper 3x3 rotation matrix (orthonormal, det +1) within `tol`."""
     R = np.asarray(R, dtype=np.float64)

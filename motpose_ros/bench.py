@@ -1,18 +1,19 @@
 """`motpose bench`: every speed measurement of the project in one run on this machine, saved as JSON.
 
 Entries (`--only` picks some; each records its settings):
-- `streaming`: single-frame vs fused streaming inference time (motpose_core.model.bench);
+- `streaming`: single-frame vs fused streaming inference time (motpose_core.bench.inference);
 - `node`: node end-to-end latency p50 / p99 vs the node's model time (motpose_ros.bench_node), with the
   Fast DDS profile for large images the README recommends (config/fastdds_large_images.xml), then
   the live run with Fast DDS's default transports and its builtin large-data mode;
 - `replay`: direct replay throughput of bags/pick_targeted vs the model's rate (`measure_replay`);
-- `generation`: `motpose generate` frames/s at 640x480 and 320x240 (motpose_core.synth.bench);
-- `training`: training frames/s, forward + loss + backward + step (motpose_core.train.bench);
+- `generation`: `motpose generate` frames/s at 640x480 and 320x240 (motpose_core.bench.generation);
+- `training`: training frames/s, forward + loss + backward + step (motpose_core.bench.training);
 - `precision`: the single-frame model pass and the training step at fp32, bf16 and auto
   (motpose_core.precision), each pair alternating in one run: the speed-ups of auto and bf16 over fp32;
 - `flops`: the model's achieved GFLOP/s in a single-frame forward at --precision (FLOPs counted with
   torch.utils.flop_counter, divided by the measured time) next to the machine's float32 and bfloat16
-  matrix multiply GFLOP/s (torch.mm); `model_over_peak` divides by the faster of the two.
+  matrix multiply GFLOP/s (torch.mm); `model_over_peak` divides by the faster of the two
+  (motpose_core.bench.flops).
 Every entry runs the model at --precision (default auto: bf16 where the CPU has bf16 units).
 The JSON holds one key per entry that ran, a `machine` section, the `model` measured and a `ratios`
 summary. Without --checkpoint the shipped
@@ -29,7 +30,6 @@ import json
 import math
 import os
 import platform
-import statistics
 import sys
 import tempfile
 import time
@@ -90,7 +90,7 @@ class ModelSource:
 def model_source(checkpoint: Path | None, tmp: Path) -> ModelSource:
     """The given checkpoint, else the shipped one, else a random lite model saved under `tmp`."""
     from motpose_core import checkpoint as ckpt
-    from motpose_core.model.bench import load_model_config
+    from motpose_core.bench.inference import load_model_config
     from motpose_core.model.motpose import MOTPose
     from motpose_ros.pipeline import find_shipped_checkpoint
 
@@ -114,7 +114,7 @@ def model_source(checkpoint: Path | None, tmp: Path) -> ModelSource:
 
 
 def bench_streaming(src: ModelSource, device: str, s: dict, precision: str = "auto") -> dict:
-    from motpose_core.model.bench import measure_streaming
+    from motpose_core.bench.inference import measure_streaming
 
     return measure_streaming(src.cfg, s["frames"], device, precision=precision)
 
@@ -200,7 +200,7 @@ def bench_replay(src: ModelSource, device: str, s: dict, precision: str = "auto"
 
 
 def bench_generation(src: ModelSource, device: str, s: dict, precision: str = "auto") -> dict:
-    from motpose_core.synth.bench import measure
+    from motpose_core.bench.generation import measure
 
     runs = [measure(tuple(res), s["frames"], s["sequences"], s["workers"]) for res in s["resolutions"]]
     return {"device": "cpu (pybullet)", "runs": runs,
@@ -217,7 +217,7 @@ def _train_config(src: ModelSource, device: str, path: str):
 
 
 def bench_training(src: ModelSource, device: str, s: dict, precision: str = "auto") -> dict:
-    from motpose_core.train.bench import measure_training
+    from motpose_core.bench.training import measure_training
 
     result = measure_training(_train_config(src, device, s["config"]), s["steps"], s["warmup"],
                               precisions=(precision,))
@@ -227,9 +227,9 @@ def bench_training(src: ModelSource, device: str, s: dict, precision: str = "aut
 
 def bench_precision(src: ModelSource, device: str, s: dict, precision: str = "auto") -> dict:
     """Inference and training at fp32, bf16 and auto; `<p>_over_fp32` = speed-up of p over fp32."""
-    from motpose_core.model.bench import measure_precisions
+    from motpose_core.bench.inference import measure_precisions
+    from motpose_core.bench.training import measure_training
     from motpose_core.precision import cpu_flags, cpu_has_bf16
-    from motpose_core.train.bench import measure_training
 
     cfg = _train_config(src, device, s["config"])
     inference = measure_precisions(src.cfg, PRECISION_RUNS, s["frames"], device, s["warmup"])
@@ -242,67 +242,11 @@ def bench_precision(src: ModelSource, device: str, s: dict, precision: str = "au
             "inference": inference, "training": training}
 
 
-def _median_seconds(fn: Callable[[], object], repeats: int, device: torch.device) -> float:
-    times = []
-    for _ in range(repeats):
-        if device.type == "cuda":
-            torch.cuda.synchronize(device)
-        t0 = time.perf_counter()
-        fn()
-        if device.type == "cuda":
-            torch.cuda.synchronize(device)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
-def matmul_gflops(size: int, repeats: int, device: torch.device, dtype: torch.dtype = torch.float32) -> dict:
-    """The machine's matrix-multiply rate in `dtype`: median time of torch.mm on (size, size) matrices."""
-    a = torch.randn(size, size, device=device, dtype=dtype)
-    b = torch.randn(size, size, device=device, dtype=dtype)
-    torch.mm(a, b)  # warm-up
-    seconds = _median_seconds(lambda: torch.mm(a, b), repeats, device)
-    return {"size": size, "dtype": str(dtype).removeprefix("torch."), "repeats": repeats,
-            "ms_median": round(seconds * 1e3, 3), "gflops_per_s": round(2.0 * size**3 / seconds / 1e9, 2)}
-
-
 def bench_flops(src: ModelSource, device: str, s: dict, precision: str = "auto") -> dict:
-    from torch.utils.flop_counter import FlopCounterMode
+    from motpose_core.bench.flops import measure_flops
 
-    from motpose_core.checkpoint import load_checkpoint
-    from motpose_core.device import resolve_device
-    from motpose_core.precision import autocast, autocast_dtype, precision_name
-
-    dev = resolve_device(device)
-    dtype = autocast_dtype(precision, dev)
-    model, cfg, _ = load_checkpoint(src.checkpoint, dev)
-    w, h = cfg.image_size
-    images = torch.rand(1, 1, 3, h, w, generator=torch.Generator().manual_seed(0)).to(dev)  # (B, T, 3, H, W)
-    K = torch.tensor([[cfg.f_train, 0.0, (w - 1) / 2], [0.0, cfg.f_train, (h - 1) / 2], [0.0, 0.0, 1.0]],
-                     device=dev)[None, None]  # (B, T, 3, 3)
-    def forward() -> dict:
-        with autocast(dev, dtype):
-            return model(images, K, aux=False)
-
-    counter = FlopCounterMode(display=False)
-    with counter:  # with autograd on: the counter's module tracking needs the autograd graph
-        forward()
-    flops = counter.get_total_flops()
-    with torch.inference_mode():
-        forward()  # warm-up
-        seconds = _median_seconds(forward, s["repeats"], dev)
-    model_rate = flops / seconds / 1e9
-    mm = matmul_gflops(s["matmul_size"], s["matmul_repeats"], dev)
-    mm_bf16 = matmul_gflops(s["matmul_size"], s["matmul_repeats"], dev, torch.bfloat16)
-    peak = max(mm["gflops_per_s"], mm_bf16["gflops_per_s"])
-    return {"what": "one single-frame forward (B = T = 1, no auxiliary outputs, preprocessing excluded)",
-            "counted": "FLOPs of matmul, convolution and attention ops (torch.utils.flop_counter)",
-            "device": str(dev), "torch_threads": torch.get_num_threads(), "image_size": [w, h],
-            "precision": precision, "precision_used": precision_name(dtype),
-            "backbone": cfg.backbone, "repeats": s["repeats"], "gflop_per_frame": round(flops / 1e9, 4),
-            "forward_ms_median": round(seconds * 1e3, 3), "model_gflops_per_s": round(model_rate, 2),
-            "matmul": mm, "matmul_bf16": mm_bf16, "peak_gflops_per_s": peak,
-            "model_over_matmul": round(model_rate / mm["gflops_per_s"], 4),
-            "model_over_peak": round(model_rate / peak, 4)}
+    return measure_flops(src.checkpoint, device, precision, s["repeats"], s["matmul_size"],
+                         s["matmul_repeats"])
 
 
 RUNNERS: dict[str, Callable[[ModelSource, str, dict, str], dict]] = {

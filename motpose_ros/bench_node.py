@@ -67,8 +67,8 @@ def bench_checkpoint(path: Path) -> Path:
     (speed does not depend on the weights)."""
     import torch
 
+    from motpose_core.bench.inference import LITE_FALLBACK
     from motpose_core.checkpoint import save_checkpoint
-    from motpose_core.model.bench import LITE_FALLBACK
     from motpose_core.model.config import ModelConfig
     from motpose_core.model.motpose import MOTPose
 

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from motpose_core.catalog import ObjectCatalog
-from motpose_core.geometry import scale_intrinsics
+from motpose_core.geometry import centred_pinhole, scale_intrinsics
 from motpose_ros import messages
 from motpose_ros.image_conversion import camera_info_to_K, rgb_to_image
 from motpose_ros.overlay import draw_detections
@@ -51,8 +51,7 @@ def fallback_camera(cfg, extra: dict) -> Camera:
         if K.shape == (3, 3) and np.all(np.isfinite(K)) and K[0, 0] > 0 and K[1, 1] > 0:
             return K, (size[0], size[1])
     w, h = cfg.image_size
-    f = float(cfg.f_train)
-    return np.array([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]]), (int(w), int(h))
+    return centred_pinhole(cfg.f_train, (w, h)), (int(w), int(h))
 
 
 def K_for_size(K: np.ndarray, size: tuple[int, int], image_wh: tuple[int, int]) -> np.ndarray:

@@ -11,12 +11,12 @@ import torch
 from fitting import tiny_config
 
 from motpose_core import precision
+from motpose_core.bench.training import measure_training
 from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import load_checkpoint, save_checkpoint
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.motpose import MOTPose
 from motpose_core.model.streaming import StreamingPredictor
-from motpose_core.train.bench import measure_training
 from motpose_core.train.config import ConfigError, train_config_from_dict
 
 W, H = 64, 48
@@ -155,7 +155,7 @@ def test_bf16_training_steps_keep_fp32_weights_and_track_fp32(tmp_path, bf16_uni
 
 
 def test_bf16_gradients_point_the_way_of_fp32(tmp_path, bf16_units):
-    from motpose_core.train.bench import _runner, synthetic_batch
+    from motpose_core.bench.training import _runner, synthetic_batch
     from motpose_core.train.engine import compute_losses, prepare_batch
 
     bf16_units(True)

@@ -371,7 +371,7 @@ def test_command_line(tmp_path: Path, capsys) -> None:
 
 
 def test_bench_measure() -> None:
-    from motpose_core.synth.bench import measure
+    from motpose_core.bench.generation import measure
 
     result = measure(resolution=(64, 48), frames=2, sequences=1, workers=1, objects=2)
     assert result["frames"] == 2 and result["frames_per_s"] > 0 and result["resolution"] == "64x48"

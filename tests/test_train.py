@@ -16,11 +16,11 @@ import torch.multiprocessing as mp
 import yaml
 from fitting import ToyWindows, collate_toy, rotation_error_deg, tiny_config
 
+from motpose_core.bench.training import measure_training
 from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import load_checkpoint
 from motpose_core.model.matcher import HungarianMatcher
 from motpose_core.train import command
-from motpose_core.train.bench import measure_training
 from motpose_core.train.config import ConfigError, load_train_config, train_config_from_dict
 from motpose_core.train.engine import Trainer, build_optimizer, lr_factor, read_training_state, train
 

@@ -33,8 +33,8 @@ def top_ops(prof, count: int) -> dict:
 
 
 def profile_training(precision: str, steps: int, count: int) -> dict:
+    from motpose_core.bench.training import _runner, synthetic_batch
     from motpose_core.catalog import load_catalog
-    from motpose_core.train.bench import _runner, synthetic_batch
     from motpose_core.train.config import load_train_config
     from motpose_core.train.engine import prepare_batch
 

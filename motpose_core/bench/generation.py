@@ -1,6 +1,6 @@
 """Generation throughput: frames per second of `motpose generate` for given settings.
 
-`measure(...)` is what `motpose bench` calls; `python -m motpose_core.synth.bench --out FILE` writes
+`measure(...)` is what `motpose bench` calls; `python -m motpose_core.bench.generation --out FILE` writes
 the committed benchmarks/generation.json (640x480 and the lite 320x240, picking and moving).
 """
 
@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     runs = [measure(res, args.frames, args.sequences, args.workers, split=split) for res, split in settings]
     load_after = os.getloadavg()
     given = argv if argv is not None else sys.argv[1:]
-    report = {"command": shlex.join(["python", "-m", "motpose_core.synth.bench", *given]),
+    report = {"command": shlex.join(["python", "-m", "motpose_core.bench.generation", *given]),
               "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                           "python": platform.python_version(),
                           "load_average_1min": [round(load_before[0], 2), round(load_after[0], 2)]},

@@ -4,7 +4,7 @@
 size (random images; targets from random poses of catalogue objects, projected with a plausible K),
 so it measures the model and loss, not data loading; with several `precisions` their steps
 alternate. `motpose bench` calls it;
-`python -m motpose_core.train.bench --config config/synpick_lite.yaml --out benchmarks/train_speed.json`
+`python -m motpose_core.bench.training --config config/synpick_lite.yaml --out benchmarks/train_speed.json`
 writes the committed numbers.
 """
 
@@ -15,7 +15,6 @@ import dataclasses
 import json
 import os
 import platform
-import time
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +22,7 @@ import numpy as np
 import torch
 
 from motpose_core import geometry
+from motpose_core.bench.timing import timed
 from motpose_core.catalog import ObjectCatalog, load_catalog
 from motpose_core.device import resolve_device
 from motpose_core.model.motpose import MOTPose
@@ -64,8 +64,7 @@ def synthetic_batch(cfg: TrainConfig, catalog: ObjectCatalog, objects: int, seed
     """(images (B, T, 3, H, W), targets B x T dicts) shaped like `collate_windows` output."""
     rng = np.random.default_rng(seed)
     w, h = cfg.image_size
-    f = cfg.model.f_train
-    K = np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]])
+    K = geometry.centred_pinhole(cfg.model.f_train, (w, h))
     b, t = cfg.optim.batch_size, cfg.window
     images = torch.rand(b, t, 3, h, w, generator=torch.Generator().manual_seed(seed))
     depth = cfg.model.depth_prior
@@ -86,16 +85,6 @@ def _runner(cfg: TrainConfig, precision: str, catalog: ObjectCatalog, device: to
     return StepRunner(model, criterion, optimizer, scheduler, device, cfg)
 
 
-def _timed(runner: StepRunner, batch: tuple, device: torch.device) -> float:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-    t0 = time.perf_counter()
-    runner(*batch)
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-    return time.perf_counter() - t0
-
-
 def measure_training(cfg: TrainConfig, steps: int = 10, warmup: int = 2, objects: int = 8,
                      precisions: tuple[str, ...] | None = None) -> dict[str, Any]:
     """Time `steps` training steps (after `warmup` untimed ones) of `cfg`'s model, batch and device at
@@ -111,7 +100,7 @@ def measure_training(cfg: TrainConfig, steps: int = 10, warmup: int = 2, objects
     seconds = {p: 0.0 for p in precisions}
     for i in range(warmup + steps):
         for p in precisions if i % 2 == 0 else precisions[::-1]:
-            elapsed = _timed(runners[p], batch, device)
+            elapsed = timed(lambda p=p: runners[p](*batch), device)
             if i >= warmup:
                 seconds[p] += elapsed
     frames = steps * cfg.optim.batch_size * cfg.window
@@ -151,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(results[-1]))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    cmd = "python -m motpose_core.train.bench " + " ".join(f"--config {c}" for c in args.config)
+    cmd = "python -m motpose_core.bench.training " + " ".join(f"--config {c}" for c in args.config)
     if args.precision:
         cmd += " --precision " + " ".join(args.precision)
     report = {"command": f"{cmd} --steps {args.steps}", "results": results}

@@ -8,7 +8,7 @@ transformer, heads, no fusion) and (b) `StreamingPredictor.step_raw` with the fu
 Goal: fused <= 1.05x single-frame. `measure_precisions` times the single-frame pass at several
 compute precisions (fp32 / bf16 / auto) the same way.
 
-    python -m motpose_core.model.bench --config config/synpick_lite.yaml --out benchmarks/model_speed.json
+    python -m motpose_core.bench.inference --config config/synpick_lite.yaml --out benchmarks/model_speed.json
 """
 
 from __future__ import annotations
@@ -16,17 +16,17 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import platform
 import statistics
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from motpose_core.bench.timing import device_name, timed
 from motpose_core.catalog import ObjectCatalog, ObjectInfo
 from motpose_core.device import resolve_device
+from motpose_core.geometry import centred_pinhole
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.motpose import MOTPose
 from motpose_core.model.streaming import StreamingPredictor
@@ -37,11 +37,6 @@ from motpose_core.yamlfile import read_config_yaml
 LITE_FALLBACK = dict(backbone="resnet18", d_model=128, nheads=8, enc_layers=3, dec_layers=3,
                      dim_feedforward=1024, num_queries=30, image_size=(320, 240), window=8,
                      f_train=907.4, depth_prior=1.9)  # the SynPick camera at 320x240
-
-
-def _synchronize(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 def _dummy_catalog(num_classes: int) -> ObjectCatalog:
@@ -55,9 +50,7 @@ def _bench_model(cfg: ModelConfig, device: torch.device) -> tuple[MOTPose, Objec
     cfg = dataclasses.replace(cfg, pretrained=None)
     torch.manual_seed(0)
     model = MOTPose(cfg).to(device).eval()
-    w, h = cfg.image_size
-    K = np.array([[cfg.f_train, 0.0, (w - 1) / 2], [0.0, cfg.f_train, (h - 1) / 2], [0.0, 0.0, 1.0]])
-    return model, _dummy_catalog(cfg.num_classes), K
+    return model, _dummy_catalog(cfg.num_classes), centred_pinhole(cfg.f_train, cfg.image_size)
 
 
 def _alternating_ms(runs: dict[str, Callable[[np.ndarray], object]], images: list[np.ndarray], frames: int,
@@ -70,12 +63,9 @@ def _alternating_ms(runs: dict[str, Callable[[np.ndarray], object]], images: lis
         for i in range(warmup + frames):
             image = images[i % len(images)]
             for name in order if i % 2 == 0 else order[::-1]:
-                _synchronize(device)
-                t0 = time.perf_counter()
-                runs[name](image)
-                _synchronize(device)
+                seconds = timed(lambda name=name, image=image: runs[name](image), device)
                 if i >= warmup:
-                    times[name].append((time.perf_counter() - t0) * 1e3)
+                    times[name].append(seconds * 1e3)
     return times
 
 
@@ -100,7 +90,7 @@ def measure_streaming(cfg: ModelConfig, frames: int = 40, device: str | torch.de
     return {
         "model": cfg.to_dict(),
         "device": str(device),
-        "device_name": _device_name(device),
+        "device_name": device_name(device),
         "precision": precision,
         "precision_used": predictor.precision,
         "torch": torch.__version__,
@@ -120,12 +110,6 @@ def measure_streaming(cfg: ModelConfig, frames: int = 40, device: str | torch.de
     }
 
 
-def _device_name(device: torch.device) -> str:
-    if device.type == "cuda":
-        return torch.cuda.get_device_name(device)
-    return platform.processor() or platform.machine()
-
-
 def measure_precisions(cfg: ModelConfig, precisions: tuple[str, ...], frames: int = 40,
                        device: str | torch.device = "cpu", warmup: int = 2) -> dict:
     """Time the single-frame pass (`StreamingPredictor.step_raw` with T = 1: preprocessing, backbone,
@@ -140,7 +124,7 @@ def measure_precisions(cfg: ModelConfig, precisions: tuple[str, ...], frames: in
     runs = {p: lambda image, p=p: predictors[p].step_raw(image, K) for p in precisions}
     times = _alternating_ms(runs, [image], frames, warmup, device)
     first = precisions[0]
-    result: dict = {"device": str(device), "device_name": _device_name(device), "frames": frames,
+    result: dict = {"device": str(device), "device_name": device_name(device), "frames": frames,
                     "image_size": [w, h], "torch_threads": torch.get_num_threads(),
                     "what": "single-frame pass (T = 1) on one frame, preprocessing included",
                     "runs": {p: {"precision_used": predictors[p].precision,
