@@ -14,14 +14,16 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "generate": ("motpose_core.synth.command", "generate SynPick-style bin-picking sequences"),
     "train": ("motpose_core.train.command", "train a MOTPose model from a YAML config"),
+    "pretrain": ("motpose_core.train.pretrain", "train the backbone trunk on dense targets (model.pretrained)"),
     "export": ("motpose_core.export", "make a shippable fp16 checkpoint from a training checkpoint"),
     "plot-training": ("motpose_core.train.curves", "draw training curves from metrics.jsonl logs"),
     "evaluate": ("motpose_core.eval.command", "evaluate a checkpoint or a BOP results CSV"),
     "ablation": ("motpose_core.eval.ablation", "evaluate a set of checkpoints as the paper's Table VI"),
-    "bag": ("motpose_ros.bag.command", "bag tools: convert sequences into rosbag2 (MCAP) bags"),
-    "replay": ("motpose_ros.replay", "run the model over a bag and write a result bag and CSV"),
-    "bench": ("motpose_ros.bench", "measure speed: model, fusion, node latency, replay, generation"),
-    "demo": ("motpose_ros.demo", "replay the sample bags through the node and write an overlay video"),
+    "bag": ("motpose_ros.offline.bag.command", "bag tools: convert sequences into rosbag2 (MCAP) bags"),
+    "replay": ("motpose_ros.offline.replay", "run the model over a bag and write a result bag and CSV"),
+    "bench": ("motpose_ros.offline.bench", "measure speed: model, fusion, node latency, replay, generation"),
+    "demo": ("motpose_ros.offline.demo",
+             "replay the sample bags through the node and write an overlay video"),
 }
 
 

@@ -195,12 +195,12 @@ def test_group_norm_backbone_trains_everything_from_scratch(tmp_path):
     perturb_zero_init(backbone)
     weighted_sum([backbone(images)]).backward()
     assert_all_grads(backbone)
-    with pytest.raises(ValueError, match="frozen_bn"):
-        Backbone("resnet18", D, pretrained=tmp_path / "x.pth", norm="group")
+    imagenet = {k: v for k, v in Backbone("resnet18", D).body.state_dict().items()}
+    torch.save(imagenet, tmp_path / "imagenet.pth")
+    with pytest.raises(ValueError, match=r"imagenet\.pth: holds ImageNet BatchNorm weights.*'frozen_bn'"):
+        Backbone("resnet18", D, pretrained=tmp_path / "imagenet.pth", norm="group")
     with pytest.raises(ValueError, match="'backbone_norm'"):
         ModelConfig.from_dict({"backbone_norm": "batch"})
-    with pytest.raises(ValueError, match="'backbone_norm'"):
-        ModelConfig.from_dict({"backbone_norm": "group", "pretrained": "resnet18.pth"})
     with pytest.raises(ValueError, match="'freeze_stem'"):
         ModelConfig.from_dict({"freeze_stem": "no"})
     model = MOTPose(tiny_cfg(backbone_norm="group", freeze_stem=False))

@@ -17,6 +17,10 @@ detectors from scratch with it) with the last norm of every trainable residual b
 zero (torchvision's `zero_init_residual`). `freeze_stem=False` also trains the stem and layer1
 (about 40 % more backbone time per training step on CPU; frozen, they stay random filters).
 
+`pretrained` names a state-dict file of either kind: torchvision's ImageNet weights (BatchNorm
+statistics: `norm="frozen_bn"`) or a GroupNorm trunk written by `motpose pretrain` (the same names,
+norm affine terms only: `norm="group"`); a file of the other kind is refused with that advice.
+
 Weights and activations are in channels-last memory (NHWC strides, the same NCHW shapes), the
 layout oneDNN's CPU kernels and cuDNN's tensor-core kernels are fastest on.
 """
@@ -192,10 +196,27 @@ def load_torchvision_weights(resnet: ResNet, path: str | Path) -> None:
         raise ValueError(f"{path}: expected a torchvision ResNet state dict, got {type(state).__name__}")
     state = {k: v for k, v in state.items() if k not in CLASSIFIER_KEYS
              and not (resnet.stages == 3 and k.startswith("layer4."))}
+    has_statistics = "bn1.running_mean" in state
+    if has_statistics != (resnet.norm == "frozen_bn"):
+        kind = "ImageNet BatchNorm weights" if has_statistics else "a GroupNorm trunk (motpose pretrain)"
+        need = "frozen_bn" if has_statistics else "group"
+        raise ValueError(f"{path}: holds {kind}: set the config's backbone_norm to {need!r} "
+                         f"(it is {resnet.norm!r})")
     try:
         resnet.load_state_dict(state, strict=True)
     except RuntimeError as exc:
         raise ValueError(f"{path}: does not match the configured ResNet ({exc})") from exc
+
+
+def zero_init_residuals(resnet: ResNet, skip_layer1: bool) -> None:
+    """Start every trainable residual block as the identity (its last norm's scale = 0); a frozen
+    block (`skip_layer1`) keeps its random branch, which would otherwise stay zero for good."""
+    layers = [resnet.layer2, resnet.layer3] + ([resnet.layer4] if resnet.stages == 4 else [])
+    if not skip_layer1:
+        layers.insert(0, resnet.layer1)
+    for layer in layers:
+        for block in layer:
+            nn.init.zeros_(block.bn2.weight if isinstance(block, BasicBlock) else block.bn3.weight)
 
 
 class Backbone(nn.Module):
@@ -206,27 +227,15 @@ class Backbone(nn.Module):
         super().__init__()
         self.body = ResNet(name, norm, stages)
         if pretrained is not None:
-            if norm != "frozen_bn":
-                raise ValueError(f"pretrained ImageNet weights need backbone norm 'frozen_bn', got {norm!r}")
             load_torchvision_weights(self.body, pretrained)
         elif norm == "group":
-            self._zero_init_residuals(skip_layer1=freeze_stem)
+            zero_init_residuals(self.body, skip_layer1=freeze_stem)
         if freeze_stem:
             for pname, param in self.body.named_parameters():
                 if pname.startswith(FROZEN_PREFIXES):
                     param.requires_grad_(False)
         self.input_proj = nn.Conv2d(self.body.num_channels, d_model, kernel_size=1)
         self.to(memory_format=torch.channels_last)  # the convolution weights, as the activations
-
-    def _zero_init_residuals(self, skip_layer1: bool) -> None:
-        """Start every trainable residual block as the identity (its last norm's scale = 0); a frozen
-        block keeps its random branch, which would otherwise stay zero for good."""
-        layers = [self.body.layer2, self.body.layer3] + ([self.body.layer4] if self.body.stages == 4 else [])
-        if not skip_layer1:
-            layers.insert(0, self.body.layer1)
-        for layer in layers:
-            for block in layer:
-                nn.init.zeros_(block.bn2.weight if isinstance(block, BasicBlock) else block.bn3.weight)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         return self.input_proj(self.body(images))

@@ -26,7 +26,7 @@ class ModelConfig:
     """Everything needed to build a `MOTPose` (weights come from a checkpoint)."""
 
     backbone: str = "resnet50"
-    pretrained: str | None = None  # path to a torchvision ImageNet state-dict file, or None
+    pretrained: str | None = None  # torchvision ImageNet (frozen_bn) or `motpose pretrain` (group) trunk file
     backbone_norm: str = "frozen_bn"  # "group": trainable GroupNorm, for training from scratch
     freeze_stem: bool = True  # stem + layer1 fixed (DETR); False trains them (from scratch)
     backbone_stages: int = 4  # ResNet stages used: 4 = stride 32 (DETR); 3 = up to layer3, stride 16
@@ -107,9 +107,6 @@ class ModelConfig:
         if self.backbone_norm not in BACKBONE_NORMS:
             _fail(where, "backbone_norm",
                   f"must be one of {', '.join(BACKBONE_NORMS)}, got {self.backbone_norm!r}")
-        if self.pretrained is not None and self.backbone_norm != "frozen_bn":
-            _fail(where, "backbone_norm", "must be frozen_bn with pretrained ImageNet weights "
-                  f"(their BatchNorm statistics), got {self.backbone_norm!r}")
         if isinstance(self.backbone_stages, bool) or self.backbone_stages not in BACKBONE_STAGES:
             _fail(where, "backbone_stages", f"must be 3 or 4, got {self.backbone_stages!r}")
         for name in ("d_model", "nheads", "enc_layers", "dec_layers", "dim_feedforward",

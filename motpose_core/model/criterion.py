@@ -144,6 +144,16 @@ def num_targets_global(targets: list[dict[str, torch.Tensor]], device: torch.dev
     return max(float(count.item()), 1.0)
 
 
+def dense_losses(logits: torch.Tensor, coords: torch.Tensor, labels: torch.Tensor, coord_targets: torch.Tensor,
+                 valid: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Per-cell class NLL and coordinate L1 over any leading shape (...): logits (..., C+1), coords and
+    coord_targets (..., 3), labels (...) class indices (C = background), valid (...) bool: the cells
+    whose coordinates are supervised (the L1 is their mean over the 3 axes)."""
+    error = (coords.float() - coord_targets.float()).abs().sum(-1) * valid  # (...)
+    return {"loss_dense_cls": F.cross_entropy(logits.float().flatten(0, -2), labels.flatten()),
+            "loss_dense_coords": error.sum() / (3.0 * valid.sum()).clamp(min=1.0)}
+
+
 class SetCriterion(nn.Module):
     """Computes the weighted Hungarian loss of a MOTPose output dict against per-image targets."""
 
@@ -321,9 +331,7 @@ class SetCriterion(nn.Module):
                              "model's dense_stride")
         symmetric = torch.cat([self.symmetric, self.symmetric.new_zeros(1)])[labels]  # background: False
         valid = stacked("dense_coord_mask") & ~symmetric  # (B, F, h, w)
-        error = (coords - stacked("dense_coords").float()).abs().sum(-1) * valid  # (B, F, h, w)
-        return {"loss_dense_cls": F.cross_entropy(logits.flatten(0, 3), labels.flatten()),
-                "loss_dense_coords": error.sum() / (3.0 * valid.sum()).clamp(min=1.0)}
+        return dense_losses(logits, coords, labels, stacked("dense_coords"), valid)
 
     def box_losses(self, boxes: torch.Tensor, tgt_boxes: torch.Tensor,
                    num_boxes: float) -> dict[str, torch.Tensor]:

@@ -160,7 +160,7 @@ def train_config_from_dict(data: Any, source: str = "<dict>", stored: bool = Fal
         model = ModelConfig.from_dict(model_data, source)
     except (TypeError, ValueError) as exc:
         raise ConfigError(str(exc)) from exc
-    cfg = _build(TrainConfig, values, source, "", skip={"model", "source"})
+    cfg = build_dataclass(TrainConfig, values, source, "", skip={"model", "source"})
     cfg.model = model
     cfg.source = source
     _validate(cfg)
@@ -181,20 +181,20 @@ def _renamed_fields(values: dict[str, Any], stored: bool = False) -> dict[str, A
     return values
 
 
-def _fail(source: str, name: str, problem: str) -> typing.NoReturn:
+def fail_field(source: str, name: str, problem: str) -> typing.NoReturn:
     raise ConfigError(f"{source}: {name}: {problem}")
 
 
-def _build(cls: type, data: Any, source: str, prefix: str, skip: frozenset[str] | set[str] = frozenset()):
+def build_dataclass(cls: type, data: Any, source: str, prefix: str, skip: frozenset[str] | set[str] = frozenset()):
     """Instantiate dataclass `cls` from `data`, checking keys and value types field by field."""
     where = prefix.rstrip(".") or "<top level>"
     if not isinstance(data, dict):
-        _fail(source, where, f"must be a mapping, got {type(data).__name__}")
+        fail_field(source, where, f"must be a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
     known = [f.name for f in dataclasses.fields(cls) if f.name not in skip]
     for key in data:
         if key not in known:
-            _fail(source, f"{prefix}{key}", f"unknown field (known: {', '.join(known)})")
+            fail_field(source, f"{prefix}{key}", f"unknown field (known: {', '.join(known)})")
     kwargs = {name: _convert(hints[name], data[name], source, f"{prefix}{name}")
               for name in known if name in data}
     return cls(**kwargs)
@@ -203,7 +203,7 @@ def _build(cls: type, data: Any, source: str, prefix: str, skip: frozenset[str] 
 def _convert(hint: Any, value: Any, source: str, name: str) -> Any:
     """Check `value` against a field's type hint; return it converted (int -> float, list -> tuple)."""
     if dataclasses.is_dataclass(hint):
-        return _build(hint, value if value is not None else {}, source, f"{name}.")
+        return build_dataclass(hint, value if value is not None else {}, source, f"{name}.")
     args = typing.get_args(hint)
     if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
         if value is None and type(None) in args:
@@ -212,27 +212,27 @@ def _convert(hint: Any, value: Any, source: str, name: str) -> Any:
         return _convert(inner[0], value, source, name)
     if typing.get_origin(hint) is list:
         if not isinstance(value, list):
-            _fail(source, name, f"must be a list, got {value!r}")
+            fail_field(source, name, f"must be a list, got {value!r}")
         return [_convert(args[0], v, source, f"{name}[{i}]") for i, v in enumerate(value)]
     if typing.get_origin(hint) is tuple:
         if not isinstance(value, list | tuple) or len(value) != len(args):
-            _fail(source, name, f"must be a list of {len(args)} values, got {value!r}")
+            fail_field(source, name, f"must be a list of {len(args)} values, got {value!r}")
         return tuple(_convert(a, v, source, name) for a, v in zip(args, value, strict=True))
     if hint is bool:
         if not isinstance(value, bool):
-            _fail(source, name, f"must be true or false, got {value!r}")
+            fail_field(source, name, f"must be true or false, got {value!r}")
         return value
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            _fail(source, name, f"must be an integer, got {value!r}")
+            fail_field(source, name, f"must be an integer, got {value!r}")
         return value
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            _fail(source, name, f"must be a number, got {value!r}")
+            fail_field(source, name, f"must be a number, got {value!r}")
         return float(value)
     if hint is str:
         if not isinstance(value, str):
-            _fail(source, name, f"must be a string, got {value!r}")
+            fail_field(source, name, f"must be a string, got {value!r}")
         return value
     raise TypeError(f"config field {name}: unsupported type {hint!r}")
 
@@ -241,23 +241,23 @@ def _validate(cfg: TrainConfig) -> None:
     """Range checks and cross-field agreement (data vs model window / image size)."""
     src, d, o, lo = cfg.source, cfg.data, cfg.optim, cfg.loss
     if d.window is not None and d.window != cfg.model.window:
-        _fail(src, "data.window", f"{d.window} differs from model.window {cfg.model.window} "
+        fail_field(src, "data.window", f"{d.window} differs from model.window {cfg.model.window} "
                                   "(set one of them)")
     if d.image_size is not None and tuple(d.image_size) != cfg.model.image_size:
-        _fail(src, "data.image_size", f"{list(d.image_size)} differs from model.image_size "
+        fail_field(src, "data.image_size", f"{list(d.image_size)} differs from model.image_size "
                                       f"{list(cfg.model.image_size)} (set one of them)")
     for name, value in (("data.stride", d.stride), ("data.val_stride", d.val_stride),
                         ("optim.epochs", o.epochs), ("optim.batch_size", o.batch_size),
                         ("optim.lr_drop", o.lr_drop), ("loss.model_points", lo.model_points)):
         if value < 1:
-            _fail(src, name, f"must be >= 1, got {value}")
+            fail_field(src, name, f"must be >= 1, got {value}")
     for name, value in (("data.max_train_windows", d.max_train_windows), ("data.max_val_windows",
                         d.max_val_windows), ("optim.steps_per_epoch", o.steps_per_epoch)):
         if value is not None and value < 1:
-            _fail(src, name, f"must be >= 1 or null, got {value}")
+            fail_field(src, name, f"must be >= 1 or null, got {value}")
     for name, value in (("optim.lr", o.lr), ("optim.gamma", o.gamma), ("optim.eps", o.eps)):
         if not value > 0:
-            _fail(src, name, f"must be a positive number, got {value}")
+            fail_field(src, name, f"must be a positive number, got {value}")
     for name, value in (("optim.lr_backbone", o.lr_backbone), ("optim.weight_decay", o.weight_decay),
                         ("optim.clip", o.clip), ("optim.warmup_steps", o.warmup_steps),
                         ("optim.patience", o.patience), ("workers", cfg.workers),
@@ -265,45 +265,45 @@ def _validate(cfg: TrainConfig) -> None:
                         ("loss.match_class", lo.match_class), ("loss.match_bbox", lo.match_bbox),
                         ("loss.match_giou", lo.match_giou)):
         if value < 0:
-            _fail(src, name, f"must be >= 0, got {value}")
+            fail_field(src, name, f"must be >= 0, got {value}")
     for key, value in dataclasses.asdict(lo.weights).items():
         if value < 0:
-            _fail(src, f"loss.weights.{key}", f"must be >= 0, got {value}")
+            fail_field(src, f"loss.weights.{key}", f"must be >= 0, got {value}")
     if lo.weights.enc_cls > 0 and not cfg.model.encoder_class_head:
-        _fail(src, "loss.weights.enc_cls", "needs model.encoder_class_head: true (the head it trains)")
+        fail_field(src, "loss.weights.enc_cls", "needs model.encoder_class_head: true (the head it trains)")
     for key in ("enc_bbox", "enc_giou"):
         if getattr(lo.weights, key) > 0 and not cfg.model.query_selection:
-            _fail(src, f"loss.weights.{key}", "needs model.query_selection: true (the proposals it trains)")
+            fail_field(src, f"loss.weights.{key}", "needs model.query_selection: true (the proposals it trains)")
     dense = [key for key in ("dense_cls", "dense_coords") if getattr(lo.weights, key) > 0]
     if dense and not cfg.model.dense_stride:
-        _fail(src, f"loss.weights.{dense[0]}", "needs model.dense_stride > 0 (the dense head it trains)")
+        fail_field(src, f"loss.weights.{dense[0]}", "needs model.dense_stride > 0 (the dense head it trains)")
     if cfg.model.dense_stride and not dense:
-        _fail(src, "model.dense_stride", "needs loss.weights.dense_cls or dense_coords > 0 (the losses "
+        fail_field(src, "model.dense_stride", "needs loss.weights.dense_cls or dense_coords > 0 (the losses "
               "that train the dense head)")
     if cfg.model.query_selection and lo.weights.enc_cls <= 0:
-        _fail(src, "loss.weights.enc_cls", "must be > 0 with model.query_selection (it trains the "
+        fail_field(src, "loss.weights.enc_cls", "must be > 0 with model.query_selection (it trains the "
               "scores that select the queries)")
     if not d.train_splits:
-        _fail(src, "data.train_splits", "must name at least one split folder")
+        fail_field(src, "data.train_splits", "must name at least one split folder")
     if not 0.0 <= d.val_holdout < 1.0:
-        _fail(src, "data.val_holdout", f"must be in [0, 1), got {d.val_holdout}")
+        fail_field(src, "data.val_holdout", f"must be in [0, 1), got {d.val_holdout}")
     if not 0.0 <= d.val_score_threshold < 1.0:
-        _fail(src, "data.val_score_threshold", f"must be in [0, 1), got {d.val_score_threshold}")
+        fail_field(src, "data.val_score_threshold", f"must be in [0, 1), got {d.val_score_threshold}")
     if not 0.0 <= d.min_visib <= 1.0:
-        _fail(src, "data.min_visib", f"must be in [0, 1], got {d.min_visib}")
+        fail_field(src, "data.min_visib", f"must be in [0, 1], got {d.min_visib}")
     if not 0.0 < lo.eos_coef <= 1.0:
-        _fail(src, "loss.eos_coef", f"must be in (0, 1], got {lo.eos_coef}")
+        fail_field(src, "loss.eos_coef", f"must be in (0, 1], got {lo.eos_coef}")
     if lo.match_class == 0 and lo.match_bbox == 0 and lo.match_giou == 0:
-        _fail(src, "loss.match_class", "the matching costs cannot all be zero")
+        fail_field(src, "loss.match_class", "the matching costs cannot all be zero")
     for name, value, allowed in (("optim.schedule", o.schedule, SCHEDULES),
                                  ("optim.precision", o.precision, PRECISIONS),
                                  ("optim.monitor_mode", o.monitor_mode, MONITOR_MODES)):
         if value not in allowed:
-            _fail(src, name, f"must be one of {', '.join(allowed)}, got {value!r}")
+            fail_field(src, name, f"must be one of {', '.join(allowed)}, got {value!r}")
     if not (cfg.device == "cpu" or cfg.device == "cuda" or cfg.device.startswith("cuda:")):
-        _fail(src, "device", f"must be cpu, cuda or cuda:N, got {cfg.device!r}")
+        fail_field(src, "device", f"must be cpu, cuda or cuda:N, got {cfg.device!r}")
     if not d.root:
-        _fail(src, "data.root", "must name the dataset folder")
+        fail_field(src, "data.root", "must name the dataset folder")
     if o.monitor in RENAMED_METRICS:
-        _fail(src, "optim.monitor", f"{o.monitor!r} is now called {RENAMED_METRICS[o.monitor]!r} "
+        fail_field(src, "optim.monitor", f"{o.monitor!r} is now called {RENAMED_METRICS[o.monitor]!r} "
               "(ADD(-S) AUC: ADD-S for symmetric objects, ADD for the rest; val_adds_auc is ADD-S AUC)")

@@ -175,26 +175,29 @@ class StepRunner:
 
 # ---- data ----------------------------------------------------------------------------------------
 
-def _limit(dataset: Dataset, count: int | None) -> Dataset:
+def limit_dataset(dataset: Dataset, count: int | None) -> Dataset:
+    """At most `count` items of `dataset`, evenly spread (all of them for None)."""
     n = len(dataset)
     if count is None or count >= n:
         return dataset
     return Subset(dataset, np.linspace(0, n - 1, count).round().astype(int).tolist())
 
 
-def read_splits(cfg: TrainConfig, splits: list[str], catalog) -> list:
-    """Every sequence of the named split folders under `data.root`, in folder order."""
+def read_splits(data_root: str | Path, splits: list[str], catalog, source: str,
+                field: str = "data.root") -> list:
+    """Every sequence of the named split folders under `data_root`, in folder order; a missing or
+    empty split raises ConfigError naming the config `source` and its `field`."""
     from motpose_core.data.reader import find_sequences, read_sequence
 
     sequences = []
     for split in splits:
-        root = Path(cfg.data.root) / split
+        root = Path(data_root) / split
         if not root.is_dir():
-            raise ConfigError(f"{cfg.source}: data.root: {root} is not a folder (generate data with "
-                              f"`motpose generate` or set data.root and the split names)")
+            raise ConfigError(f"{source}: {field}: {root} is not a folder (generate data with "
+                              f"`motpose generate` or set {field} and the split names)")
         paths = find_sequences(root)
         if not paths:
-            raise ConfigError(f"{cfg.source}: data.root: no sequences under {root}")
+            raise ConfigError(f"{source}: {field}: no sequences under {root}")
         sequences += [read_sequence(p, split=split, min_visib=0.0, catalog=catalog) for p in paths]
     return sequences
 
@@ -203,10 +206,10 @@ def split_sequences(cfg: TrainConfig, catalog) -> tuple[list, list]:
     """(training, validation) sequences: the split folders, minus the last `val_holdout` of the
     sequences of every training split (so validation covers every action)."""
     d = cfg.data
-    val_seqs = read_splits(cfg, d.val_splits, catalog) if d.val_splits else []
+    val_seqs = read_splits(d.root, d.val_splits, catalog, cfg.source) if d.val_splits else []
     train_seqs = []
     for split in d.train_splits:
-        seqs = read_splits(cfg, [split], catalog)
+        seqs = read_splits(d.root, [split], catalog, cfg.source)
         held = round(len(seqs) * d.val_holdout)
         if held and held < len(seqs):
             seqs, val_seqs = seqs[:-held], val_seqs + seqs[-held:]
@@ -232,7 +235,7 @@ def build_datasets(cfg: TrainConfig, catalog, sequences: tuple[list, list] | Non
                                dense_stride=dense_stride)
         except ValueError as exc:
             raise ConfigError(f"{cfg.source}: model.window: no {what} window under {d.root} ({exc})") from exc
-        return _limit(ds, limit)
+        return limit_dataset(ds, limit)
 
     train_ds = windows(train_seqs, d.stride, d.max_train_windows, "training", d.augment,
                        cfg.model.dense_stride)
