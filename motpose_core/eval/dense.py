@@ -73,13 +73,14 @@ class DenseScores:
             return float(np.median(values)) if values else float("nan")
 
         half_turns = np.asarray(self.rotation_half_turns_deg)
+        under_30 = float((half_turns < 30.0).mean()) if half_turns.size else 0.0
         return {"fg_accuracy": self.fg_correct / max(self.fg_cells, 1),
                 "coord_l1": self.coord_error / max(self.coord_cells, 1),
                 "coord_l1_predict_zero": self.zero_error / max(self.coord_cells, 1),
                 "objects": len(self.rotation_deg),
                 "rotation_median_deg": median(self.rotation_deg),
                 "rotation_half_turns_median_deg": median(self.rotation_half_turns_deg),
-                "rotation_half_turns_under_30deg": float((half_turns < 30.0).mean()) if half_turns.size else 0.0}
+                "rotation_half_turns_under_30deg": under_30}
 
 
 def fitted_rotation(predicted: np.ndarray, true: np.ndarray) -> np.ndarray | None:

@@ -144,8 +144,8 @@ def num_targets_global(targets: list[dict[str, torch.Tensor]], device: torch.dev
     return max(float(count.item()), 1.0)
 
 
-def dense_losses(logits: torch.Tensor, coords: torch.Tensor, labels: torch.Tensor, coord_targets: torch.Tensor,
-                 valid: torch.Tensor) -> dict[str, torch.Tensor]:
+def dense_losses(logits: torch.Tensor, coords: torch.Tensor, labels: torch.Tensor,
+                 coord_targets: torch.Tensor, valid: torch.Tensor) -> dict[str, torch.Tensor]:
     """Per-cell class NLL and coordinate L1 over any leading shape (...): logits (..., C+1), coords and
     coord_targets (..., 3), labels (...) class indices (C = background), valid (...) bool: the cells
     whose coordinates are supervised (the L1 is their mean over the 3 axes)."""

@@ -185,7 +185,8 @@ def fail_field(source: str, name: str, problem: str) -> typing.NoReturn:
     raise ConfigError(f"{source}: {name}: {problem}")
 
 
-def build_dataclass(cls: type, data: Any, source: str, prefix: str, skip: frozenset[str] | set[str] = frozenset()):
+def build_dataclass(cls: type, data: Any, source: str, prefix: str,
+                    skip: frozenset[str] | set[str] = frozenset()):
     """Instantiate dataclass `cls` from `data`, checking keys and value types field by field."""
     where = prefix.rstrip(".") or "<top level>"
     if not isinstance(data, dict):
@@ -273,7 +274,8 @@ def _validate(cfg: TrainConfig) -> None:
         fail_field(src, "loss.weights.enc_cls", "needs model.encoder_class_head: true (the head it trains)")
     for key in ("enc_bbox", "enc_giou"):
         if getattr(lo.weights, key) > 0 and not cfg.model.query_selection:
-            fail_field(src, f"loss.weights.{key}", "needs model.query_selection: true (the proposals it trains)")
+            fail_field(src, f"loss.weights.{key}",
+                       "needs model.query_selection: true (the proposals it trains)")
     dense = [key for key in ("dense_cls", "dense_coords") if getattr(lo.weights, key) > 0]
     if dense and not cfg.model.dense_stride:
         fail_field(src, f"loss.weights.{dense[0]}", "needs model.dense_stride > 0 (the dense head it trains)")

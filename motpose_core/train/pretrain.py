@@ -46,8 +46,12 @@ from motpose_core.precision import autocast, autocast_dtype, precision_name
 from motpose_core.train.command import set_field
 from motpose_core.train.config import ConfigError
 from motpose_core.train.engine import MetricsLog, read_splits, rng_state, seed_everything, set_rng_state
-from motpose_core.train.pretrain_config import (DENSE_STRIDE, PretrainConfig, load_pretrain_config,
-                                                pretrain_config_from_dict)
+from motpose_core.train.pretrain_config import (
+    DENSE_STRIDE,
+    PretrainConfig,
+    load_pretrain_config,
+    pretrain_config_from_dict,
+)
 
 TRUNK_FILE, TRUNK_INFO, LAST_FILE, METRICS_FILE = "trunk.pt", "trunk.json", "last.pt", "metrics.jsonl"
 
@@ -70,7 +74,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--minutes", type=float, help="stop after this much wall time (the trunk and "
                         "last.pt are written first; --resume continues)")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", dest="set_fields",
-                        help="overrides any config field, VALUE in YAML (e.g. --set optim.lr=5e-4); repeatable")
+                        help="overrides any config field, VALUE in YAML (e.g. --set optim.lr=5e-4); "
+                             "repeatable")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -122,7 +127,8 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, minutes: float | None = 
         raise ConfigError(f"{cfg.source}: optim.batch_size: {cfg.optim.batch_size} is more than the "
                           f"{len(train_set)} training images under {cfg.data.root}")
     test_set = _test_set(cfg, catalog)
-    symmetric = torch.zeros(catalog.num_classes + 1, dtype=torch.bool, device=device)  # (C+1,) background last
+    # (C+1,) per class index, background last
+    symmetric = torch.zeros(catalog.num_classes + 1, dtype=torch.bool, device=device)
     symmetric[[i - 1 for i in catalog.symmetric_ids()]] = True
     scaler = torch.amp.GradScaler(device.type, enabled=dtype == torch.float16)
     log = MetricsLog(out / METRICS_FILE)
@@ -135,11 +141,14 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, minutes: float | None = 
                dynamic_ncols=True)
     while step < cfg.optim.steps and (deadline is None or time.monotonic() < deadline):
         for images, targets in _loader(train_set, cfg, device, epoch_seed=cfg.seed + step):
-            losses = _train_step(model, optimizer, scaler, images, targets, symmetric, cfg, step, device, dtype)
+            losses = _train_step(model, optimizer, scaler, images, targets, symmetric, cfg, step,
+                                 device, dtype)
             step += 1
             bar.update(1)
-            bar.set_postfix(cls=f"{losses['loss_dense_cls']:.3f}", coords=f"{losses['loss_dense_coords']:.3f}")
-            log.write({"type": "step", "step": step, "time_s": round(time.monotonic() - started, 2), **losses})
+            bar.set_postfix(cls=f"{losses['loss_dense_cls']:.3f}",
+                            coords=f"{losses['loss_dense_coords']:.3f}")
+            elapsed = round(time.monotonic() - started, 2)
+            log.write({"type": "step", "step": step, "time_s": elapsed, **losses})
             if test_set and (step % cfg.eval_every == 0 or step == cfg.optim.steps):
                 diagnostics = evaluate_trunk(model, *test_set, catalog, cfg.data.min_visib, device, dtype)
                 log.write({"type": "eval", "step": step, **diagnostics})
@@ -206,7 +215,8 @@ def _train_step(model: DenseTrunk, optimizer: torch.optim.Optimizer, scaler: tor
     with autocast(device, dtype):
         logits, coords = model(normalize_images(images[:, 0].to(device)))  # (B, h, w, C+1), (B, h, w, 3)
     losses = dense_losses(logits, coords, labels, _stacked(targets, "dense_coords", device), valid)
-    total = cfg.loss.dense_cls * losses["loss_dense_cls"] + cfg.loss.dense_coords * losses["loss_dense_coords"]
+    weights = cfg.loss
+    total = weights.dense_cls * losses["loss_dense_cls"] + weights.dense_coords * losses["loss_dense_coords"]
     if not torch.isfinite(total):
         raise FloatingPointError(f"pretraining loss is not finite at step {step + 1}: "
                                  f"{ {k: float(v) for k, v in losses.items()} } (lower optim.lr?)")
@@ -222,7 +232,8 @@ def _train_step(model: DenseTrunk, optimizer: torch.optim.Optimizer, scaler: tor
 
 @torch.no_grad()
 def evaluate_trunk(model: DenseTrunk, dataset: WindowDataset, indices: list[int], catalog: ObjectCatalog,
-                   min_visib: float, device: torch.device, dtype: torch.dtype | None) -> dict[str, float | int]:
+                   min_visib: float, device: torch.device,
+                   dtype: torch.dtype | None) -> dict[str, float | int]:
     """The `eval.dense` diagnostics of the model over the frames `dataset[indices]`."""
     model.eval()
     scores = DenseScores()

@@ -113,7 +113,8 @@ def _validate(cfg: PretrainConfig) -> None:
     if m.backbone_stages not in BACKBONE_STAGES:
         fail_field(src, "model.backbone_stages", f"must be 3 or 4, got {m.backbone_stages!r}")
     if min(m.image_size) < DENSE_STRIDE:
-        fail_field(src, "model.image_size", f"must be at least {DENSE_STRIDE} pixels each way, got {list(m.image_size)}")
+        fail_field(src, "model.image_size",
+                   f"must be at least {DENSE_STRIDE} pixels each way, got {list(m.image_size)}")
     for name, value in (("optim.steps", o.steps), ("optim.batch_size", o.batch_size),
                         ("data.test_stride", d.test_stride), ("data.max_test_frames", d.max_test_frames),
                         ("eval_every", cfg.eval_every), ("checkpoint_every", cfg.checkpoint_every)):
