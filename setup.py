@@ -26,7 +26,7 @@ setup(
     entry_points={
         "console_scripts": [
             "motpose = motpose_ros.cli:main",
-            "motpose_node = motpose_ros.node:main",
+            "motpose_node = motpose_ros.runtime.node:main",
         ],
     },
 )

@@ -1,1 +1,2 @@
-"""MOTPose ROS 2 layer: the rclpy node, message conversion, bags and the command-line interface."""
+"""MOTPose ROS 2 layer: what the robot runs (`runtime/`: the node and its per-frame pipeline) and the
+offline tools around it (`offline/`: bags, replay, demo, benchmarks); `cli.py` is the `motpose` command."""

@@ -2,10 +2,10 @@
 
 - Isolation: every test process gets its own ROS domain id (from its pid, 1..200) and discovery
   limited to localhost, so parallel test runs of other engineers never see each other's topics.
-- `RosTestContext`: `motpose_ros.node_client.RosClient` (an rclpy context + one test node + an
+- `RosTestContext`: `motpose_ros.offline.node_client.RosClient` (an rclpy context + one test node + an
   executor) in that isolated environment.
 - `Collector`: a subscription that keeps what it received (thread-safe, queried by stamp).
-- `NodeProcess`: `motpose_ros.node_client.NodeProcess` (`motpose_node` started as a separate
+- `NodeProcess`: `motpose_ros.offline.node_client.NodeProcess` (`motpose_node` started as a separate
   process with `--ros-args`, its log in a file), isolated like this process.
 - Message builders: `stamp_msg`, `image_msg`, `camera_info_msg`; `foreign_bag` writes a bag that is
   not ours (sqlite3, other topic names, raw images, no ground truth).
@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from motpose_ros import node_client
-from motpose_ros.environment import node_process_env
+from motpose_ros.offline import node_client
+from motpose_ros.offline.environment import node_process_env
 
 REPO = Path(__file__).resolve().parent.parent
 NODE_NAME = "motpose_node"
@@ -193,7 +193,7 @@ def message_to_dict(msg: Any) -> Any:
 
 
 class NodeProcess(node_client.NodeProcess):
-    """`python -m motpose_ros.node --ros-args ...` in its own process, isolated like this one."""
+    """`python -m motpose_ros.runtime.node --ros-args ...` in its own process, isolated like this one."""
 
     def __init__(self, params: dict[str, Any] | None = None, log_path: str | Path | None = None,
                  params_file: str | Path | None = None, remaps: dict[str, str] | None = None) -> None:
@@ -419,7 +419,7 @@ def foreign_bag(path: Path, encoding: str = "bgr8", with_info: bool = True, fram
     """A sqlite3 rosbag2 bag with other topic names, raw images and no ground truth."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from motpose_ros.bag.typestore import typestore
+    from motpose_ros.offline.bag.typestore import typestore
 
     ts = typestore()
     T = ts.types

@@ -15,7 +15,8 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from motpose_core.catalog import load_catalog
-from motpose_ros.bag.convert import (
+from motpose_ros.cli import main as cli_main
+from motpose_ros.offline.bag.convert import (
     CAMERA_INFO_TOPIC,
     COMPRESSED_TOPIC,
     FRAME_ID,
@@ -24,7 +25,7 @@ from motpose_ros.bag.convert import (
     frame_im_id,
     parse_start_time,
 )
-from motpose_ros.bag.reader import (
+from motpose_ros.offline.bag.reader import (
     GROUND_TRUTH_2D_TOPIC,
     GROUND_TRUTH_TOPIC,
     BagError,
@@ -32,8 +33,7 @@ from motpose_ros.bag.reader import (
     select_camera_info_topic,
     select_image_topic,
 )
-from motpose_ros.bag.writer import AtomicBagWriter, OutputExistsError
-from motpose_ros.cli import main as cli_main
+from motpose_ros.offline.bag.writer import AtomicBagWriter, OutputExistsError
 
 FPS = 15.0
 START = "1700000000.5"

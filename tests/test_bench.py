@@ -15,8 +15,8 @@ from motpose_core import checkpoint as checkpoint_module
 from motpose_core.checkpoint import save_checkpoint
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.motpose import MOTPose
-from motpose_ros import bench
 from motpose_ros.cli import main as cli_main
+from motpose_ros.offline import bench
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +117,7 @@ def test_unknown_only_name_is_rejected(tmp_path, capsys):
 def test_node_entry_runs_the_profile_and_the_compared_transports(checkpoint, monkeypatch):
     """The node entry over real DDS with a tiny model: the large-images profile (live + overload),
     then the compared transports (live only), with the caller's Fast DDS variables restored."""
-    from motpose_ros.bench_node import BUILTIN_ENV, PROFILE_ENV
+    from motpose_ros.offline.bench_node import BUILTIN_ENV, PROFILE_ENV
 
     monkeypatch.setenv(BUILTIN_ENV, "UDPv4")
     monkeypatch.delenv(PROFILE_ENV, raising=False)
@@ -164,8 +164,8 @@ def test_large_images_profile_gives_each_participant_a_16mb_segment(transport, l
     import sys
 
     pytest.importorskip("rclpy")
-    from motpose_ros.bench_node import TRANSPORTS
-    from motpose_ros.environment import LOCAL_DISCOVERY, scoped_environ
+    from motpose_ros.offline.bench_node import TRANSPORTS
+    from motpose_ros.offline.environment import LOCAL_DISCOVERY, scoped_environ
 
     with scoped_environ({**TRANSPORTS[transport], **LOCAL_DISCOVERY,
                          "ROS_DOMAIN_ID": str(150 + os.getpid() % 50)}):

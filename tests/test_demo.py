@@ -17,11 +17,11 @@ from ros_helpers import foreign_bag, isolate_ros_env
 from motpose_core import checkpoint as checkpoint_module
 from motpose_core.catalog import load_catalog
 from motpose_core.geometry import BOX_EDGES, box_corners, project_model
-from motpose_ros import demo
-from motpose_ros.bag.reader import BagReader
 from motpose_ros.cli import main as cli_main
-from motpose_ros.messages import PoseDetection, detections_from_msg
-from motpose_ros.overlay import draw_detections
+from motpose_ros.offline import demo
+from motpose_ros.offline.bag.reader import BagReader
+from motpose_ros.runtime.messages import PoseDetection, detections_from_msg
+from motpose_ros.runtime.overlay import draw_detections
 
 isolate_ros_env()
 
@@ -165,9 +165,9 @@ def test_video_falls_back_to_mjpg_avi(tmp_path, monkeypatch):
 def test_shipped_checkpoint_is_found_in_a_colcon_install(tmp_path, checkpoint, monkeypatch):
     """Without the model beside the sources, the node, replay, demo and bench take the one that
     `colcon build` installed into the package's share folder (found through the ament index)."""
-    from motpose_ros import bench
-    from motpose_ros.demo import resolve_checkpoint
-    from motpose_ros.pipeline import find_shipped_checkpoint, shipped_checkpoint
+    from motpose_ros.offline import bench
+    from motpose_ros.offline.demo import resolve_checkpoint
+    from motpose_ros.runtime.pipeline import find_shipped_checkpoint, shipped_checkpoint
 
     beside_sources = tmp_path / "src" / "models" / "motpose_lite.pt"
     monkeypatch.setattr(checkpoint_module, "SHIPPED_CHECKPOINT", beside_sources)

@@ -15,7 +15,7 @@ from ros_helpers import camera_info_msg, image_msg
 from sensor_msgs.msg import CompressedImage
 from std_msgs.msg import Header
 
-from motpose_ros.image_conversion import (
+from motpose_ros.runtime.image_conversion import (
     ImageConversionError,
     camera_info_to_K,
     compressed_to_rgb,

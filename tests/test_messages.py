@@ -15,7 +15,7 @@ from visualization_msgs.msg import Marker
 
 from motpose_core.catalog import load_catalog
 from motpose_core.geometry import box_corners, project, transform
-from motpose_ros import messages, overlay
+from motpose_ros.runtime import messages, overlay
 
 CATALOG = load_catalog()
 K = np.array([[500.0, 0.0, 160.0], [0.0, 500.0, 120.0], [0.0, 0.0, 1.0]])

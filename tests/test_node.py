@@ -1,5 +1,5 @@
 """motpose_node end to end with real DDS traffic: the node runs as a separate process
-(`python -m motpose_ros.node --ros-args ...`), images are published from this process and the
+(`python -m motpose_ros.runtime.node --ros-args ...`), images are published from this process and the
 outputs received here.
 
 Most tests use a tiny randomly initialised model with score_threshold 0, so every query gives a
@@ -52,7 +52,7 @@ from visualization_msgs.msg import Marker
 
 from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import save_checkpoint
-from motpose_ros.params import NodeParams
+from motpose_ros.runtime.params import NodeParams
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -518,7 +518,7 @@ def test_invalid_parameters_stop_the_node_with_a_reason(params, code, words, che
 
 def test_diagnostics_counts_errors_per_period():
     """An inference error raises the level for its own diagnostics period only, not for good."""
-    from motpose_ros.node import Stats
+    from motpose_ros.runtime.node import Stats
 
     stats = Stats()
     stats.count("errors")
@@ -531,7 +531,7 @@ def test_diagnostics_counts_errors_per_period():
 
 
 def test_frame_queue_live_keeps_the_newest_and_lossless_is_a_bounded_fifo():
-    from motpose_ros.node import FrameQueue, QueuedFrame
+    from motpose_ros.runtime.node import FrameQueue, QueuedFrame
 
     frames = [QueuedFrame(i, False, float(i)) for i in range(5)]
     live = FrameQueue(lossless=False)
@@ -543,7 +543,7 @@ def test_frame_queue_live_keeps_the_newest_and_lossless_is_a_bounded_fifo():
 
 
 def test_queue_limit_parameter_is_validated():
-    from motpose_ros.params import ParamError, validate
+    from motpose_ros.runtime.params import ParamError, validate
 
     assert validate("queue_limit", 50) == 50
     for bad in (0, 10001, 2.5, True):

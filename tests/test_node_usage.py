@@ -1,5 +1,5 @@
 """motpose_node as a ROS user meets it (issue 25), over real DDS: the node runs as its own process
-(`python -m motpose_ros.node --ros-args ...`) and this test process is the outside publisher,
+(`python -m motpose_ros.runtime.node --ros-args ...`) and this test process is the outside publisher,
 service client and subscriber.
 
 - refused lifecycle transitions answer success=false and the node keeps running;
@@ -335,9 +335,9 @@ def test_replay_through_node_runs_on_the_environments_domain(checkpoint, tmp_pat
     node's detections; --private-domain still gives the private, localhost-only one."""
     from vision_msgs.msg import Detection3DArray
 
-    from motpose_ros.node_client import private_domain_id
-    from motpose_ros.replay import ReplaySettings, replay
-    from motpose_ros.replay_node import PRIVATE_DOMAIN, node_domain
+    from motpose_ros.offline.node_client import private_domain_id
+    from motpose_ros.offline.replay import ReplaySettings, replay
+    from motpose_ros.offline.replay_node import PRIVATE_DOMAIN, node_domain
 
     domain = 1 + (private_domain_id() + 100) % 200  # never the private domain of this process
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import yaml
 
-from motpose_ros.params import (
+from motpose_ros.runtime.params import (
     NodeParams,
     ParamError,
     apply_updates,
@@ -46,6 +46,28 @@ def _imports(paths: list[Path]) -> set[str]:
             elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
                 names.add(node.module.split(".")[0])
     return names
+
+
+def _modules(paths: list[Path]) -> set[str]:
+    """Dotted names of every absolute import in these files (`from a.b import c` gives a.b and a.b.c)."""
+    names: set[str] = set()
+    for path in paths:
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                names.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names.add(node.module)
+                names.update(f"{node.module}.{a.name}" for a in node.names)
+    return names
+
+
+def test_imports_go_one_way_core_runtime_offline():
+    core = _modules([*REPO.glob("motpose_core/**/*.py")])
+    runtime = _modules([*REPO.glob("motpose_ros/runtime/*.py")])
+    offline = _modules([*REPO.glob("motpose_ros/offline/**/*.py")])
+    assert "motpose_ros.runtime.pipeline" in offline and "motpose_core.catalog" in runtime  # scan sees them
+    assert sorted(m for m in core if m.split(".")[0] == "motpose_ros") == []
+    assert sorted(m for m in runtime if m.startswith("motpose_ros.offline")) == []
 
 
 def _declared() -> set[str]:
@@ -92,7 +114,7 @@ def test_launch_file_compiles_and_its_defaults_match_node_yaml():
                          "log_level"}
     yaml_values = _node_yaml()
     assert ast.literal_eval(args["autostart"]) == str(yaml_values["autostart"]).lower()
-    from motpose_ros.node import NODE_NAME
+    from motpose_ros.runtime.node import NODE_NAME
 
     assert ast.literal_eval(args["node_name"]) == NODE_NAME
     assert ast.literal_eval(args["image"]) == "image"
@@ -152,7 +174,7 @@ def test_precision_is_validated_and_not_runtime_changeable():
 
 def test_pipeline_runs_at_the_asked_precision(random_tiny_checkpoint):
     from motpose_core.catalog import load_catalog
-    from motpose_ros.pipeline import FramePipeline
+    from motpose_ros.runtime.pipeline import FramePipeline
 
     for precision in ("fp32", "bf16"):
         with warnings.catch_warnings():
@@ -181,7 +203,7 @@ def _ns(seconds: float) -> int:
 
 
 def test_stream_monitor_estimates_the_period_and_the_lost_frames():
-    from motpose_ros.pipeline import StreamMonitor
+    from motpose_ros.runtime.pipeline import StreamMonitor
 
     m = StreamMonitor()
     assert [m.observe(_ns(i / 30), "cam") for i in range(4)] == [0, 0, 0, 0]
@@ -195,7 +217,7 @@ def test_stream_monitor_estimates_the_period_and_the_lost_frames():
 @pytest.mark.parametrize(("kept_fraction", "at_least"), [(0.7, 0.95), (0.25, 0.6)])
 def test_stream_monitor_finds_the_period_when_many_frames_are_lost(kept_fraction, at_least):
     """0.25: 3/4 of a 30 Hz stream lost, as with the old default QoS; stamps with 2 ms of jitter."""
-    from motpose_ros.pipeline import StreamMonitor
+    from motpose_ros.runtime.pipeline import StreamMonitor
 
     rng = np.random.default_rng(1)
     kept = np.flatnonzero(rng.random(600) < kept_fraction)
@@ -220,7 +242,7 @@ class _Header:
 
 def test_pipeline_reset_allows_the_gap_the_caller_explains(random_tiny_checkpoint):
     from motpose_core.catalog import load_catalog
-    from motpose_ros.pipeline import FramePipeline
+    from motpose_ros.runtime.pipeline import FramePipeline
 
     resets = []
     pipeline = FramePipeline(NodeParams(checkpoint=str(random_tiny_checkpoint), max_gap_s=0.5),
@@ -239,7 +261,7 @@ def test_camera_info_of_another_size_is_reported_once_per_pair_of_sizes(random_t
     from ros_helpers import TINY_K, camera_info_msg
 
     from motpose_core.catalog import load_catalog
-    from motpose_ros.pipeline import FramePipeline
+    from motpose_ros.runtime.pipeline import FramePipeline
 
     rescaled = []
     pipeline = FramePipeline(NodeParams(checkpoint=str(random_tiny_checkpoint)), load_catalog(),
@@ -255,7 +277,7 @@ def test_camera_info_of_another_size_is_reported_once_per_pair_of_sizes(random_t
 
 def test_warnings_are_throttled_per_kind():
     pytest.importorskip("rclpy")
-    from motpose_ros.node import WarnThrottle
+    from motpose_ros.runtime.node import WarnThrottle
 
     throttle = WarnThrottle(period_s=60.0)
     size = WarnThrottle.kind_of("image skipped: wrong data size for rgb8 64x48 with step 192: got 9")

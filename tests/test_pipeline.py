@@ -18,8 +18,8 @@ from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import load_checkpoint
 from motpose_core.geometry import scale_intrinsics
 from motpose_core.model.streaming import StreamingPredictor
-from motpose_ros.params import NodeParams
-from motpose_ros.pipeline import FRAME_OUTPUTS, FramePipeline, fallback_camera
+from motpose_ros.runtime.params import NodeParams
+from motpose_ros.runtime.pipeline import FRAME_OUTPUTS, FramePipeline, fallback_camera
 
 CATALOG = load_catalog()
 W, H = 64, 48

@@ -53,7 +53,7 @@ def test_setup_py_installs_what_colcon_needs(repo_root):
     tree = ast.parse((repo_root / "setup.py").read_text())
     text = ast.unparse(tree)
     for needle in ("resource/{PACKAGE}", "package.xml", "config/*.yaml", "motpose = motpose_ros.cli:main",
-                   "motpose_node = motpose_ros.node:main"):
+                   "motpose_node = motpose_ros.runtime.node:main"):
         assert needle in text, needle
     assert (repo_root / "resource" / "motpose").is_file()
     assert "$base/lib/motpose" in (repo_root / "setup.cfg").read_text()

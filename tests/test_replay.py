@@ -14,12 +14,12 @@ import pytest
 from ros_helpers import foreign_bag, isolate_ros_env, message_to_dict
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from motpose_ros.bag.reader import GROUND_TRUTH_TOPIC, BagReader
-from motpose_ros.bag.typestore import typestore
 from motpose_ros.cli import main as cli_main
-from motpose_ros.node_client import private_domain_id
-from motpose_ros.replay import ReplaySettings, replay
-from motpose_ros.replay_node import PER_FRAME_OUTPUTS, output_topic
+from motpose_ros.offline.bag.reader import GROUND_TRUTH_TOPIC, BagReader
+from motpose_ros.offline.bag.typestore import typestore
+from motpose_ros.offline.node_client import private_domain_id
+from motpose_ros.offline.replay import ReplaySettings, replay
+from motpose_ros.offline.replay_node import PER_FRAME_OUTPUTS, output_topic
 
 isolate_ros_env()
 
@@ -127,7 +127,7 @@ def test_through_node_equals_direct(tmp_path, checkpoint, monkeypatch):
     assert sorted(a) == sorted(b)
     from rclpy.serialization import deserialize_message
 
-    from motpose_ros.bag.frames import rclpy_type
+    from motpose_ros.offline.bag.frames import rclpy_type
 
     for name, msgtype in PER_FRAME_OUTPUTS.items():
         topic = output_topic(name)
@@ -296,7 +296,7 @@ def test_replay_defaults_to_the_shipped_checkpoint(tmp_path, checkpoint, monkeyp
 def test_prefetched_keeps_order_and_runs_ahead():
     import threading
 
-    from motpose_ros.bag.frames import prefetched
+    from motpose_ros.offline.bag.frames import prefetched
 
     produced: list[int] = []
     ahead = threading.Event()
@@ -317,7 +317,7 @@ def test_prefetched_keeps_order_and_runs_ahead():
 
 
 def test_prefetched_raises_the_producers_error_and_stops_on_early_exit():
-    from motpose_ros.bag.frames import prefetched
+    from motpose_ros.offline.bag.frames import prefetched
 
     def failing():
         yield 1

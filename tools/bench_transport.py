@@ -149,7 +149,7 @@ def run_case(index: int, name: str, params: dict, qos: str, profile: str, rate: 
              log_dir: Path) -> dict:
     domain_id = 1 + (os.getpid() + 7 * index) % 200
     env = _dds_env(domain_id, profile)
-    args = [sys.executable, "-m", "motpose_ros.node", "--ros-args",
+    args = [sys.executable, "-m", "motpose_ros.runtime.node", "--ros-args",
             "--params-file", str(REPO / "config" / "node.yaml")]
     for key, value in params.items():
         args += ["-p", f"{key}:={value}"]

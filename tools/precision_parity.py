@@ -29,8 +29,8 @@ NODE_THRESHOLD = 0.5
 
 def bag_inputs(bag: Path, cfg, extra) -> list[tuple[np.ndarray, np.ndarray]]:
     """(rgb, K at the image's size) of every image of `bag`, in log order."""
-    from motpose_ros.bag.frames import model_inputs
-    from motpose_ros.pipeline import fallback_camera
+    from motpose_ros.offline.bag.frames import model_inputs
+    from motpose_ros.runtime.pipeline import fallback_camera
 
     return model_inputs(bag, fallback_camera(cfg, extra))
 
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from motpose_core.precision import cpu_has_bf16
-    from motpose_ros.bench import cpu_model
+    from motpose_ros.offline.bench import cpu_model
 
     bags = [compare_bag(b, args.checkpoint, args.score_threshold) for b in args.bags]
     frames = sum(b["frames"] for b in bags)

@@ -2,9 +2,9 @@
 
 Entries (`--only` picks some; each records its settings):
 - `streaming`: single-frame vs fused streaming inference time (motpose_core.bench.inference);
-- `node`: node end-to-end latency p50 / p99 vs the node's model time (motpose_ros.bench_node), with the
-  Fast DDS profile for large images the README recommends (config/fastdds_large_images.xml), then
-  the live run with Fast DDS's default transports and its builtin large-data mode;
+- `node`: node end-to-end latency p50 / p99 vs the node's model time (motpose_ros.offline.bench_node),
+  with the Fast DDS profile for large images the README recommends (config/fastdds_large_images.xml),
+  then the live run with Fast DDS's default transports and its builtin large-data mode;
 - `replay`: direct replay throughput of bags/pick_targeted vs the model's rate (`measure_replay`);
 - `generation`: `motpose generate` frames/s at 640x480 and 320x240 (motpose_core.bench.generation);
 - `training`: training frames/s, forward + loss + backward + step (motpose_core.bench.training);
@@ -44,7 +44,7 @@ from tqdm import tqdm
 from motpose_core.model.config import ModelConfig
 from motpose_core.precision import PRECISIONS
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 LITE_CONFIG = REPO / "config" / "synpick_lite.yaml"
 REPLAY_BAG = REPO / "bags" / "pick_targeted"
 DEFAULT_OUT = Path("benchmarks") / "bench.json"
@@ -92,7 +92,7 @@ def model_source(checkpoint: Path | None, tmp: Path) -> ModelSource:
     from motpose_core import checkpoint as ckpt
     from motpose_core.bench.inference import load_model_config
     from motpose_core.model.motpose import MOTPose
-    from motpose_ros.pipeline import find_shipped_checkpoint
+    from motpose_ros.runtime.pipeline import find_shipped_checkpoint
 
     path = checkpoint if checkpoint is not None else find_shipped_checkpoint()
     if path is not None:
@@ -121,9 +121,9 @@ def bench_streaming(src: ModelSource, device: str, s: dict, precision: str = "au
 
 def bench_node(src: ModelSource, device: str, s: dict, precision: str = "auto") -> dict:
     """With the README's Fast DDS profile for large images (live and overload runs), then the live
-    run again with each of the `compare_transports` (motpose_ros.bench_node.TRANSPORTS); each run in
+    run again with each of the `compare_transports` (motpose_ros.offline.bench_node.TRANSPORTS); each run in
     a fresh process (measure_node_latency_isolated)."""
-    from motpose_ros.bench_node import measure_node_latency_isolated
+    from motpose_ros.offline.bench_node import measure_node_latency_isolated
 
     def run(transport: str, overload_s: float) -> dict:
         return measure_node_latency_isolated(src.checkpoint, frames=s["frames"],
@@ -154,9 +154,9 @@ def measure_replay(bag: str | Path, checkpoint: str | Path, device: str = "cpu",
     from motpose_core.catalog import load_catalog
     from motpose_core.checkpoint import load_checkpoint
     from motpose_core.model.streaming import StreamingPredictor
-    from motpose_ros.bag.frames import model_inputs
-    from motpose_ros.pipeline import fallback_camera
-    from motpose_ros.replay import ReplaySettings, replay
+    from motpose_ros.offline.bag.frames import model_inputs
+    from motpose_ros.offline.replay import ReplaySettings, replay
+    from motpose_ros.runtime.pipeline import fallback_camera
 
     settings = ReplaySettings(Path(checkpoint), device=device, precision=precision)
     catalog = load_catalog()

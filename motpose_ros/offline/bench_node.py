@@ -17,8 +17,8 @@ segment cannot hold a 640x480 rgb8 image (921 KB): the writer then waits for the
 fragments, about 12 ms per image on our machine; "large_data" is Fast DDS's builtin large-data mode
 (FASTDDS_BUILTIN_TRANSPORTS), which keeps the small segment and measured no better here.
 
-    python -m motpose_ros.bench_node --out benchmarks/node_latency.json
-    python -m motpose_ros.bench_node --checkpoint model.pt --frames 200 --rate 10 --transport default
+    python -m motpose_ros.offline.bench_node --out benchmarks/node_latency.json
+    python -m motpose_ros.offline.bench_node --checkpoint model.pt --frames 200 --rate 10 --transport default
 """
 
 from __future__ import annotations
@@ -37,10 +37,10 @@ from typing import Any
 import numpy as np
 
 from motpose_core.precision import PRECISIONS
-from motpose_ros.environment import LOCAL_DISCOVERY, node_process_env, scoped_environ
-from motpose_ros.node_client import NodeProcess, RosClient, private_domain_id
+from motpose_ros.offline.environment import LOCAL_DISCOVERY, node_process_env, scoped_environ
+from motpose_ros.offline.node_client import NodeProcess, RosClient, private_domain_id
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 OVERHEAD_GOAL = 0.10
 LARGE_IMAGES_PROFILE = REPO / "config" / "fastdds_large_images.xml"
 PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"  # Fast DDS 2.x (Jazzy)
@@ -80,7 +80,7 @@ def bench_checkpoint(path: Path) -> Path:
 def _camera(checkpoint: Path, image_size: tuple[int, int]) -> tuple[np.ndarray, dict[str, Any]]:
     from motpose_core.checkpoint import read_checkpoint
     from motpose_core.geometry import scale_intrinsics
-    from motpose_ros.pipeline import fallback_camera
+    from motpose_ros.runtime.pipeline import fallback_camera
 
     _, cfg, extra = read_checkpoint(checkpoint)
     K, (w, h) = fallback_camera(cfg, extra)
@@ -239,7 +239,7 @@ def _messages(images: list[np.ndarray], K: np.ndarray, count: int) -> list:
     from sensor_msgs.msg import CameraInfo
     from std_msgs.msg import Header
 
-    from motpose_ros.image_conversion import rgb_to_image
+    from motpose_ros.runtime.image_conversion import rgb_to_image
 
     out = []
     for i in range(count):
@@ -363,7 +363,7 @@ def _overload(client: _Client, proc: NodeProcess, images: list[np.ndarray], K: n
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m motpose_ros.bench_node",
+    parser = argparse.ArgumentParser(prog="python -m motpose_ros.offline.bench_node",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", type=Path, default=None,
                         help="checkpoint to run (default: a random lite model, see bench_checkpoint)")
@@ -391,7 +391,8 @@ def main(argv: list[str] | None = None) -> int:
                                       reliable=not args.best_effort, threads=args.threads,
                                       transport=args.transport, precision=args.precision)
     result["checkpoint"] = str(args.checkpoint) if args.checkpoint else "random lite model (bench_checkpoint)"
-    result["command"] = "python -m motpose_ros.bench_node " + " ".join(sys.argv[1:] if argv is None else argv)
+    given = sys.argv[1:] if argv is None else argv
+    result["command"] = "python -m motpose_ros.offline.bench_node " + " ".join(given)
     result["machine"] = {"platform": platform.platform(), "python": platform.python_version(),
                          "cpu_count": os.cpu_count(), "loadavg_start": [round(v, 2) for v in load_start],
                          "loadavg_end": [round(v, 2) for v in os.getloadavg()]}

@@ -27,7 +27,7 @@ import numpy as np
 from motpose_core.catalog import CatalogError, ObjectCatalog, load_catalog
 from motpose_core.eval.informed import frames_known_objects
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 SAMPLE_BAGS = REPO / "bags"
 DEFAULT_OUT = Path("out") / "demo"
 DEFAULT_FPS = 15.0
@@ -43,7 +43,7 @@ class DemoError(RuntimeError):
 def resolve_checkpoint(path: Path | None) -> Path:
     """The given checkpoint or the shipped one; a clear error naming the file when it is missing."""
     from motpose_core import checkpoint
-    from motpose_ros.pipeline import find_shipped_checkpoint
+    from motpose_ros.runtime.pipeline import find_shipped_checkpoint
 
     if path is not None:
         if not path.is_file():
@@ -67,7 +67,7 @@ def sample_bags() -> list[Path]:
 
 def bag_known_objects(bag: Path, catalog: ObjectCatalog) -> tuple[str, ...]:
     """A bag's object list from its ground truth: each name as often as it appears in any one frame."""
-    from motpose_ros.bag.reader import GROUND_TRUTH_TOPIC, BagReader
+    from motpose_ros.offline.bag.reader import GROUND_TRUTH_TOPIC, BagReader
 
     def frame_ids(message) -> list[int]:
         """The object ids of one ground-truth Detection2DArray."""
@@ -117,7 +117,7 @@ def bag_fps(custom: dict[str, str], stamps: list[int]) -> float:
 
 def image_camera(info, fallback: Camera) -> Camera:
     """K and its image size from a sensor_msgs/CameraInfo; `fallback` when there is none or it is invalid."""
-    from motpose_ros.image_conversion import ImageConversionError, camera_info_to_K
+    from motpose_ros.runtime.image_conversion import ImageConversionError, camera_info_to_K
 
     if info is None:
         return fallback
@@ -133,12 +133,12 @@ def overlay_frames(result_bag: Path, catalog: ObjectCatalog, fallback: Camera) -
     Detections are paired with images by log time (replay logs the i-th output at the i-th image's);
     K is the image's camera_info, else `fallback` rescaled to the image.
     """
-    from motpose_ros.bag.frames import iter_frames, scan_bag
-    from motpose_ros.bag.reader import BagReader
-    from motpose_ros.messages import detections_from_msg
-    from motpose_ros.overlay import caption, draw_detections
-    from motpose_ros.pipeline import K_for_size
-    from motpose_ros.replay_node import output_topic
+    from motpose_ros.offline.bag.frames import iter_frames, scan_bag
+    from motpose_ros.offline.bag.reader import BagReader
+    from motpose_ros.offline.replay_node import output_topic
+    from motpose_ros.runtime.messages import detections_from_msg
+    from motpose_ros.runtime.overlay import caption, draw_detections
+    from motpose_ros.runtime.pipeline import K_for_size
 
     name = result_bag.name.removesuffix("_result")
     with BagReader(result_bag) as bag:
@@ -158,8 +158,8 @@ def overlay_frames(result_bag: Path, catalog: ObjectCatalog, fallback: Camera) -
 def write_video(result_bag: Path, stem: Path, catalog: ObjectCatalog, fallback: Camera,
                 keep: set[int]) -> tuple[Path, dict[int, np.ndarray]]:
     """Overlay video of a result bag at `stem` (.mp4 or .avi); also returns the frames listed in `keep`."""
-    from motpose_ros.bag.reader import BagReader
-    from motpose_ros.replay_node import output_topic
+    from motpose_ros.offline.bag.reader import BagReader
+    from motpose_ros.offline.replay_node import output_topic
 
     with BagReader(result_bag) as bag:
         custom = dict(bag.custom_data)
@@ -223,11 +223,11 @@ def run_demo(bags: list[Path], checkpoint: Path, out: Path, through_node: bool, 
              device: str, sheet_frames: int, progress: bool, informed: bool = False,
              domain_id: int | None = None, precision: str = "auto") -> dict[str, Path]:
     """Replay every bag, then draw the results; returns what was written (name -> path). Through the
-    node on `domain_id` (`motpose_ros.replay.replay`: None = the environment's ROS_DOMAIN_ID)."""
+    node on `domain_id` (`motpose_ros.offline.replay.replay`: None = the environment's ROS_DOMAIN_ID)."""
     from motpose_core.checkpoint import read_checkpoint
     from motpose_core.eval.report import format_report
-    from motpose_ros.pipeline import fallback_camera
-    from motpose_ros.replay import ReplaySettings, replay
+    from motpose_ros.offline.replay import ReplaySettings, replay
+    from motpose_ros.runtime.pipeline import fallback_camera
 
     catalog = load_catalog()
     _, cfg, extra = read_checkpoint(checkpoint)
@@ -267,7 +267,7 @@ def run_demo(bags: list[Path], checkpoint: Path, out: Path, through_node: bool, 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from motpose_ros.params import PRECISIONS
+    from motpose_ros.runtime.params import PRECISIONS
 
     parser.add_argument("--checkpoint", type=Path, default=None, metavar="FILE",
                         help="MOTPose checkpoint (default: the shipped models/motpose_lite.pt)")
@@ -296,10 +296,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from motpose_core.checkpoint import CheckpointError
-    from motpose_ros.bag.reader import BagError
-    from motpose_ros.bag.writer import OutputExistsError
-    from motpose_ros.params import ParamError
-    from motpose_ros.replay_node import PRIVATE_DOMAIN, ReplayError
+    from motpose_ros.offline.bag.reader import BagError
+    from motpose_ros.offline.bag.writer import OutputExistsError
+    from motpose_ros.offline.replay_node import PRIVATE_DOMAIN, ReplayError
+    from motpose_ros.runtime.params import ParamError
 
     try:
         if args.sheet_frames < 1:

@@ -9,7 +9,7 @@ from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 # Discovery limited to this machine (Jazzy's variable; the older ROS_LOCALHOST_ONLY would conflict,
 # static peers would add other hosts).
@@ -40,7 +40,7 @@ def scoped_environ(values: Mapping[str, str | None]) -> Iterator[None]:
 
 
 def node_process_env(**overrides: str) -> dict[str, str]:
-    """This process's environment (with its DDS settings) for a `python -m motpose_ros.node` child:
+    """This process's environment (with its DDS settings) for a `python -m motpose_ros.runtime.node` child:
     unbuffered output, this checkout first on PYTHONPATH, and `overrides`."""
     env = dict(os.environ, PYTHONUNBUFFERED="1", **overrides)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH", "")) if p)

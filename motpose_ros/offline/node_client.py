@@ -3,7 +3,7 @@
 
 - `private_domain_id`: a DDS domain of this process's own (1..200 from the process id), used with
   localhost-only discovery.
-- `node_command`: the `python -m motpose_ros.node --ros-args ...` command line.
+- `node_command`: the `python -m motpose_ros.runtime.node --ros-args ...` command line.
 - `NodeProcess`: the node started with it, its output in a log file, stopped with SIGINT (SIGKILL
   when it does not exit).
 - `RosClient`: an rclpy context of its own on a given domain with one node and an executor spun by a
@@ -23,7 +23,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from motpose_ros.environment import node_process_env
+from motpose_ros.offline.environment import node_process_env
 
 
 def private_domain_id(pid: int | None = None) -> int:
@@ -45,8 +45,8 @@ def param_text(value: Any) -> str:
 
 def node_command(params: Mapping[str, Any] | None = None, params_file: str | Path | None = None,
                  remaps: Mapping[str, str] | None = None) -> list[str]:
-    """`python -m motpose_ros.node --ros-args` with the parameters file, parameters and remappings."""
-    args = [sys.executable, "-m", "motpose_ros.node", "--ros-args"]
+    """`python -m motpose_ros.runtime.node --ros-args` with the parameters file, parameters and remappings."""
+    args = [sys.executable, "-m", "motpose_ros.runtime.node", "--ros-args"]
     if params_file is not None:
         args += ["--params-file", str(params_file)]
     for name, value in (params or {}).items():

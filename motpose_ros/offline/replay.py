@@ -7,7 +7,7 @@ image and camera_info topics are found automatically when unambiguous (`--topic`
 training camera) is used, with a warning.
 
 Two modes give the same outputs:
-- direct (default): the node's per-frame processing (`motpose_ros.pipeline.FramePipeline`: K ->
+- direct (default): the node's per-frame processing (`motpose_ros.runtime.pipeline.FramePipeline`: K ->
   temporal reset -> StreamingPredictor -> Tracker -> messages) runs in this process;
 - `--through-node`: the real node runs as a subprocess in lossless mode with reliable QoS on the
   environment's ROS_DOMAIN_ID (its topics visible to `ros2 topic echo` beside it), or with
@@ -20,9 +20,9 @@ The result bag holds every input topic plus the node's outputs under the node's 
 is logged at the log time of the i-th processed image. The result bag and the CSV are written
 completely or not at all.
 
-This module runs the two modes and the command; the bag input is `motpose_ros.bag.frames`, the
-node side of `--through-node` `motpose_ros.replay_node`, the decoding and evaluation of the results
-`motpose_ros.replay_results`, and `--measure` is `motpose_ros.bench.measure_replay`.
+This module runs the two modes and the command; the bag input is `motpose_ros.offline.bag.frames`, the
+node side of `--through-node` `motpose_ros.offline.replay_node`, the decoding and evaluation of the results
+`motpose_ros.offline.replay_results`, and `--measure` is `motpose_ros.offline.bench.measure_replay`.
 """
 
 from __future__ import annotations
@@ -41,10 +41,10 @@ import numpy as np
 from tqdm import tqdm
 
 from motpose_core.catalog import CatalogError, load_catalog
-from motpose_ros.bag.frames import BagInput, InputFrame, iter_frames, prefetched, scan_bag
-from motpose_ros.bag.reader import BagError, BagReader
-from motpose_ros.bag.writer import AtomicBagWriter, OutputExistsError, check_destination, temp_sibling
-from motpose_ros.replay_node import (
+from motpose_ros.offline.bag.frames import BagInput, InputFrame, iter_frames, prefetched, scan_bag
+from motpose_ros.offline.bag.reader import BagError, BagReader
+from motpose_ros.offline.bag.writer import AtomicBagWriter, OutputExistsError, check_destination, temp_sibling
+from motpose_ros.offline.replay_node import (
     DEBUG_IMAGE,
     LABEL_INFO,
     PER_FRAME_OUTPUTS,
@@ -54,7 +54,7 @@ from motpose_ros.replay_node import (
     node_domain,
     output_topic,
 )
-from motpose_ros.replay_results import Results
+from motpose_ros.offline.replay_results import Results
 
 
 @dataclass
@@ -71,7 +71,7 @@ class ReplaySettings:
     precision: str = "auto"
 
     def node_params(self):
-        from motpose_ros.params import NodeParams
+        from motpose_ros.runtime.params import NodeParams
 
         return NodeParams(
             checkpoint=str(self.checkpoint),
@@ -199,9 +199,9 @@ def _bar(inp: BagInput, progress: bool, mode: str):
 
 def _run_direct(bag, inp, settings, catalog, writer, outputs, progress, domain_id, out_path):
     """The node's per-frame processing (`FramePipeline`) in this process, with the node's parameters."""
-    from motpose_ros import messages
-    from motpose_ros.image_conversion import ImageConversionError
-    from motpose_ros.pipeline import FramePipeline
+    from motpose_ros.runtime import messages
+    from motpose_ros.runtime.image_conversion import ImageConversionError
+    from motpose_ros.runtime.pipeline import FramePipeline
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -266,7 +266,7 @@ def _run_through_node(bag, inp, settings, catalog, writer, outputs, progress, do
     from rclpy.serialization import deserialize_message
     from vision_msgs.msg import Detection2DArray, Detection3DArray
 
-    from motpose_ros.pipeline import K_for_size
+    from motpose_ros.runtime.pipeline import K_for_size
 
     cfg, fallback = _checkpoint_camera(settings.checkpoint)
     results = Results(inp, catalog)
@@ -334,7 +334,7 @@ def _run_through_node(bag, inp, settings, catalog, writer, outputs, progress, do
 def _checkpoint_camera(checkpoint: Path):
     """(model config, fallback camera) of a checkpoint, without building the model."""
     from motpose_core.checkpoint import CheckpointError, read_checkpoint
-    from motpose_ros.pipeline import fallback_camera
+    from motpose_ros.runtime.pipeline import fallback_camera
 
     try:
         _, cfg, extra = read_checkpoint(checkpoint)
@@ -347,7 +347,7 @@ def _checkpoint_camera(checkpoint: Path):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from motpose_ros.params import PRECISIONS
+    from motpose_ros.runtime.params import PRECISIONS
 
     parser.add_argument("bag", type=Path, help="a rosbag2 bag (folder or .mcap / .db3 file)")
     parser.add_argument("--checkpoint", type=Path,
@@ -387,8 +387,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from motpose_core.checkpoint import CheckpointError
-    from motpose_ros.params import ParamError
-    from motpose_ros.pipeline import shipped_checkpoint
+    from motpose_ros.runtime.params import ParamError
+    from motpose_ros.runtime.pipeline import shipped_checkpoint
 
     try:
         args.checkpoint = args.checkpoint or shipped_checkpoint()
@@ -398,7 +398,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.measure is not None:
             from motpose_core.eval.report import write_json
-            from motpose_ros.bench import measure_replay
+            from motpose_ros.offline.bench import measure_replay
 
             result = measure_replay(
                 args.bag, args.checkpoint, args.device, repeats=3, precision=args.precision

@@ -1,5 +1,5 @@
 """The node side of `motpose replay --through-node`: the node's output topics, the DDS domain of the
-replay, and `NodeRunner`, which starts the real node (`motpose_ros.node_client`) in lossless mode
+replay, and `NodeRunner`, which starts the real node (`motpose_ros.offline.node_client`) in lossless mode
 with reliable QoS, publishes a bag's frames to it (camera_info before each image, at most
 MAX_IN_FLIGHT frames ahead of its outputs) and records what it publishes.
 """
@@ -13,14 +13,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from motpose_ros.bag.frames import BagInput, InputFrame, rclpy_type
-from motpose_ros.bag.reader import image_base
-from motpose_ros.bag.typestore import DETECTION_2D_ARRAY, DETECTION_3D_ARRAY
-from motpose_ros.environment import LOCAL_DISCOVERY, set_environ
-from motpose_ros.node_client import NodeProcess, RosClient, private_domain_id
+from motpose_ros.offline.bag.frames import BagInput, InputFrame, rclpy_type
+from motpose_ros.offline.bag.reader import image_base
+from motpose_ros.offline.bag.typestore import DETECTION_2D_ARRAY, DETECTION_3D_ARRAY
+from motpose_ros.offline.environment import LOCAL_DISCOVERY, set_environ
+from motpose_ros.offline.node_client import NodeProcess, RosClient, private_domain_id
 
 if TYPE_CHECKING:
-    from motpose_ros.params import NodeParams
+    from motpose_ros.runtime.params import NodeParams
 
 NODE_NAME = "motpose"  # the node runs under this name, so its `~/x` outputs are /motpose/x
 PER_FRAME_OUTPUTS: dict[str, str] = {  # published once per processed image, in this order
@@ -57,7 +57,7 @@ def environment_domain_id() -> int:
 
 
 class NodeRunner:
-    """`python -m motpose_ros.node` as a subprocess plus an rclpy client that feeds it and records.
+    """`python -m motpose_ros.runtime.node` as a subprocess plus an rclpy client that feeds it and records.
 
     All waits are bounded; the node's log goes to a file quoted in errors.
     """

@@ -1,5 +1,5 @@
 """Results of `motpose replay`: the node's recorded Detection3DArray / Detection2DArray messages
-decoded back into predictions (`motpose_ros.messages.detection_from_msg`), keyed by
+decoded back into predictions (`motpose_ros.runtime.messages.detection_from_msg`), keyed by
 (split, scene_id, im_id), with the bag's ground truth; written as a BOP results CSV and evaluated
 (`motpose_core.eval`).
 """
@@ -12,8 +12,8 @@ import numpy as np
 
 from motpose_core.catalog import ObjectCatalog
 from motpose_core.data.types import Frame, Sequence
-from motpose_ros.bag.convert import META_PREFIX, annotations_from_msgs, frame_im_id
-from motpose_ros.bag.frames import BagInput, InputFrame, header_ns
+from motpose_ros.offline.bag.convert import META_PREFIX, annotations_from_msgs, frame_im_id
+from motpose_ros.offline.bag.frames import BagInput, InputFrame, header_ns
 
 
 def frame_keys(inp: BagInput, stamp: int, index: int) -> tuple[str, int, int]:
@@ -31,7 +31,7 @@ def frame_keys(inp: BagInput, stamp: int, index: int) -> tuple[str, int, int]:
 def predictions_from_msgs(det3d, det2d, catalog: ObjectCatalog, seconds: float) -> list:
     """Predictions (pose, score, box) rebuilt from the node's Detection3DArray and Detection2DArray."""
     from motpose_core.eval.prediction import Prediction
-    from motpose_ros.messages import detection_from_msg
+    from motpose_ros.runtime.messages import detection_from_msg
 
     boxes = {}
     for d in det2d.detections if det2d is not None else ():

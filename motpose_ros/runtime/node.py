@@ -15,7 +15,7 @@ while subscribed), `~/label_info` (latched), `/diagnostics` once per second and,
 
 Threads: subscription callbacks only queue the message. The inference thread takes the newest
 frame (live mode: frames arriving while busy replace the waiting one and are counted as dropped)
-or every frame in order (`lossless`), decodes it and hands it to `motpose_ros.pipeline.FramePipeline`
+or every frame in order (`lossless`), decodes it and hands it to `motpose_ros.runtime.pipeline.FramePipeline`
 (camera, temporal-buffer resets on time jumps / gaps / frame_id or resolution changes, model,
 tracker, messages); this module is the ROS transport around it.
 """
@@ -47,9 +47,9 @@ from vision_msgs.msg import Detection2DArray, Detection3DArray, LabelInfo
 from visualization_msgs.msg import MarkerArray
 
 from motpose_core.catalog import CatalogError, ObjectCatalog, load_catalog
-from motpose_ros import messages
-from motpose_ros.image_conversion import ImageConversionError, compressed_to_rgb, image_to_rgb
-from motpose_ros.params import (
+from motpose_ros.runtime import messages
+from motpose_ros.runtime.image_conversion import ImageConversionError, compressed_to_rgb, image_to_rgb
+from motpose_ros.runtime.params import (
     NodeParams,
     ParamError,
     apply_updates,
@@ -58,7 +58,7 @@ from motpose_ros.params import (
     input_reliable,
     resolve_known_objects,
 )
-from motpose_ros.pipeline import (
+from motpose_ros.runtime.pipeline import (
     FRAME_OUTPUTS,
     GAP_PERIODS,
     FramePipeline,

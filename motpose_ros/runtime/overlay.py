@@ -4,7 +4,7 @@ for recorded results (`motpose demo`).
 Each object is the 12 projected edges of its catalogue box in its `proxy_color`, with a name /
 track / score label, as the paper's Figure 3; `caption` adds a banner. Recorded
 `/motpose/detections` messages are decoded back into detections by
-`motpose_ros.messages.detections_from_msg`.
+`motpose_ros.runtime.messages.detections_from_msg`.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ checkpoint's training camera), rescaled to the image's size (with one warning pe
 resets the temporal buffer and the tracker when time jumps backwards, the gap exceeds both
 `max_gap_s` and the gap the caller explains (`allowed_gap_s`: the node allows a frame lost on the
 way and the frames it dropped itself), or the frame_id or resolution changes; runs the model and
-the tracker; builds the asked-for messages (`motpose_ros.messages`),
+the tracker; builds the asked-for messages (`motpose_ros.runtime.messages`),
 with the marker bookkeeping: DELETE for track ids that vanished, DELETEALL first after a reset.
 `motpose_node` publishes the messages; `motpose replay` (direct mode) records them.
 `StreamMonitor` watches the stamps of every received image: the frame period (median spacing) and an
@@ -28,10 +28,10 @@ import numpy as np
 
 from motpose_core.catalog import ObjectCatalog
 from motpose_core.geometry import centred_pinhole, scale_intrinsics
-from motpose_ros import messages
-from motpose_ros.image_conversion import camera_info_to_K, rgb_to_image
-from motpose_ros.overlay import draw_detections
-from motpose_ros.params import NodeParams, resolve_known_objects
+from motpose_ros.runtime import messages
+from motpose_ros.runtime.image_conversion import camera_info_to_K, rgb_to_image
+from motpose_ros.runtime.overlay import draw_detections
+from motpose_ros.runtime.params import NodeParams, resolve_known_objects
 
 FRAME_OUTPUTS = ("poses", "detections", "detections_2d", "tf", "markers", "debug_image")
 GAP_PERIODS = 2.5  # a gap of up to this many frame periods (one frame lost) never resets the buffer

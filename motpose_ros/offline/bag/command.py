@@ -1,5 +1,5 @@
 """`motpose bag ...`: bag tools. `motpose bag convert <sequence or split dir> <out dir>` writes one
-rosbag2 MCAP bag per sequence (see `motpose_ros.bag.convert` for the topics)."""
+rosbag2 MCAP bag per sequence (see `motpose_ros.offline.bag.convert` for the topics)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 
 from motpose_core.catalog import CatalogError, load_catalog
-from motpose_ros.bag.convert import DEFAULT_START_TIME, ConvertError, convert, parse_start_time
-from motpose_ros.bag.writer import OutputExistsError
+from motpose_ros.offline.bag.convert import DEFAULT_START_TIME, ConvertError, convert, parse_start_time
+from motpose_ros.offline.bag.writer import OutputExistsError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

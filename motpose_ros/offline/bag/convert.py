@@ -29,8 +29,8 @@ from tqdm import tqdm
 from motpose_core.catalog import ObjectCatalog, load_catalog
 from motpose_core.data.types import Frame, ObjectAnnotation, Sequence
 from motpose_core.geometry import scale_intrinsics
-from motpose_ros.bag.reader import GROUND_TRUTH_2D_TOPIC, GROUND_TRUTH_TOPIC
-from motpose_ros.bag.typestore import (
+from motpose_ros.offline.bag.reader import GROUND_TRUTH_2D_TOPIC, GROUND_TRUTH_TOPIC
+from motpose_ros.offline.bag.typestore import (
     CAMERA_INFO,
     COMPRESSED_IMAGE,
     DETECTION_2D_ARRAY,
@@ -38,7 +38,7 @@ from motpose_ros.bag.typestore import (
     IMAGE,
     typestore,
 )
-from motpose_ros.bag.writer import AtomicBagWriter, check_destination
+from motpose_ros.offline.bag.writer import AtomicBagWriter, check_destination
 
 IMAGE_TOPIC = "/camera/color/image_raw"
 COMPRESSED_TOPIC = f"{IMAGE_TOPIC}/compressed"

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
-from motpose_ros.bag.reader import (
+from motpose_ros.offline.bag.reader import (
     GROUND_TRUTH_2D_TOPIC,
     GROUND_TRUTH_TOPIC,
     BagError,
@@ -27,10 +27,10 @@ from motpose_ros.bag.reader import (
     select_camera_info_topic,
     select_image_topic,
 )
-from motpose_ros.bag.typestore import COMPRESSED_IMAGE, DETECTION_2D_ARRAY, DETECTION_3D_ARRAY
+from motpose_ros.offline.bag.typestore import COMPRESSED_IMAGE, DETECTION_2D_ARRAY, DETECTION_3D_ARRAY
 
 if TYPE_CHECKING:
-    from motpose_ros.pipeline import Camera
+    from motpose_ros.runtime.pipeline import Camera
 
 
 @dataclass
@@ -117,8 +117,8 @@ class InputFrame:
     @property
     def camera(self) -> Camera | None:
         """(K, (W, H)) of its camera_info; None without one or when it is invalid (the node skips it)."""
-        from motpose_ros.image_conversion import ImageConversionError
-        from motpose_ros.pipeline import camera_from_info
+        from motpose_ros.runtime.image_conversion import ImageConversionError
+        from motpose_ros.runtime.pipeline import camera_from_info
 
         if self.camera_info is None:
             return None
@@ -135,7 +135,7 @@ def iter_frames(bag: BagReader, inp: BagInput, skipped: list[str]) -> Iterator[I
     """
     from rclpy.serialization import deserialize_message
 
-    from motpose_ros.image_conversion import ImageConversionError, compressed_to_rgb, image_to_rgb
+    from motpose_ros.runtime.image_conversion import ImageConversionError, compressed_to_rgb, image_to_rgb
 
     cls = rclpy_type(inp.image.msgtype)
     infos = CameraInfoIndex(inp.camera_infos)
@@ -207,7 +207,7 @@ def prefetched(items: Iterator[T], depth: int = 2) -> Iterator[T]:
 def model_inputs(bag: str | Path, fallback: Camera) -> list[tuple[np.ndarray, np.ndarray]]:
     """(rgb, K at the image's size) of every decodable image of `bag`, in log order; K from the
     frame's camera_info, else `fallback` (K, (W, H)), the checkpoint's training camera."""
-    from motpose_ros.pipeline import K_for_size
+    from motpose_ros.runtime.pipeline import K_for_size
 
     with BagReader(bag) as reader:
         frames = list(iter_frames(reader, scan_bag(reader, None, None), []))

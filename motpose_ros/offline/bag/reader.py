@@ -14,7 +14,7 @@ from types import TracebackType
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
 
-from motpose_ros.bag.typestore import CAMERA_INFO, IMAGE, IMAGE_TYPES, typestore
+from motpose_ros.offline.bag.typestore import CAMERA_INFO, IMAGE, IMAGE_TYPES, typestore
 
 GROUND_TRUTH_TOPIC = "/ground_truth/detections"
 GROUND_TRUTH_2D_TOPIC = "/ground_truth/detections_2d"

@@ -13,7 +13,7 @@ from pathlib import Path
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-VISION_MSGS_DIR = Path(__file__).resolve().parents[2] / "interfaces" / "vision_msgs" / "msg"
+VISION_MSGS_DIR = Path(__file__).resolve().parents[3] / "interfaces" / "vision_msgs" / "msg"
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"

@@ -18,7 +18,7 @@ from rosbags.interfaces import Connection
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
-from motpose_ros.bag.typestore import typestore
+from motpose_ros.offline.bag.typestore import typestore
 
 
 class OutputExistsError(FileExistsError):
