@@ -73,7 +73,7 @@ optim:
                             # 8 scenes and 8 supervised images per step, as the single-frame baseline)
   clip: 0.1
   eps: 1.0e-12              # DEVIATION: 1e-8 (after clipping the rotation head's gradients fall below
-                            # 1e-8, tools/grad_scales.py)
+                            # 1e-8, tools/research/grad_scales.py)
   schedule: cosine          # DEVIATION: step (a short schedule decays smoothly)
   warmup_steps: 50          # DEVIATION: none
   patience: 0               # DEVIATION: 20 (no early stopping: the whole short schedule runs)

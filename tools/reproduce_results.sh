@@ -34,9 +34,9 @@ OMP_NUM_THREADS=2 $M train --config config/synpick_lite_single.yaml --init-from 
 # Checkpoint (best.pt or last.pt) and score threshold are chosen on the held-out validation
 # sequences by ADD(-S) AUC, never on the test split.
 mkdir -p results
-.venv/bin/python tools/select_threshold.py runs/synpick_lite_s2/best.pt --out results/threshold_fused_best.json
+.venv/bin/python tools/research/select_threshold.py runs/synpick_lite_s2/best.pt --out results/threshold_fused_best.json
 for c in best last; do
-  .venv/bin/python tools/select_threshold.py runs/synpick_lite_single_s2/$c.pt --out results/threshold_single_$c.json
+  .venv/bin/python tools/research/select_threshold.py runs/synpick_lite_single_s2/$c.pt --out results/threshold_single_$c.json
 done
 $M export runs/synpick_lite_s2/best.pt models/motpose_lite.pt                # epoch 7: the last epoch won (= last.pt)
 $M export runs/synpick_lite_single_s2/best.pt models/motpose_lite_single.pt  # epoch 6: won on validation
@@ -56,6 +56,6 @@ $M plot-training fused=results/train_fused.jsonl,results/train_fused_s2.jsonl \
     single-frame=results/train_single.jsonl,results/train_single_s2.jsonl --out results/training_curves.png
 for split in $TRAIN/train_pick3 $DATA/test_pick3; do  # matched-query errors on seen (30 sequences) and unseen (5) frames
   name=$(basename "$split")
-  .venv/bin/python tools/query_errors.py models/motpose_lite.pt models/motpose_lite_single.pt \
+  .venv/bin/python tools/research/query_errors.py models/motpose_lite.pt models/motpose_lite_single.pt \
       --data "$split" --sequences 30 --out results/query_errors_${name%%_*}.json
 done

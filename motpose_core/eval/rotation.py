@@ -1,5 +1,5 @@
-"""Rotation diagnostics for the tools that ask why poses fail (`tools/query_errors.py`,
-`tools/rotation_probe.py`): the geodesic error, the error modulo a box's half turns (the rotations
+"""Rotation diagnostics for the tools that ask why poses fail (`tools/research/query_errors.py`,
+`tools/research/rotation_probe.py`): the geodesic error, the error modulo a box's half turns (the rotations
 a cuboid proxy looks the same under), and the spread of a set of predicted rotations."""
 
 from __future__ import annotations

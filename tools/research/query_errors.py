@@ -7,8 +7,8 @@ angle from their mean, next to the ground truth's) and the translation error in 
 over the matched queries). A spread far below 1 means the keypoints have collapsed
 towards the object's centre: the model cannot tell the object's orientation.
 
-    .venv/bin/python tools/query_errors.py models/motpose_lite.pt --data data/synpick_lite/train_pick3 \\
-        --sequences 6 --out results/query_errors_train.json
+    .venv/bin/python tools/research/query_errors.py models/motpose_lite.pt \\
+        --data data/synpick_lite/train_pick3 --sequences 6 --out results/query_errors_train.json
 """
 
 from __future__ import annotations

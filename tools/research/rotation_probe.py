@@ -7,10 +7,10 @@ rotation. Three runs: plain; with every training crop turned by a random angle a
 axis and its rotation turned with it (the in-plane augmentation of pose estimators: more distinct
 rotations from the same images); and with blank crops (the class alone), the baseline that cannot
 see the object's orientation. Printed and saved: the median rotation
-error (also modulo a box's half turns, as `tools/query_errors.py`), the spread of the predicted
+error (also modulo a box's half turns, as `tools/research/query_errors.py`), the spread of the predicted
 rotations and the mean rotation loss, on the training crops and on unseen test crops.
 
-    .venv/bin/python tools/rotation_probe.py --train data/synpick_lite_marked_x4/train_pick3 \\
+    .venv/bin/python tools/research/rotation_probe.py --train data/synpick_lite_marked_x4/train_pick3 \\
         --test data/synpick_lite_marked/test_pick3 --out results/rotation_probe/one_split.json
 """
 

@@ -1,6 +1,6 @@
 """How many frames of a raw camera stream reach `motpose_node` on one machine (issue 25, item 4).
 
-    .venv/bin/python tools/bench_transport.py --out benchmarks/transport.json
+    .venv/bin/python tools/research/bench_transport.py --out benchmarks/transport.json
 
 Each case starts the node (a separate process, the shipped model on the CPU, `config/node.yaml`
 plus the case's parameters) and a camera-driver stand-in (another process) that publishes
@@ -28,7 +28,7 @@ import threading
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 PROFILE = REPO / "config" / "fastdds_large_images.xml"
 W, H = 640, 480
 NODE_START_S = 120.0
@@ -206,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"({res['lost_pct']:.1f} % lost; node estimate {res['lost_upstream_estimate']}), "
                   f"{res['buffer_resets']} buffer resets, input {res['input_qos']}", flush=True)
     shown = args.out.resolve().relative_to(REPO) if args.out.resolve().is_relative_to(REPO) else args.out
-    out = {"command": f"tools/bench_transport.py --out {shown}",
+    out = {"command": f"tools/research/bench_transport.py --out {shown}",
            "machine": f"{platform.machine()}, {os.cpu_count()} cores",
            "image": f"{W}x{H} bgr8", "model": "shipped (models/motpose_lite.pt), cpu, 1 thread",
            "cases": results}

@@ -5,7 +5,7 @@ windows (as `motpose bench`'s training entry; data loading excluded). Inference:
 `StreamingPredictor.step` on a 640x480 frame (preprocessing, model, post-processing). Both at
 `--precision`. Writes the top operators by self CPU time, with their share, to --out.
 
-    OMP_NUM_THREADS=2 .venv/bin/python tools/profile_step.py --out benchmarks/profile.json
+    OMP_NUM_THREADS=2 .venv/bin/python tools/research/profile_step.py --out benchmarks/profile.json
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch.profiler import ProfilerActivity, profile
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 
@@ -81,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--top", type=int, default=12)
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "profile.json")
     args = parser.parse_args(argv)
-    report = {"command": "python tools/profile_step.py " + " ".join(sys.argv[1:] if argv is None else argv),
+    given = sys.argv[1:] if argv is None else argv
+    report = {"command": "python tools/research/profile_step.py " + " ".join(given),
               "torch_threads": torch.get_num_threads(), "precision": args.precision,
               "precision_used": precision_name(autocast_dtype(args.precision, "cpu")),
               "training": profile_training(args.precision, args.steps, args.top),

@@ -7,7 +7,7 @@ the same queries with the same classes; for those queries the mean keypoint dist
 the bag's image) is recorded. Goals (issue: bf16 on this CPU's AMX units): agreement on >= 95 % of
 frames, keypoints within 1 px on average. Writes the JSON summary given by --out.
 
-    .venv/bin/python tools/precision_parity.py --out benchmarks/precision_parity.json
+    .venv/bin/python tools/research/precision_parity.py --out benchmarks/precision_parity.json
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 SAMPLE_BAGS = ("pick_targeted", "pick_untargeted", "move")
@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     same = sum(b["frames_same_detections"] for b in bags)
     weighted = [(b["keypoint_px_mean"], b["detections_compared"]) for b in bags if b["detections_compared"]]
     kp_mean = sum(m * n for m, n in weighted) / sum(n for _, n in weighted) if weighted else None
-    command = "python tools/precision_parity.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = "python tools/research/precision_parity.py " + " ".join(sys.argv[1:] if argv is None else argv)
     report = {"command": command,
               "checkpoint": str(args.checkpoint), "score_threshold": args.score_threshold,
               "cpu": cpu_model(), "cpu_bf16_units": cpu_has_bf16(),

@@ -4,7 +4,7 @@ on the test split: the model runs once, then every candidate threshold is scored
 the table and the threshold with the best ADD(-S) AUC. `--pose-source pnp` scores the poses from
 PnP on the predicted keypoints instead of the pose head.
 
-    .venv/bin/python tools/select_threshold.py runs/synpick_lite/best.pt --out results/threshold.json
+    .venv/bin/python tools/research/select_threshold.py runs/synpick_lite/best.pt --out results/threshold.json
 """
 
 from __future__ import annotations

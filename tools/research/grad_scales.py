@@ -3,7 +3,7 @@ next to AdamW's eps: a parameter whose gradients sit at or below eps is updated 
 the learning rate. Built like a training step (the checkpoint's own training config: loss weights,
 clip, all-frames supervision) on the first sequences of a split, without an optimiser step.
 
-    .venv/bin/python tools/grad_scales.py runs/synpick_lite_single_stage3/best.pt \\
+    .venv/bin/python tools/research/grad_scales.py runs/synpick_lite_single_stage3/best.pt \\
         --data data/synpick_lite/train_pick3 --out results/v4_three_schedules/grad_scales_single.json
 """
 
