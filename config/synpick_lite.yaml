@@ -6,7 +6,7 @@
 # default then; the faces look is the default now, tools/generate_benchmark.sh):
 #   motpose generate --out data/synpick_lite_marked_d8 --split train_pick3 train_move3 train_pick_bad \
 #     --sequences 1536 --frames 6 --resolution 320x240 --objects 6 --seed 4 --workers 2 --look marked
-#   (many short sequences: distinct scenes are what the rotation needs, results/rotation_probe/)
+#   (many short sequences: distinct scenes are what the rotation needs, docs/EXPERIMENTS.md: rotation_probe)
 # Train (the shipped model: a schedule from scratch, then a second, shorter one from its last.pt):
 #   OMP_NUM_THREADS=2 motpose train --config config/synpick_lite.yaml
 #   OMP_NUM_THREADS=2 motpose train --config config/synpick_lite.yaml --init-from runs/synpick_lite/last.pt \
@@ -29,7 +29,7 @@ model:
   num_classes: 21
   image_size: [320, 240]    # DEVIATION: 640x480
   window: 2                 # DEVIATION: T = 8 (short windows: more distinct scenes per step,
-                            # results/ab_fused_windows/)
+                            # docs/EXPERIMENTS.md: ab_fused_windows)
   temporal_fusion: true
   tefm: true
   tofm_keypoints: true
@@ -38,7 +38,7 @@ model:
   depth_prior: 1.9          # metres: the camera is about 2 m above the tote floor
   encoder_class_head: true  # DEVIATION (convergence aid): a class per encoder cell, trained by loss enc_cls
   keypoints_in_box: true    # DEVIATION (convergence aid): keypoints as offsets from the predicted box's
-                            # centre in units of its size (results/ab_keypoints_in_box/)
+                            # centre in units of its size (docs/EXPERIMENTS.md: ab_keypoints_in_box)
   rotation_from_embedding: true  # DEVIATION: the rotation MLP also reads the object embedding (a variant
                             # of the authors' prototype; the paper's reads the 64 keypoint values only)
   dense_stride: 0           # convergence aid, off until its A/B: 8 or 16 = a dense head on layer2's

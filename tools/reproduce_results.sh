@@ -6,7 +6,7 @@
 # faces look; its benchmark: tools/generate_benchmark.sh). About 6 h on the 2 CPU cores
 # of the last machines (half that on faster ones): the trainings run one after the other with 2
 # threads each (about 1.6x the throughput of running them side by side on one core each,
-# results/ab_fused_windows/threads.json).
+# docs/EXPERIMENTS.md: ab_fused_windows).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 M=.venv/bin/motpose

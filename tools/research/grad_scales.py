@@ -4,7 +4,7 @@ the learning rate. Built like a training step (the checkpoint's own training con
 clip, all-frames supervision) on the first sequences of a split, without an optimiser step.
 
     .venv/bin/python tools/research/grad_scales.py runs/synpick_lite_single_stage3/best.pt \\
-        --data data/synpick_lite/train_pick3 --out results/v4_three_schedules/grad_scales_single.json
+        --data data/synpick_lite/train_pick3 --out out/grad_scales_single.json
 """
 
 from __future__ import annotations

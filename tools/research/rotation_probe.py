@@ -11,7 +11,7 @@ error (also modulo a box's half turns, as `tools/research/query_errors.py`), the
 rotations and the mean rotation loss, on the training crops and on unseen test crops.
 
     .venv/bin/python tools/research/rotation_probe.py --train data/synpick_lite_marked_x4/train_pick3 \\
-        --test data/synpick_lite_marked/test_pick3 --out results/rotation_probe/one_split.json
+        --test data/synpick_lite_marked/test_pick3 --out out/rotation_probe_one_split.json
 """
 
 from __future__ import annotations
