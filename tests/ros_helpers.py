@@ -9,6 +9,7 @@
   process with `--ros-args`, its log in a file), isolated like this process.
 - Message builders: `stamp_msg`, `image_msg`, `camera_info_msg`; `foreign_bag` writes a bag that is
   not ours (sqlite3, other topic names, raw images, no ground truth).
+- Fixtures shared by the node test modules: `tiny_checkpoint_fixture`, `ros_client_fixture`.
 Every wait here is bounded by a timeout; nothing blocks forever.
 """
 
@@ -23,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from motpose_ros.offline import node_client
 from motpose_ros.offline.environment import node_process_env
@@ -221,6 +223,30 @@ def make_tiny_checkpoint(path: str | Path, seed: int = 0, **overrides: Any) -> P
     torch.manual_seed(seed)
     model = MOTPose(cfg)
     return save_checkpoint(path, model, cfg, {"camera_K": TINY_K, "image_size": list(cfg.image_size)})
+
+
+def tiny_checkpoint_fixture() -> Callable[..., Path]:
+    """A module-scoped `checkpoint` fixture: `make_tiny_checkpoint` in a fresh folder (window 4,
+    8 queries); a test module takes it with `checkpoint = tiny_checkpoint_fixture()`."""
+
+    @pytest.fixture(scope="module")
+    def checkpoint(tmp_path_factory) -> Path:
+        return make_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt")
+
+    return checkpoint
+
+
+def ros_client_fixture(node_name: str, scope: str = "module") -> Callable[..., Any]:
+    """A `ros` fixture: a `RosTestContext` whose test node is `node_name`, shut down after its
+    scope; a test module takes it with `ros = ros_client_fixture("...")`."""
+
+    @pytest.fixture(scope=scope)
+    def ros():
+        ctx = RosTestContext(node_name)
+        yield ctx
+        ctx.shutdown()
+
+    return ros
 
 
 def call_service(node, srv_type, name: str, request, timeout: float = 10.0, retry: bool = True,

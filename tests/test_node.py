@@ -34,16 +34,16 @@ from ros_helpers import (
     TINY_K,
     NodeHarness,
     NodeProcess,
-    RosTestContext,
     camera_info_msg,
     change_state,
     get_parameter,
     image_msg,
     lifecycle_state,
-    make_tiny_checkpoint,
+    ros_client_fixture,
     set_parameters,
     stamp_key,
     stamp_msg,
+    tiny_checkpoint_fixture,
     wait_until,
 )
 from scipy.spatial.transform import Rotation
@@ -69,16 +69,8 @@ def _images(n: int, w: int = W, h: int = H) -> list[np.ndarray]:
     return [RNG.integers(0, 256, size=(h, w, 3), dtype=np.uint8) for _ in range(n)]
 
 
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    return make_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt")
-
-
-@pytest.fixture(scope="module")
-def ros():
-    ctx = RosTestContext("motpose_node_test_client")
-    yield ctx
-    ctx.shutdown()
+checkpoint = tiny_checkpoint_fixture()
+ros = ros_client_fixture("motpose_node_test_client")
 
 
 @contextmanager

@@ -39,9 +39,10 @@ from ros_helpers import (
     foreign_bag,
     image_msg,
     lifecycle_state,
-    make_tiny_checkpoint,
+    ros_client_fixture,
     set_parameters,
     stamp_key,
+    tiny_checkpoint_fixture,
     wait_until,
 )
 
@@ -57,16 +58,8 @@ def _image(w: int = 64, h: int = 48) -> np.ndarray:
     return RNG.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
 
 
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    return make_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt")
-
-
-@pytest.fixture(scope="module")
-def ros():
-    ctx = RosTestContext("motpose_usage_client")
-    yield ctx
-    ctx.shutdown()
+checkpoint = tiny_checkpoint_fixture()
+ros = ros_client_fixture("motpose_usage_client")
 
 
 @contextmanager

@@ -11,7 +11,7 @@ pytest.importorskip("rclpy")
 pytest.importorskip("vision_msgs.msg")
 pytest.importorskip("torch")
 
-from ros_helpers import TINY_K, camera_info_msg, image_msg, make_tiny_checkpoint
+from ros_helpers import TINY_K, camera_info_msg, image_msg, tiny_checkpoint_fixture
 from visualization_msgs.msg import Marker
 
 from motpose_core.catalog import load_catalog
@@ -26,9 +26,7 @@ W, H = 64, 48
 IMAGE = np.random.default_rng(3).integers(0, 256, size=(H, W, 3), dtype=np.uint8)
 
 
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    return make_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt")  # window 4, 8 queries
+checkpoint = tiny_checkpoint_fixture()  # window 4, 8 queries
 
 
 def _pipeline(checkpoint, resets=None, fallbacks=None, **params) -> FramePipeline:

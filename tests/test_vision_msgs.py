@@ -10,7 +10,7 @@ vision_msgs = pytest.importorskip("vision_msgs.msg")
 
 from geometry_msgs.msg import Point, Pose, PoseWithCovariance, Quaternion, Vector3  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-from ros_helpers import Collector, RosTestContext, message_to_dict, stamp_msg  # noqa: E402
+from ros_helpers import Collector, message_to_dict, ros_client_fixture, stamp_msg  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -62,11 +62,7 @@ def _label_info() -> vision_msgs.LabelInfo:
     return vision_msgs.LabelInfo(header=_header(5.0, "cam"), class_map=classes, threshold=0.25)
 
 
-@pytest.fixture()
-def ros():
-    ctx = RosTestContext("vision_msgs_receiver")
-    yield ctx
-    ctx.shutdown()
+ros = ros_client_fixture("vision_msgs_receiver", scope="function")
 
 
 def test_detection_arrays_cross_dds_intact(ros):
