@@ -4,7 +4,9 @@ File layout (torch.save of a plain dict, loadable with `torch.load(..., weights_
     {"format": "motpose-checkpoint", "version": 1, "state_dict": {name: tensor},
      "config": JSON of ModelConfig.to_dict(), "extra": JSON of the caller's dict, "half": bool}
 With `half=True` floating-point tensors are stored as float16 (half the size) and loaded back
-as float32.
+as float32. `extra["precision"]`, where present, is the compute precision `motpose export` recorded
+(one of `motpose_core.precision.PRECISIONS`; absent = auto, as in training checkpoints and exports
+made before it); any other value is a damaged checkpoint.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import torch
 
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.motpose import MOTPose
+from motpose_core.precision import PRECISIONS
 
 FORMAT = "motpose-checkpoint"
 VERSION = 1
@@ -83,6 +86,9 @@ def read_checkpoint_payload(path: str | Path
         state = payload["state_dict"]
     except (KeyError, TypeError, json.JSONDecodeError) as exc:
         raise CheckpointError(f"{path}: damaged checkpoint ({exc})") from exc
+    if extra.get("precision", "auto") not in PRECISIONS:
+        raise CheckpointError(f"{path}: recorded precision {extra['precision']!r} is not one of "
+                              f"{', '.join(PRECISIONS)}")
     try:
         cfg = ModelConfig.from_dict(cfg_dict, source=f"{path} (config)")
     except (ValueError, TypeError) as exc:

@@ -106,7 +106,7 @@ def test_export_drops_training_state_and_halves_the_weights(tmp_path, capsys):
     assert "training" not in raw and raw["half"] is True
     assert out.stat().st_size < 0.5 * src.stat().st_size
     loaded, cfg2, extra = load_checkpoint(out)
-    assert cfg2 == cfg and extra == {"epoch": 4, "exported_from": str(src)}
+    assert cfg2 == cfg and extra == {"epoch": 4, "exported_from": str(src), "precision": "auto"}
     images, K = inputs()
     with torch.no_grad():
         assert torch.allclose(model(images, K)["pred_t"], loaded(images, K)["pred_t"], atol=2e-2)

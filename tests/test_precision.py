@@ -1,5 +1,6 @@
 """Tests of the compute-precision switch: CPU bf16 detection, the auto rule, bf16 inference against
-fp32, bf16 training steps, the train config field, and the channels-last trunk."""
+fp32, the precision `motpose export` records, bf16 training steps, the train config field, and the
+channels-last trunk."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ from fitting import tiny_config
 from motpose_core import precision
 from motpose_core.bench.training import measure_training
 from motpose_core.catalog import load_catalog
-from motpose_core.checkpoint import load_checkpoint, save_checkpoint
+from motpose_core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from motpose_core.export import export_checkpoint
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.motpose import MOTPose
 from motpose_core.model.streaming import StreamingPredictor
@@ -126,6 +128,56 @@ def test_bf16_streaming_outputs_are_fp32_and_close_to_fp32(bf16_units):
             scale = a[key].abs().max().clamp(min=1e-3)
             assert (a[key] - b[key]).abs().max() <= 0.05 * scale, key
     assert bf16.frames_in_window == 2
+
+
+# ---- export ------------------------------------------------------------------------------------------
+
+RESOLVED_WITH_BF16_UNITS = {"auto": "bf16", "fp32": "fp32", "bf16": "bf16", "fp16": "fp16"}
+
+
+@pytest.mark.parametrize("exported", precision.PRECISIONS)
+def test_exported_precision_is_recorded_and_runs(tmp_path, bf16_units, exported):
+    bf16_units(True)
+    model = tiny_model()
+    src = save_checkpoint(tmp_path / "best.pt", model, model.cfg, {"epoch": 3})
+    out = export_checkpoint(src, tmp_path / "ship.pt", precision=exported)
+    raw = torch.load(out, weights_only=True)
+    assert raw["half"] is True and raw["state_dict"]["query_embed.weight"].dtype == torch.float16
+    loaded, _, extra = load_checkpoint(out)
+    assert extra == {"epoch": 3, "exported_from": str(src), "precision": exported}
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    if exported == "fp16" and device == "cpu":
+        with pytest.raises(ValueError, match=r"fp16.*CUDA"):
+            StreamingPredictor(loaded, load_catalog(), precision=extra["precision"])
+        return
+    predictor = StreamingPredictor(loaded, load_catalog(), device=device, precision=extra["precision"])
+    if device == "cpu":
+        assert predictor.precision == RESOLVED_WITH_BF16_UNITS[exported]
+    outputs = predictor.step_raw(frames(1)[0], K)
+    for key in ("pred_logits", "pred_boxes", "pred_keypoints", "pred_R", "pred_t"):
+        assert outputs[key].dtype == torch.float32 and torch.isfinite(outputs[key]).all(), key
+
+
+def test_export_refuses_a_bad_precision_by_name(tmp_path, capsys):
+    from motpose_ros.cli import main as cli_main
+
+    model = tiny_model()
+    src = save_checkpoint(tmp_path / "best.pt", model, model.cfg)
+    with pytest.raises(ValueError, match=r"auto, fp32, bf16, fp16.*'int8'"):
+        export_checkpoint(src, tmp_path / "ship.pt", precision="int8")
+    with pytest.raises(SystemExit):
+        cli_main(["export", str(src), str(tmp_path / "ship.pt"), "--precision", "half"])
+    assert "'half'" in capsys.readouterr().err and not (tmp_path / "ship.pt").exists()
+
+
+def test_checkpoints_without_a_recorded_precision_load_and_a_bad_one_is_named(tmp_path):
+    model = tiny_model()
+    old = save_checkpoint(tmp_path / "old.pt", model, model.cfg, {"exported_from": "best.pt"}, half=True)
+    _, _, extra = load_checkpoint(old)
+    assert "precision" not in extra  # exports made before --precision: the runtime's own choice
+    bad = save_checkpoint(tmp_path / "edited.pt", model, model.cfg, {"precision": "int8"})
+    with pytest.raises(CheckpointError, match=r"edited\.pt: recorded precision 'int8' is not one of auto"):
+        load_checkpoint(bad)
 
 
 # ---- training ----------------------------------------------------------------------------------------
