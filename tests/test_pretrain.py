@@ -34,8 +34,8 @@ def generated(tmp_path_factory) -> Path:
     """A dataset folder with two generated 128x96 sequences of 2 frames (4 objects each), as a train
     and a test split."""
     root = tmp_path_factory.mktemp("pretrain_data")
-    generate_sequence(GeneratorConfig(resolution=(128, 96), frames=2, objects=4, seed=5), "train_pick3", 0, root)
-    generate_sequence(GeneratorConfig(resolution=(128, 96), frames=2, objects=4, seed=6), "test_pick3", 0, root)
+    for seed, split in ((5, "train_pick3"), (6, "test_pick3")):
+        generate_sequence(GeneratorConfig(resolution=(128, 96), frames=2, objects=4, seed=seed), split, 0, root)
     return root
 
 
@@ -145,10 +145,12 @@ def test_tiny_pretraining_learns_and_writes_a_trunk_mot_pose_loads(generated, tm
     assert [r["step"] for r in evals] == [40] and evals[0]["objects"] >= 1
     assert result.diagnostics == {k: v for k, v in evals[0].items() if k not in ("type", "step")}
     info = json.loads((tmp_path / "out" / "trunk.json").read_text())
-    assert info["step"] == 40 and info["backbone_norm"] == "group" and info["diagnostics"] == result.diagnostics
+    assert info["step"] == 40 and info["backbone_norm"] == "group"
+    assert info["diagnostics"] == result.diagnostics
 
     trunk = torch.load(result.trunk, weights_only=True)
-    assert "conv1.weight" in trunk and "layer3.1.bn2.weight" in trunk and not any("layer4" in k for k in trunk)
+    assert "conv1.weight" in trunk and "layer3.1.bn2.weight" in trunk
+    assert not any("layer4" in k for k in trunk)
     model_cfg = ModelConfig(backbone="resnet18", backbone_norm="group", backbone_stages=3, d_model=32,
                             nheads=2, enc_layers=1, dec_layers=1, dim_feedforward=64, num_queries=5,
                             image_size=(64, 48), window=2, f_train=100.0, pretrained=str(result.trunk))
