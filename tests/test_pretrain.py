@@ -35,7 +35,8 @@ def generated(tmp_path_factory) -> Path:
     and a test split."""
     root = tmp_path_factory.mktemp("pretrain_data")
     for seed, split in ((5, "train_pick3"), (6, "test_pick3")):
-        generate_sequence(GeneratorConfig(resolution=(128, 96), frames=2, objects=4, seed=seed), split, 0, root)
+        cfg = GeneratorConfig(resolution=(128, 96), frames=2, objects=4, seed=seed)
+        generate_sequence(cfg, split, 0, root)
     return root
 
 
