@@ -21,6 +21,7 @@ import torch
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.motpose import MOTPose
 from motpose_core.precision import PRECISIONS
+from motpose_core.torchfile import read_torch_file
 
 FORMAT = "motpose-checkpoint"
 VERSION = 1
@@ -70,12 +71,7 @@ def read_checkpoint_payload(path: str | Path
     """`read_checkpoint`'s (state_dict, config, extra) and the whole loaded file, in one read (the
     training state of a resumable run is its "training" entry)."""
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint not found: {path}")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from exc
+    payload = read_torch_file(path, "checkpoint", CheckpointError)
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a MOTPose checkpoint (no '{FORMAT}' marker)")
     if payload.get("version") != VERSION:

@@ -177,7 +177,7 @@ def test_resume_continues_the_step_count_and_refuses_another_trunk(generated, tm
     other = pretrain_config_from_dict(tiny(generated, out, model__backbone_stages=4), "tiny")
     with pytest.raises(ConfigError, match="holds model"):
         pretrain(other, resume=True, progress=False)
-    with pytest.raises(ConfigError, match=r"last\.pt not found"):
+    with pytest.raises(ConfigError, match=r"--resume state .* not found: .*new/last\.pt"):
         pretrain(pretrain_config_from_dict(tiny(generated, tmp_path / "new"), "tiny"), resume=True)
 
 

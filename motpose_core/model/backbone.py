@@ -32,6 +32,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from motpose_core.torchfile import read_torch_file
+
 # name -> (block type, blocks per stage)
 ARCHITECTURES = {
     "resnet18": ("basic", (2, 2, 2, 2)),
@@ -184,12 +186,8 @@ def load_torchvision_weights(resnet: ResNet, path: str | Path) -> None:
     """Load a torchvision ImageNet state dict file into `resnet` (exact key match besides fc.*, and
     layer4.* for a 3-stage trunk)."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"pretrained backbone weights not found: {path} (config field 'pretrained')")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise ValueError(f"{path}: cannot read pretrained backbone weights ({exc})") from exc
+    state = read_torch_file(path, "pretrained backbone weights file (config field 'pretrained')",
+                            missing=FileNotFoundError)
     if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
         state = state["state_dict"]
     if not isinstance(state, dict):

@@ -43,6 +43,7 @@ from motpose_core.model.criterion import dense_losses
 from motpose_core.model.dense_trunk import DenseTrunk
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.precision import autocast, autocast_dtype, precision_name
+from motpose_core.torchfile import read_torch_file
 from motpose_core.train.command import set_field
 from motpose_core.train.config import ConfigError
 from motpose_core.train.engine import MetricsLog, read_splits, rng_state, seed_everything, set_rng_state
@@ -273,13 +274,12 @@ def _replace(path: Path, write: Any) -> None:
 def _resume(path: Path, cfg: PretrainConfig, model: DenseTrunk, optimizer: torch.optim.Optimizer) -> int:
     """Load `last.pt` into the model and optimiser; return its step. The stored model section must
     be the configured one (a different trunk cannot continue)."""
-    if not path.is_file():
-        raise ConfigError(f"--resume: {path} not found (an earlier run with out_dir {path.parent} writes it)")
+    state = read_torch_file(path, f"--resume state (an earlier run with out_dir {path.parent} writes "
+                            f"{LAST_FILE})", ConfigError)
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
         stored = json.loads(state["config"])
-    except (RuntimeError, KeyError, TypeError, ValueError, OSError) as exc:
-        raise ConfigError(f"--resume: {path}: not a pretraining last.pt ({exc})") from exc
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ConfigError(f"--resume: {path}: not a pretraining {LAST_FILE} ({exc})") from exc
     if stored.get("model") != cfg.to_dict()["model"]:
         raise ConfigError(f"--resume: {path} holds model {stored.get('model')}, the config asks for "
                           f"{cfg.to_dict()['model']}")
