@@ -379,7 +379,9 @@ def test_fitted_model_poses_close_to_the_truth(ros, fitted_toy, tmp_path):
     """The toy windows the model was fitted to, sent as image sequences (one frame_id each): every
     frame gives one detection per true object, of its class, at its pose, exactly as the model in
     this process at the node's default score threshold; the window fills up (1 frame, then 2) and
-    restarts with the next sequence."""
+    restarts with the next sequence: the first frame after that buffer reset (frame_id change) has
+    its detections too, from the single-frame output a fused model is trained for (issue 23: the
+    model was fitted with every frame of a window supervised, as data.random_window_length does)."""
     checkpoint = save_checkpoint(tmp_path / "fitted.pt", fitted_toy.model, fitted_toy.cfg.model,
                                  {"camera_K": K_TOY.tolist(), "image_size": [TOY_W, TOY_H]})
     symmetric = set(CATALOG.symmetric_ids())
