@@ -28,6 +28,11 @@ FLOOR = 0.01  # relative: differences under 1 % of the fp32 value count as withi
 Losses = dict[int, dict[str, float]]  # {step: {loss term: value}}
 
 
+def sig(value: float) -> float:
+    """`value` to 6 significant digits (the small terms are 1e-4)."""
+    return float(f"{value:.6g}")
+
+
 def step_losses(run: Path) -> Losses:
     """The loss terms of each step record in `run`/metrics.jsonl."""
     from motpose_core.train.curves import read_metrics
@@ -61,9 +66,9 @@ def window_row(fp32: float, bf16: float, others: dict[int, float]) -> dict:
     """One window of one pair: the means, the differences from its fp32 run and the verdict."""
     seed_diffs = {f"seed{s}": v - fp32 for s, v in others.items()}
     band = max(max(abs(d) for d in seed_diffs.values()), FLOOR * abs(fp32))
-    return {"fp32": round(fp32, 6), "bf16": round(bf16, 6), "bf16_minus_fp32": round(bf16 - fp32, 6),
-            "other_seeds_fp32_minus_fp32": {k: round(d, 6) for k, d in seed_diffs.items()},
-            "noise_band": round(band, 6), "within_noise": abs(bf16 - fp32) <= band}
+    return {"fp32": sig(fp32), "bf16": sig(bf16), "bf16_minus_fp32": sig(bf16 - fp32),
+            "other_seeds_fp32_minus_fp32": {k: sig(d) for k, d in seed_diffs.items()},
+            "noise_band": sig(band), "within_noise": abs(bf16 - fp32) <= band}
 
 
 def compare_pair(seed: int, losses: dict[tuple[str, int], Losses], window: int) -> dict[str, dict]:
