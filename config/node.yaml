@@ -13,9 +13,10 @@
     catalog: ""
     # cpu, cuda or cuda:N. CUDA unavailable: a warning and the CPU.
     device: cpu
-    # Inference precision: auto (bf16 where the hardware computes it natively: a CPU with AMX-BF16 /
-    # AVX512-BF16 or a bf16 GPU; fp32 elsewhere), fp32 or bf16 (on a CPU without bf16 units it runs
-    # emulated and slower, with a warning). Takes effect at configure.
+    # Inference precision: auto (the precision the checkpoint was exported for, if it records one;
+    # else bf16 where the hardware computes it natively: a CPU with AMX-BF16 / AVX512-BF16 or a bf16
+    # GPU; fp32 elsewhere), fp32 or bf16 (on a CPU without bf16 units it runs emulated and slower,
+    # with a warning). Takes effect at configure.
     precision: auto
     # Minimum detection score in [0, 1]. Changeable at runtime.
     score_threshold: 0.5

@@ -77,6 +77,22 @@ def autocast_dtype(precision: str, device: torch.device | str) -> torch.dtype | 
     return torch.bfloat16
 
 
+def checkpoint_precision(requested: str, recorded: str | None, device: torch.device | str) -> str:
+    """The precision to run a checkpoint at: `requested` (a node parameter, a `--precision` flag)
+    unless it is `auto`; then the one the checkpoint was exported for (`motpose export --precision`,
+    its `extra["precision"]`), or `auto` when it records none or records fp16 for a device without
+    CUDA (with a warning: an fp16 export runs on a CPU robot too)."""
+    check_precision(requested)
+    if requested != "auto" or recorded is None:
+        return requested
+    check_precision(recorded)
+    if recorded == "fp16" and torch.device(device).type != "cuda":
+        warnings.warn("the checkpoint was exported for fp16, which needs CUDA; running at auto on the CPU",
+                      stacklevel=2)
+        return "auto"
+    return recorded
+
+
 def precision_name(dtype: torch.dtype | None) -> str:
     """The resolved precision as reported in logs and benchmark JSON: fp32, bf16 or fp16."""
     return {None: "fp32", torch.bfloat16: "bf16", torch.float16: "fp16"}[dtype]

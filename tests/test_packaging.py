@@ -185,6 +185,21 @@ def test_pipeline_runs_at_the_asked_precision(random_tiny_checkpoint):
         pipeline.process(_Header(0.0), np.zeros((48, 64, 3), np.uint8), [])
 
 
+def test_pipeline_runs_an_export_at_its_recorded_precision_unless_told_otherwise(random_tiny_checkpoint,
+                                                                                   tmp_path):
+    from motpose_core.catalog import load_catalog
+    from motpose_core.export import export_checkpoint
+    from motpose_ros.runtime.pipeline import FramePipeline
+
+    exported = export_checkpoint(random_tiny_checkpoint, tmp_path / "ship.pt", precision="bf16")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # bf16 on a CPU without bf16 units: emulated, with a warning
+        recorded = FramePipeline(NodeParams(checkpoint=str(exported)), load_catalog())
+        asked = FramePipeline(NodeParams(checkpoint=str(exported), precision="fp32"), load_catalog())
+    assert recorded.predictor.precision == "bf16" and asked.predictor.precision == "fp32"
+    recorded.process(_Header(0.0), np.zeros((48, 64, 3), np.uint8), [])
+
+
 def test_known_objects_refuses_a_plain_string_and_publish_tf_is_a_bool():
     with pytest.raises(ParamError, match="got the string 'cracker_box'"):
         validate("known_objects", "cracker_box")

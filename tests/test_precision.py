@@ -158,6 +158,18 @@ def test_exported_precision_is_recorded_and_runs(tmp_path, bf16_units, exported)
         assert outputs[key].dtype == torch.float32 and torch.isfinite(outputs[key]).all(), key
 
 
+def test_a_runtime_asked_for_auto_runs_the_recorded_precision():
+    run = precision.checkpoint_precision
+    assert run("auto", None, "cpu") == "auto"  # training checkpoints, older exports
+    assert run("auto", "bf16", "cpu") == "bf16" and run("auto", "fp32", "cpu") == "fp32"
+    assert run("fp32", "bf16", "cpu") == "fp32" and run("bf16", "fp32", "cpu") == "bf16"  # asked wins
+    with pytest.warns(UserWarning, match="exported for fp16, which needs CUDA"):
+        assert run("auto", "fp16", "cpu") == "auto"
+    assert run("auto", "fp16", "cuda") == "fp16"
+    with pytest.raises(ValueError, match="'int8'"):
+        run("int8", None, "cpu")
+
+
 def test_export_refuses_a_bad_precision_by_name(tmp_path, capsys):
     from motpose_ros.cli import main as cli_main
 

@@ -146,13 +146,15 @@ def evaluate_checkpoint(path: Path, sequences: Seq[Sequence], catalog: ObjectCat
     from motpose_core.checkpoint import load_checkpoint
     from motpose_core.device import resolve_device
     from motpose_core.model.streaming import StreamingPredictor
+    from motpose_core.precision import checkpoint_precision
 
     if write_csv is not None:
         _unique_scene_ids(sequences, str(write_csv))
     device = resolve_device(args.device)
-    model, cfg, _ = load_checkpoint(path, device)
+    model, cfg, extra = load_checkpoint(path, device)
+    precision = checkpoint_precision(args.precision, extra.get("precision"), device)
     predictor = StreamingPredictor(model, catalog, device=device, score_threshold=args.detect_threshold,
-                                   pose_source=args.pose_source, precision=args.precision)
+                                   pose_source=args.pose_source, precision=precision)
     if skip_first is None:
         skip_first = args.skip_first if args.skip_first is not None else cfg.window - 1
     progress = not args.no_progress

@@ -67,8 +67,8 @@ DESCRIPTIONS: dict[str, str] = {
     "checkpoint": "path of the MOTPose checkpoint (.pt) loaded on configure ('' = the shipped model)",
     "catalog": "object catalogue YAML ('' = config/objects/ycbv.yaml)",
     "device": "cpu, cuda or cuda:N (CUDA unavailable: a warning and the CPU)",
-    "precision": "inference precision: auto (bf16 where the hardware computes it natively, else fp32), "
-                 "fp32 or bf16",
+    "precision": "inference precision: auto (the checkpoint's `motpose export --precision` if it "
+                 "records one, else bf16 where the hardware computes it natively, else fp32), fp32 or bf16",
     "score_threshold": "minimum detection score in [0, 1] (runtime-changeable)",
     "window": "temporal window T in frames; 0 = the model's trained window, never more than it",
     "temporal_fusion": "fuse the last T frames (false: single-frame inference)",

@@ -199,6 +199,7 @@ class FramePipeline:
         from motpose_core.checkpoint import load_checkpoint
         from motpose_core.device import resolve_device
         from motpose_core.model.streaming import StreamingPredictor
+        from motpose_core.precision import checkpoint_precision
         from motpose_core.tracking import Tracker
 
         self.checkpoint = Path(params.checkpoint) if params.checkpoint else shipped_checkpoint()
@@ -208,9 +209,9 @@ class FramePipeline:
         model, self.model_cfg, extra = load_checkpoint(self.checkpoint, self.device)
         window = (params.window or None) if params.temporal_fusion else 1
         known = resolve_known_objects(params.known_objects, catalog)
+        precision = checkpoint_precision(params.precision, extra.get("precision"), self.device)
         self.predictor = StreamingPredictor(model, catalog, self.device, params.score_threshold,
-                                            params.pose_source, known, window=window,
-                                            precision=params.precision)
+                                            params.pose_source, known, window=window, precision=precision)
         self.tracker = Tracker()
         self.fallback = fallback_camera(self.model_cfg, extra)
         self._on_reset, self._on_fallback, self._on_rescale = on_reset, on_fallback, on_rescale
