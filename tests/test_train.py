@@ -21,7 +21,12 @@ from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import load_checkpoint
 from motpose_core.model.matcher import HungarianMatcher
 from motpose_core.train import command
-from motpose_core.train.config import ConfigError, load_train_config, train_config_from_dict
+from motpose_core.train.config import (
+    ConfigError,
+    load_train_config,
+    stored_train_config,
+    train_config_from_dict,
+)
 from motpose_core.train.engine import Trainer, build_optimizer, lr_factor, read_training_state, train
 
 # ---- configuration -------------------------------------------------------------------------------
@@ -377,3 +382,12 @@ def test_set_overrides_any_field_and_names_a_bad_one(tmp_path):
     with pytest.raises(ConfigError, match="expected FIELD=VALUE"):
         apply("optim.lr")
 
+
+
+def test_stored_train_config_reads_a_training_checkpoints_config_and_names_one_without(tmp_path):
+    cfg = train_config_from_dict(tiny_config(tmp_path, optim={"lr": 3e-4}))
+    stored = stored_train_config("run/best.pt", {"train_config": cfg.to_dict()})
+    assert stored.optim.lr == 3e-4 and stored.model == cfg.model
+    assert stored.source == "run/best.pt (its training config)"
+    with pytest.raises(ConfigError, match=r"ship\.pt: holds no training config \(an exported model\?\)"):
+        stored_train_config("ship.pt", {"exported_from": "best.pt"})

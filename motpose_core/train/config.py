@@ -167,6 +167,15 @@ def train_config_from_dict(data: Any, source: str = "<dict>", stored: bool = Fal
     return cfg
 
 
+def stored_train_config(checkpoint: str | Path, extra: dict[str, Any]) -> TrainConfig:
+    """The training config a `motpose train` checkpoint stores in its `extra` (validated, renamed fields
+    updated); ConfigError naming the file for a checkpoint without one (an exported model)."""
+    if "train_config" not in extra:
+        raise ConfigError(f"{checkpoint}: holds no training config (an exported model?); give a "
+                          "checkpoint written by motpose train")
+    return train_config_from_dict(extra["train_config"], f"{checkpoint} (its training config)", stored=True)
+
+
 def _renamed_fields(values: dict[str, Any], stored: bool = False) -> dict[str, Any]:
     """Configs stored in checkpoints before `optim.precision` name it `optim.amp` (off = fp32); with
     `stored`, an `optim.monitor` of RENAMED_METRICS gets its new name."""

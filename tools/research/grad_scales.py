@@ -19,7 +19,7 @@ from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import load_checkpoint
 from motpose_core.data.dataset import WindowDataset, collate_windows
 from motpose_core.data.reader import find_sequences, read_sequence
-from motpose_core.train.config import train_config_from_dict
+from motpose_core.train.config import ConfigError, stored_train_config
 from motpose_core.train.engine import build_criterion, compute_losses, prepare_batch
 
 HEADS = ("heads.class_embed", "heads.bbox_embed", "heads.keypoint_embed", "pose_heads.rotation_embed",
@@ -35,11 +35,10 @@ def main() -> None:
     args = parser.parse_args()
     torch.manual_seed(0)
     model, mcfg, extra = load_checkpoint(args.checkpoint)
-    if "train_config" not in extra:
-        parser.error(f"{args.checkpoint}: holds no training config; "
-                     "give a checkpoint written by motpose train")
-    cfg = train_config_from_dict(extra["train_config"], f"{args.checkpoint} (its training config)",
-                                 stored=True)
+    try:
+        cfg = stored_train_config(args.checkpoint, extra)
+    except ConfigError as exc:
+        parser.error(str(exc))
     catalog = load_catalog()
     seqs = [read_sequence(p, catalog=catalog) for p in find_sequences(args.data)[:args.sequences]]
     data = WindowDataset(seqs, window=mcfg.window, stride=8, image_size=mcfg.image_size, catalog=catalog,

@@ -18,7 +18,7 @@ from motpose_core.checkpoint import load_checkpoint
 from motpose_core.eval.evaluator import evaluate_predictions
 from motpose_core.eval.inference import run_model
 from motpose_core.model.streaming import POSE_SOURCES, StreamingPredictor
-from motpose_core.train.config import train_config_from_dict
+from motpose_core.train.config import ConfigError, stored_train_config
 from motpose_core.train.engine import split_sequences
 from motpose_core.train.validation import pose_summary
 
@@ -32,11 +32,10 @@ def main() -> None:
     parser.add_argument("--pose-source", choices=POSE_SOURCES, default="regressed")
     args = parser.parse_args()
     model, _, extra = load_checkpoint(args.checkpoint)
-    if "train_config" not in extra:
-        parser.error(f"{args.checkpoint}: holds no training config (an exported model?); "
-                     "give a checkpoint written by motpose train")
-    cfg = train_config_from_dict(extra["train_config"], f"{args.checkpoint} (its training config)",
-                                 stored=True)
+    try:
+        cfg = stored_train_config(args.checkpoint, extra)
+    except ConfigError as exc:
+        parser.error(str(exc))
     catalog = load_catalog(cfg.data.catalog, cfg.data.models_dir)
     _, val_seqs = split_sequences(cfg, catalog)
     predictor = StreamingPredictor(model, catalog, score_threshold=min(CANDIDATES),
