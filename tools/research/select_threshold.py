@@ -34,10 +34,10 @@ def main() -> None:
     model, _, extra = load_checkpoint(args.checkpoint)
     try:
         cfg = stored_train_config(args.checkpoint, extra)
+        catalog = load_catalog(cfg.data.catalog, cfg.data.models_dir)
+        _, val_seqs = split_sequences(cfg, catalog)
     except ConfigError as exc:
         parser.error(str(exc))
-    catalog = load_catalog(cfg.data.catalog, cfg.data.models_dir)
-    _, val_seqs = split_sequences(cfg, catalog)
     predictor = StreamingPredictor(model, catalog, score_threshold=min(CANDIDATES),
                                    pose_source=args.pose_source)
     predictions = run_model(predictor, val_seqs, informed=False, progress=False)
