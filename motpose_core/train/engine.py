@@ -175,8 +175,7 @@ class StepRunner:
 
 # ---- data ----------------------------------------------------------------------------------------
 
-def limit_dataset(dataset: Dataset, count: int | None) -> Dataset:
-    """At most `count` items of `dataset`, evenly spread (all of them for None)."""
+def _limit(dataset: Dataset, count: int | None) -> Dataset:
     n = len(dataset)
     if count is None or count >= n:
         return dataset
@@ -235,7 +234,7 @@ def build_datasets(cfg: TrainConfig, catalog, sequences: tuple[list, list] | Non
                                dense_stride=dense_stride)
         except ValueError as exc:
             raise ConfigError(f"{cfg.source}: model.window: no {what} window under {d.root} ({exc})") from exc
-        return limit_dataset(ds, limit)
+        return _limit(ds, limit)
 
     train_ds = windows(train_seqs, d.stride, d.max_train_windows, "training", d.augment,
                        cfg.model.dense_stride)
