@@ -145,10 +145,14 @@ def num_targets_global(targets: list[dict[str, torch.Tensor]], device: torch.dev
 
 
 def dense_losses(logits: torch.Tensor, coords: torch.Tensor, labels: torch.Tensor,
-                 coord_targets: torch.Tensor, valid: torch.Tensor) -> dict[str, torch.Tensor]:
+                 coord_targets: torch.Tensor, coord_mask: torch.Tensor,
+                 symmetric: torch.Tensor) -> dict[str, torch.Tensor]:
     """Per-cell class NLL and coordinate L1 over any leading shape (...): logits (..., C+1), coords and
-    coord_targets (..., 3), labels (...) class indices (C = background), valid (...) bool: the cells
-    whose coordinates are supervised (the L1 is their mean over the 3 axes)."""
+    coord_targets (..., 3), labels (...) class indices (C = background), coord_mask (...) bool where the
+    targets hold coordinates, symmetric (C,) bool per class. The L1 is the mean over the 3 axes of the
+    masked cells of non-symmetric objects (a symmetric object's coordinates are ambiguous)."""
+    per_class = torch.cat([symmetric, symmetric.new_zeros(1)])  # (C+1,) background: not symmetric
+    valid = coord_mask & ~per_class[labels]  # (...)
     error = (coords.float() - coord_targets.float()).abs().sum(-1) * valid  # (...)
     return {"loss_dense_cls": F.cross_entropy(logits.float().flatten(0, -2), labels.flatten()),
             "loss_dense_coords": error.sum() / (3.0 * valid.sum()).clamp(min=1.0)}
@@ -329,9 +333,8 @@ class SetCriterion(nn.Module):
             raise ValueError(f"dense targets of {labels.shape[3]}x{labels.shape[2]} cells for a dense head "
                              f"map of {logits.shape[3]}x{logits.shape[2]}: the targets' stride must be the "
                              "model's dense_stride")
-        symmetric = torch.cat([self.symmetric, self.symmetric.new_zeros(1)])[labels]  # background: False
-        valid = stacked("dense_coord_mask") & ~symmetric  # (B, F, h, w)
-        return dense_losses(logits, coords, labels, stacked("dense_coords"), valid)
+        return dense_losses(logits, coords, labels, stacked("dense_coords"), stacked("dense_coord_mask"),
+                            self.symmetric)
 
     def box_losses(self, boxes: torch.Tensor, tgt_boxes: torch.Tensor,
                    num_boxes: float) -> dict[str, torch.Tensor]:

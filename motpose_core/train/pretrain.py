@@ -128,19 +128,22 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, minutes: float | None = 
         raise ConfigError(f"{cfg.source}: optim.batch_size: {cfg.optim.batch_size} is more than the "
                           f"{len(train_set)} training images under {cfg.data.root}")
     test_set = _test_set(cfg, catalog)
-    # (C+1,) per class index, background last
-    symmetric = torch.zeros(catalog.num_classes + 1, dtype=torch.bool, device=device)
-    symmetric[[i - 1 for i in catalog.symmetric_ids()]] = True
+    symmetric = torch.tensor([catalog[i].symmetric for i in catalog.ids], dtype=torch.bool,
+                             device=device)  # (C,) per class index
     scaler = torch.amp.GradScaler(device.type, enabled=dtype == torch.float16)
     log = MetricsLog(out / METRICS_FILE)
     log.write({"type": "start", "step": step, "precision": precision_name(dtype), "device": str(device),
                "train_images": len(train_set), "test_frames": len(test_set[1]) if test_set else 0})
     started = time.monotonic()
     deadline = None if minutes is None else started + 60.0 * minutes
+
+    def finished() -> bool:
+        return step >= cfg.optim.steps or (deadline is not None and time.monotonic() >= deadline)
+
     diagnostics = None
     bar = tqdm(total=cfg.optim.steps, initial=step, desc="pretrain", unit="step", disable=not progress,
                dynamic_ncols=True)
-    while step < cfg.optim.steps and (deadline is None or time.monotonic() < deadline):
+    while not finished():
         for images, targets in _loader(train_set, cfg, device, epoch_seed=cfg.seed + step):
             losses = _train_step(model, optimizer, scaler, images, targets, symmetric, cfg, step,
                                  device, dtype)
@@ -154,8 +157,7 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, minutes: float | None = 
                 diagnostics = evaluate_trunk(model, *test_set, catalog, cfg.data.min_visib, device, dtype)
                 log.write({"type": "eval", "step": step, **diagnostics})
                 bar.write(f"step {step}: " + ", ".join(f"{k} {v:.3g}" for k, v in diagnostics.items()))
-            stop = step >= cfg.optim.steps or (deadline is not None and time.monotonic() >= deadline)
-            if stop:
+            if finished():
                 break
             if step % cfg.checkpoint_every == 0:
                 _save(out, cfg, model, optimizer, step, diagnostics)
@@ -211,11 +213,11 @@ def _train_step(model: DenseTrunk, optimizer: torch.optim.Optimizer, scaler: tor
     model.train()
     for group in optimizer.param_groups:
         group["lr"] = cfg.optim.lr * lr_factor(step, cfg)
-    labels = _stacked(targets, "dense_labels", device).long()  # (B, h, w)
-    valid = _stacked(targets, "dense_coord_mask", device) & ~symmetric[labels]  # (B, h, w)
     with autocast(device, dtype):
         logits, coords = model(normalize_images(images[:, 0].to(device)))  # (B, h, w, C+1), (B, h, w, 3)
-    losses = dense_losses(logits, coords, labels, _stacked(targets, "dense_coords", device), valid)
+    labels = _stacked(targets, "dense_labels", device).long()  # (B, h, w)
+    losses = dense_losses(logits, coords, labels, _stacked(targets, "dense_coords", device),
+                          _stacked(targets, "dense_coord_mask", device), symmetric)
     weights = cfg.loss
     total = weights.dense_cls * losses["loss_dense_cls"] + weights.dense_coords * losses["loss_dense_coords"]
     if not torch.isfinite(total):
