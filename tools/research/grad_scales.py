@@ -2,6 +2,8 @@
 next to AdamW's eps: a parameter whose gradients sit at or below eps is updated at a fraction of
 the learning rate. Built like a training step (the checkpoint's own training config: loss weights,
 clip, all-frames supervision) on the first sequences of a split, without an optimiser step.
+`--terms` adds, per weighted loss term, its gradient norm over the whole model and at each head
+(before clipping): which term steers a head.
 
     .venv/bin/python tools/research/grad_scales.py runs/synpick_lite_single_stage3/best.pt \\
         --data data/synpick_lite/train_pick3 --out out/grad_scales_single.json
@@ -26,12 +28,34 @@ HEADS = ("heads.class_embed", "heads.bbox_embed", "heads.keypoint_embed", "pose_
          "pose_heads.translation_embed")
 
 
+def term_gradients(model: torch.nn.Module, losses: dict[str, torch.Tensor],
+                   weights: dict[str, float]) -> list[dict]:
+    """Per weighted loss term, its decoder layers' auxiliary copies (`loss_kp_0`, ...) included: its
+    gradient norm over all trainable parameters and per head in HEADS."""
+    named = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
+    out = []
+    for term, weight in weights.items():
+        parts = [v for k, v in losses.items() if v.requires_grad
+                 and (k == term or (k.startswith(term + "_") and k[len(term) + 1:].isdigit()))]
+        if weight == 0 or not parts:
+            continue
+        value = torch.stack(parts).sum()
+        grads = torch.autograd.grad(value * weight, [p for _, p in named], retain_graph=True,
+                                    allow_unused=True)
+        sq = {n: float(g.float().pow(2).sum())
+              for (n, _), g in zip(named, grads, strict=True) if g is not None}
+        out.append({"term": term, "weight": weight, "model": sum(sq.values()) ** 0.5,
+                    "heads": {h: sum(v for n, v in sq.items() if n.startswith(h)) ** 0.5 for h in HEADS}})
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint", help="a checkpoint written by motpose train (with its training config)")
     parser.add_argument("--data", required=True, help="a training split folder")
     parser.add_argument("--sequences", type=int, default=8)
     parser.add_argument("--out", type=Path)
+    parser.add_argument("--terms", action="store_true", help="also each weighted loss term's gradient norms")
     args = parser.parse_args()
     torch.manual_seed(0)
     model, mcfg, extra = load_checkpoint(args.checkpoint)
@@ -48,6 +72,7 @@ def main() -> None:
     model = model.float().train()
     criterion = build_criterion(cfg, catalog)
     losses = compute_losses(model, criterion, images, K, targets, cfg.loss.all_frames, None)
+    terms = term_gradients(model, losses, criterion.weights.per_term()) if args.terms else []
     losses["loss"].backward()
     params = [p for p in model.parameters() if p.requires_grad]
     total = float(torch.nn.utils.clip_grad_norm_(params, float("inf")))
@@ -63,12 +88,15 @@ def main() -> None:
     for r in rows:
         print(f"{r['head']:32s} |grad| median {r['median']:.1e}, p90 {r['p90']:.1e}, "
               f"{100 * r['below_eps']:.0f} % below eps")
+    for t in terms:
+        heads = ", ".join(f"{h.split('.')[-1]} {n:.1e}" for h, n in t["heads"].items() if n > 0)
+        print(f"{t['term']:14s} x{t['weight']:<5g} gradient norm {t['model']:.2e}; {heads or 'no head'}")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        terms = {k: float(v.detach()) for k, v in losses.items()}
+        values = {k: float(v.detach()) for k, v in losses.items()}
         args.out.write_text(json.dumps({"checkpoint": args.checkpoint, "data": args.data, "total_norm": total,
-                                        "clip_factor": factor, "eps": cfg.optim.eps, "losses": terms,
-                                        "heads": rows}, indent=2) + "\n")
+                                        "clip_factor": factor, "eps": cfg.optim.eps, "losses": values,
+                                        "heads": rows, "terms": terms}, indent=2) + "\n")
 
 
 if __name__ == "__main__":
