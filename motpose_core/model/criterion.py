@@ -28,6 +28,7 @@ the cross-ratio term is the mean over an object's usable edges (predicted edge l
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import asdict, dataclass
 
 import torch
@@ -40,6 +41,12 @@ from motpose_core.model.geometry import CROSS_RATIO_SQ, cell_centres, cross_rati
 from motpose_core.model.matcher import HungarianMatcher, box_cxcywh_to_xyxy, generalized_box_iou
 
 LOGGED_METRICS = ("class_error",)  # returned with the loss terms, not part of the total
+
+
+def base_term(key: str, terms: Collection[str]) -> str:
+    """The weighted term a loss key belongs to: the key itself, or the term that an auxiliary
+    decoder layer's copy (`loss_kp_0`, `loss_kp_1`, ...) repeats."""
+    return key if key in terms else key.rsplit("_", 1)[0]
 
 
 @dataclass(frozen=True)
@@ -238,8 +245,7 @@ class SetCriterion(nn.Module):
         for key, value in losses.items():
             if key in LOGGED_METRICS:
                 continue
-            base = key if key in per_term else key.rsplit("_", 1)[0]
-            total = total + per_term[base] * value
+            total = total + per_term[base_term(key, per_term)] * value
         return total
 
     def frame_losses(self, outputs: dict, targets: list[dict[str, torch.Tensor]],

@@ -21,6 +21,7 @@ from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import load_checkpoint
 from motpose_core.data.dataset import WindowDataset, collate_windows
 from motpose_core.data.reader import find_sequences, read_sequence
+from motpose_core.model.criterion import LOGGED_METRICS, base_term
 from motpose_core.train.config import ConfigError, stored_train_config
 from motpose_core.train.engine import build_criterion, compute_losses, prepare_batch
 
@@ -33,13 +34,15 @@ def term_gradients(model: torch.nn.Module, losses: dict[str, torch.Tensor],
     """Per weighted loss term, its decoder layers' auxiliary copies (`loss_kp_0`, ...) included: its
     gradient norm over all trainable parameters and per head in HEADS."""
     named = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
+    parts: dict[str, list[torch.Tensor]] = {}
+    for key, value in losses.items():
+        if key not in LOGGED_METRICS and value.requires_grad:
+            parts.setdefault(base_term(key, weights), []).append(value)
     out = []
     for term, weight in weights.items():
-        parts = [v for k, v in losses.items() if v.requires_grad
-                 and (k == term or (k.startswith(term + "_") and k[len(term) + 1:].isdigit()))]
-        if weight == 0 or not parts:
+        if weight == 0 or term not in parts:
             continue
-        value = torch.stack(parts).sum()
+        value = torch.stack(parts[term]).sum()
         grads = torch.autograd.grad(value * weight, [p for _, p in named], retain_graph=True,
                                     allow_unused=True)
         sq = {n: float(g.float().pow(2).sum())
