@@ -41,6 +41,12 @@ def ibb_edges() -> np.ndarray:
     return np.array([[a, 8 + e, 20 + e, b] for e, (a, b) in enumerate(BOX_EDGES)], dtype=np.int64)
 
 
+def keypoint_spread(points: np.ndarray) -> np.ndarray:
+    """(M, n, 2) point sets -> (M,) mean distance of each set's points from their centroid."""
+    points = np.asarray(points, dtype=np.float64)
+    return np.linalg.norm(points - points.mean(axis=1, keepdims=True), axis=-1).mean(axis=-1)
+
+
 def transform(points: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """(n, 3) model points to camera coordinates."""
     return points @ np.asarray(R).T + np.asarray(t).reshape(1, 3)

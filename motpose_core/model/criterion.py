@@ -128,6 +128,11 @@ def cross_ratio_loss(keypoints: torch.Tensor, min_edge: float = 0.1) -> torch.Te
     return (per_edge * usable).sum(-1) / usable.sum(-1).clamp(min=1.0)
 
 
+def keypoint_l1(keypoints: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """(K, 32, 2) keypoints and targets -> (K,) L1 summed over (x, y), averaged over the points."""
+    return (keypoints - target).abs().sum(-1).mean(-1)
+
+
 def ploss(R_pred: torch.Tensor, R_gt: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """PoseCNN PLoss: R (M, 3, 3), points (M, P, 3) -> (M,) 1/(2P) sum_x ||R_pred x - R_gt x||^2."""
     diff = points @ (R_pred - R_gt).transpose(-1, -2)  # (M, P, 3)
@@ -354,7 +359,7 @@ class SetCriterion(nn.Module):
                         num_boxes: float) -> dict[str, torch.Tensor]:
         """Matched keypoints (K, 32, 2) vs targets: per-point L1 and the cross-ratio consistency loss."""
         kp, tgt_kp = kp.float(), tgt_kp.to(kp.device).float()
-        l1 = (kp - tgt_kp).abs().sum(-1).mean(-1)  # (K,)
+        l1 = keypoint_l1(kp, tgt_kp)  # (K,)
         cr = cross_ratio_loss(kp, self.cr_min_edge)  # (K,)
         return {"loss_kp": l1.sum() / num_boxes, "loss_cr": cr.sum() / num_boxes}
 

@@ -37,9 +37,11 @@ from tqdm import tqdm
 
 from motpose_core.catalog import ObjectCatalog, load_catalog
 from motpose_core.checkpoint import load_checkpoint
-from motpose_core.data.dataset import WindowDataset, denormalise_points
+from motpose_core.data.dataset import PAPER_MIN_VISIB, WindowDataset, denormalise_points
 from motpose_core.data.reader import find_sequences, read_sequence
 from motpose_core.eval.rotation import rotation_error_modulo_half_turns_deg
+from motpose_core.geometry import keypoint_spread
+from motpose_core.model import criterion
 from motpose_core.model.heads import DetectionHeads
 from motpose_core.model.matcher import HungarianMatcher
 from motpose_core.model.motpose import MOTPose
@@ -81,7 +83,7 @@ def probe_keypoints(heads: DetectionHeads, objects: dict[str, torch.Tensor]) -> 
 
 def keypoint_l1(keypoints: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """(M, 32, 2) twice -> the criterion's keypoint L1, the mean over the objects."""
-    return (keypoints - target).abs().sum(-1).mean(-1).mean()
+    return criterion.keypoint_l1(keypoints, target).mean()
 
 
 def fit_probe(heads: DetectionHeads, objects: dict[str, torch.Tensor], steps: int, lr: float,
@@ -91,12 +93,8 @@ def fit_probe(heads: DetectionHeads, objects: dict[str, torch.Tensor], steps: in
     probe = copy.deepcopy(heads).float().train()
     for layer in probe.keypoint_embed.layers:
         layer.reset_parameters()
-    for p in probe.parameters():
-        p.requires_grad_(False)
-    params = list(probe.keypoint_embed.parameters())
-    for p in params:
-        p.requires_grad_(True)
-    optimiser = torch.optim.AdamW(params, lr=lr, weight_decay=1e-4)
+    # Only keypoint_embed is in the graph: the boxes (and references) are cached inputs.
+    optimiser = torch.optim.AdamW(probe.keypoint_embed.parameters(), lr=lr, weight_decay=1e-4)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, max(1, steps))
     for _ in tqdm(range(steps), desc="probe", unit="step", leave=False):
         loss = keypoint_l1(probe_keypoints(probe, objects), objects["keypoints_gt"])
@@ -105,11 +103,6 @@ def fit_probe(heads: DetectionHeads, objects: dict[str, torch.Tensor], steps: in
         optimiser.step()
         schedule.step()
     return probe.eval()
-
-
-def spread(points: np.ndarray) -> np.ndarray:
-    """(M, 32, 2) -> (M,) mean distance of the points from their centroid."""
-    return np.linalg.norm(points - points.mean(axis=1, keepdims=True), axis=-1).mean(axis=-1)
 
 
 def pnp_rotation_errors(keypoints: np.ndarray, objects: dict[str, torch.Tensor],
@@ -129,7 +122,7 @@ def summary(keypoints: torch.Tensor, objects: dict[str, torch.Tensor], image_siz
     kp, gt = keypoints.detach().double().numpy(), objects["keypoints_gt"].double().numpy()
     rotation = pnp_rotation_errors(kp, objects, image_size)
     return {"keypoint_l1": float(keypoint_l1(keypoints.detach(), objects["keypoints_gt"])),
-            "spread_ratio": float(np.median(spread(kp) / np.maximum(spread(gt), 1e-9))),
+            "spread_ratio": float(np.median(keypoint_spread(kp) / np.maximum(keypoint_spread(gt), 1e-9))),
             "rotation_deg_modulo_half_turns": float(np.median(rotation)),
             "rotation_under_30_deg": float(np.mean(rotation < 30.0))}
 
@@ -152,7 +145,8 @@ def folder_windows(model: MOTPose, folder: str, count: int, stride: int,
     if not paths:
         raise SystemExit(f"keypoint_probe: no sequences under {folder}")
     return WindowDataset([read_sequence(p, catalog=catalog) for p in paths], window=model.cfg.window,
-                         stride=stride, image_size=model.cfg.image_size, catalog=catalog, min_visib=0.3)
+                         stride=stride, image_size=model.cfg.image_size, catalog=catalog,
+                         min_visib=PAPER_MIN_VISIB)
 
 
 def main() -> None:

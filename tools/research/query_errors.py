@@ -22,20 +22,16 @@ import torch
 
 from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import load_checkpoint
-from motpose_core.data.dataset import WindowDataset
+from motpose_core.data.dataset import PAPER_MIN_VISIB, WindowDataset
 from motpose_core.data.reader import find_sequences, read_sequence
 from motpose_core.eval.rotation import (
     rotation_error_deg,
     rotation_error_modulo_half_turns_deg,
     rotation_spread_deg,
 )
+from motpose_core.geometry import keypoint_spread
 from motpose_core.model.criterion import class_error
 from motpose_core.model.matcher import HungarianMatcher
-
-
-def spread(points: np.ndarray) -> np.ndarray:
-    """(M, 32, 2) -> (M,) mean distance of the points from their centroid."""
-    return np.linalg.norm(points - points.mean(axis=1, keepdims=True), axis=-1).mean(axis=-1)
 
 
 @torch.no_grad()
@@ -45,7 +41,7 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
     model = model.float().eval()
     w, h = cfg.image_size
     data = WindowDataset(sequences, window=cfg.window, stride=stride, image_size=cfg.image_size,
-                         catalog=load_catalog(), min_visib=0.3)
+                         catalog=load_catalog(), min_visib=PAPER_MIN_VISIB)
     matcher, errors, rows, rotations, rotations_gt = HungarianMatcher(), [], [], [], []
     for i in range(len(data)):
         images, targets = data[i]
@@ -60,7 +56,8 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
         R, R_gt = out["pred_R"][0, src].double().numpy(), target["R"][tgt].double().numpy()
         t, t_gt = out["pred_t"][0, src].double().numpy(), target["t"][tgt].double().numpy()
         modulo = rotation_error_modulo_half_turns_deg(R, R_gt)
-        rows.append(np.stack([np.linalg.norm(kp - kp_gt, axis=-1).mean(-1), spread(kp) / spread(kp_gt),
+        rows.append(np.stack([np.linalg.norm(kp - kp_gt, axis=-1).mean(-1),
+                              keypoint_spread(kp) / keypoint_spread(kp_gt),
                               rotation_error_deg(R, R_gt), modulo, np.linalg.norm(t - t_gt, axis=-1) * 100.0],
                              axis=-1))
         rotations.append(R)
