@@ -16,7 +16,7 @@ from motpose_core.catalog import load_catalog
 from motpose_core.geometry import box_corners, project_model
 from motpose_core.synth import SPLITS, GeneratorConfig, generate, generate_sequence
 from motpose_core.synth.config import DEPTH_SCALE, GeneratorConfigError, parse_resolution
-from motpose_core.synth.generate import GRIPPER_KEY, _world_pose
+from motpose_core.synth.generate import GRIPPER_KEY, _world_pose, sequence_complete
 from motpose_core.synth.gripper import GRIPPER_SHAPE, Gripper
 from motpose_core.synth.proxy_mesh import box_obj, cylinder_obj
 from motpose_core.synth.render import Camera, Renderer
@@ -210,6 +210,30 @@ def test_workers_give_the_same_output(tmp_path: Path) -> None:
     assert (serial[0].path / "scene_gt.json").read_bytes() != (serial[1].path / "scene_gt.json").read_bytes()
 
 
+
+def test_resume_keeps_finished_sequences_and_redoes_the_rest(tmp_path: Path) -> None:
+    cfg = GeneratorConfig(resolution=(64, 48), frames=2, objects=3, seed=5)
+    fresh = generate(cfg, tmp_path / "fresh", ["test_move3"], sequences=3, progress=False)
+    out = tmp_path / "resumed"
+    generate(cfg, out, ["test_move3"], sequences=2, progress=False)
+    (out / "test_move3" / "000001" / "log.txt").unlink()  # interrupted before its last write
+    kept_file = out / "test_move3" / "000000" / "scene_gt.json"
+    kept_mtime = kept_file.stat().st_mtime_ns
+    resumed = generate(cfg, out, ["test_move3"], sequences=3, progress=False, resume=True)
+    assert [(r.index, r.kept) for r in resumed] == [(0, True), (1, False), (2, False)]
+    assert kept_file.stat().st_mtime_ns == kept_mtime
+    for a, b in zip(fresh, resumed, strict=True):
+        for name in ("scene_gt.json", "log.txt", "rgb/000001.jpg"):
+            assert (a.path / name).read_bytes() == (b.path / name).read_bytes()
+    other_seed = dataclasses.replace(cfg, seed=6)
+    assert not any(r.kept for r in generate(other_seed, out, ["test_move3"], sequences=1, progress=False,
+                                            resume=True))
+    root = tmp_path / "fresh"
+    assert sequence_complete(cfg, "test_move3", 1, root)
+    assert not sequence_complete(dataclasses.replace(cfg, frames=3), "test_move3", 1, root)
+    assert not sequence_complete(dataclasses.replace(cfg, resolution=(32, 24)), "test_move3", 1, root)
+    assert not sequence_complete(dataclasses.replace(cfg, look="marked"), "test_move3", 1, root)
+
 def test_targeted_pick_removes_the_object(tmp_path: Path) -> None:
     cfg = GeneratorConfig(resolution=(64, 48), frames=60, objects=3, seed=0)
     seq = generate_sequence(cfg, "test_pick3", 0, tmp_path).path
@@ -362,6 +386,12 @@ def test_command_line(tmp_path: Path, capsys) -> None:
         assert main(["generate", "--out", str(out), "--split", "test_move3", "--sequences", "1", "--frames",
                      "2", "--resolution", "64x48", "--objects", "2", *flags, "--no-progress"]) == 0
         assert f" look={look} " in (out / "test_move3" / "000000" / "log.txt").read_text()
+    capsys.readouterr()
+    assert main(["generate", "--out", str(tmp_path), "--split", "test_move3", "--sequences", "2", "--frames",
+                 "2", "--resolution", "64x48", "--objects", "2", "--no-progress", "--resume"]) == 0
+    printed = capsys.readouterr().out
+    assert "wrote 1 sequences, 2 frames" in printed and "kept 1 finished ones" in printed
+    assert (tmp_path / "test_move3" / "000001").is_dir()
     assert main(["generate", "--out", str(tmp_path), "--resolution", "big"]) == 2
     assert "resolution" in capsys.readouterr().err
     assert main(["generate", "--out", str(tmp_path), "--split", "test_pick3", "--objects", "30"]) == 2

@@ -8,11 +8,12 @@
 # 4 and 2, --look marked). `test` is for model selection and A/Bs; `final` is the unseen split
 # for the reported numbers, evaluated once per shipped model.
 # Usage: tools/generate_benchmark.sh [train|test|final ...]   (default: all three; WORKERS=N, default 2)
+# An interrupted run resumes where it stopped: finished sequences are kept (--resume).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 M=${M:-.venv/bin/motpose}
 WORKERS=${WORKERS:-2}
-COMMON=(--resolution 320x240 --objects 6 --look faces --workers "$WORKERS")
+COMMON=(--resolution 320x240 --objects 6 --look faces --workers "$WORKERS" --resume)
 TRAIN_SPLITS=(train_pick3 train_move3 train_pick_bad)
 TEST_SPLITS=(test_pick3 test_move3 test_pick_bad)
 

@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     looks.add_argument("--plain-proxies", action="store_const", const="plain", dest="look",
                        help="the same as --look plain (the data of the lite models shipped before the "
                             "marked pair)")
+    parser.add_argument("--resume", action="store_true",
+                        help="keep the sequences an interrupted run of the same command finished (same seed, "
+                             "look, frames and resolution) and generate the rest")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -61,10 +64,11 @@ def run(args: argparse.Namespace) -> int:
         if args.workers < 1:
             raise GeneratorConfigError(f"workers: must be >= 1, got {args.workers}")
         results = generate(cfg, args.out, args.split, args.sequences, args.workers,
-                           progress=not args.no_progress)
+                           progress=not args.no_progress, resume=args.resume)
     except (GeneratorConfigError, CatalogError) as exc:
         print(f"motpose generate: {exc}", file=sys.stderr)
         return 2
-    frames = sum(r.frames for r in results)
-    print(f"wrote {len(results)} sequences, {frames} frames to {args.out}")
+    written = [r for r in results if not r.kept]
+    kept = f"; kept {len(results) - len(written)} finished ones" if args.resume else ""
+    print(f"wrote {len(written)} sequences, {sum(r.frames for r in written)} frames to {args.out}{kept}")
     return 0

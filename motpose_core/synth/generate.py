@@ -1,11 +1,13 @@
 """The generation loop: one sequence = settle a pile, run the split's gripper action, write frames.
 
 Sequences are independent tasks with seeds derived from (seed, split, index), so the output does not
-depend on the number of worker processes; each task opens its own pybullet DIRECT clients.
+depend on the number of worker processes; each task opens its own pybullet DIRECT clients. The same
+determinism lets an interrupted run resume: a finished sequence is kept, any other one regenerated.
 """
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import shutil
 import tempfile
@@ -15,6 +17,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pybullet as p
 from tqdm import tqdm
@@ -46,12 +49,36 @@ class SequenceResult:
     frames: int
     seconds: float  # wall clock
     cpu_seconds: float  # CPU time of this process for the sequence
+    kept: bool = False  # a finished sequence of an earlier run, kept by `resume`
 
 
 def sequence_seed(seed: int, split: str, index: int) -> int:
     """The seed of one sequence, independent of the order in which sequences run."""
     entropy = [int(seed), zlib.crc32(split.encode()), int(index)]
     return int(np.random.SeedSequence(entropy).generate_state(1)[0])
+
+
+def sequence_complete(cfg: GeneratorConfig, split: str, index: int, out_root: str | Path) -> bool:
+    """Whether `out_root/split/NNNNNN` is a finished sequence of `cfg`.
+
+    Finished: its log.txt (written last) names this sequence's seed and look, and it holds
+    `cfg.frames` frames at `cfg.resolution`. Object count, camera and fill options are not checked (a
+    scene may hold fewer objects than asked for), so a run that changes them must not resume into an
+    older folder.
+    """
+    path = Path(out_root) / split / f"{index:06d}"
+    try:
+        first = (path / "log.txt").read_text().split("\n", 1)[0]
+        frames = json.loads((path / "scene_gt.json").read_text())
+    except (OSError, ValueError):
+        return False
+    fields = dict(item.split("=", 1) for item in first.split() if "=" in item)
+    if fields.get("seed") != str(sequence_seed(cfg.seed, split, index)) or fields.get("look") != cfg.look:
+        return False
+    if len(frames) != cfg.frames:
+        return False
+    last = cv2.imread(str(path / "rgb" / f"{cfg.frames - 1:06d}.jpg"))
+    return last is not None and (last.shape[1], last.shape[0]) == tuple(cfg.resolution)
 
 
 def _world_pose(client: int, body: int) -> tuple[np.ndarray, list[float], np.ndarray]:
@@ -132,10 +159,12 @@ def _worker_init() -> None:
 
 
 def generate(cfg: GeneratorConfig, out: str | Path, splits: Iterable[str] | None = None,
-             sequences: int | None = None, workers: int = 1, progress: bool = True) -> list[SequenceResult]:
+             sequences: int | None = None, workers: int = 1, progress: bool = True,
+             resume: bool = False) -> list[SequenceResult]:
     """Generate `sequences` per split (None: SynPick's 240 train / 60 test) into `out/<split>/`.
 
     With `workers > 1` sequences run in parallel processes; the output is the same for any count.
+    With `resume`, finished sequences of the same run (`sequence_complete`) are kept, not regenerated.
     """
     splits = list(SPLITS) if splits is None else list(splits)
     for split in splits:
@@ -150,6 +179,11 @@ def generate(cfg: GeneratorConfig, out: str | Path, splits: Iterable[str] | None
     tasks = [(cfg, split, i, str(out)) for split in splits
              for i in range(synpick_sequence_count(split) if sequences is None else sequences)]
     results = []
+    if resume:
+        finished = [sequence_complete(*task) for task in tasks]
+        results = [SequenceResult(split, i, Path(root) / split / f"{i:06d}", cfg.frames, 0.0, 0.0, kept=True)
+                   for (_, split, i, root), done in zip(tasks, finished, strict=True) if done]
+        tasks = [task for task, done in zip(tasks, finished, strict=True) if not done]
     with tqdm(total=len(tasks) * cfg.frames, unit="frame", desc="generate", disable=not progress) as bar:
         if workers <= 1 or len(tasks) <= 1:
             for task in tasks:
