@@ -367,7 +367,8 @@ def test_config_validation_and_splits() -> None:
         parse_resolution("640")
     with pytest.raises(GeneratorConfigError, match="frames"):
         GeneratorConfig(frames=0)
-    with pytest.raises(GeneratorConfigError, match="look: must be one of faces, marked, plain, got 'shiny'"):
+    looks = "faces, tinted, marked, plain"
+    with pytest.raises(GeneratorConfigError, match=f"look: must be one of {looks}, got 'shiny'"):
         GeneratorConfig(look="shiny")
     with pytest.raises(ValueError, match="unknown split"):
         generate(TINY, "/nonexistent", ["train_bogus"], sequences=1, progress=False)
@@ -381,7 +382,8 @@ def test_command_line(tmp_path: Path, capsys) -> None:
     assert rc == 0
     assert (tmp_path / "test_move3" / "000000" / "rgb" / "000001.jpg").is_file()
     assert " look=faces " in (tmp_path / "test_move3" / "000000" / "log.txt").read_text()
-    for flags, look in ((["--plain-proxies"], "plain"), (["--look", "marked"], "marked")):
+    for flags, look in ((["--plain-proxies"], "plain"), (["--look", "marked"], "marked"),
+                        (["--look", "tinted"], "tinted")):
         out = tmp_path / look
         assert main(["generate", "--out", str(out), "--split", "test_move3", "--sequences", "1", "--frames",
                      "2", "--resolution", "64x48", "--objects", "2", *flags, "--no-progress"]) == 0

@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from motpose_core.catalog import CatalogError, load_catalog
 from motpose_core.synth import GeneratorConfig, generate
-from motpose_core.synth.face_look import GLYPHS, face_cells, faces_atlas, glyph_masks
+from motpose_core.synth.face_look import FACE_TINTS, GLYPHS, TINT, face_cells, faces_atlas, glyph_masks
 from motpose_core.synth.render import Camera, Renderer
 from motpose_core.synth.scene import Tote, object_shape
 from motpose_core.synth.textures import ATLAS_CELL, class_texture, proxy_atlas
@@ -90,6 +90,28 @@ def test_class_readable_on_every_face() -> None:
                              if k != o.obj_id and CATALOG[k].proxy_shape == o.proxy_shape))
     assert max(own) < 0.5 * min(other)
 
+
+
+def test_tinted_look_gives_each_face_its_colour_and_keeps_the_pattern() -> None:
+    """The tinted look: outside its glyph each face is its class texture blended TINT toward its own
+    tint (the pattern kept exactly), and the faces' mean colours differ (by over 25 in some channel);
+    tint 0 is the faces look."""
+    for o in CATALOG.objects:
+        kind = o.proxy_shape
+        faces = face_cells(faces_atlas(o.obj_id, o.proxy_color, kind, o.size_mm), kind)
+        tinted = face_cells(faces_atlas(o.obj_id, o.proxy_color, kind, o.size_mm, TINT), kind)
+        classes = _class_cells(o.obj_id, o.proxy_color, kind)
+        for f, (face, tint_face, cls) in enumerate(zip(faces, tinted, classes, strict=True)):
+            keep = (face == cls).all(-1)
+            expected = np.rint(cls[keep] + TINT * (np.asarray(FACE_TINTS[f]) - cls[keep].astype(np.float64)))
+            assert np.abs(tint_face[keep] - expected).max() <= 1, (o.obj_id, f)
+        means = [face.reshape(-1, 3).mean(0) for face in tinted]
+        assert min(np.abs(a - b).max() for i, a in enumerate(means) for b in means[i + 1:]) > 25, o.obj_id
+    info = CATALOG[5]
+    assert np.array_equal(faces_atlas(5, info.proxy_color, "box", info.size_mm, 0.0),
+                          faces_atlas(5, info.proxy_color, "box", info.size_mm))
+    with pytest.raises(ValueError, match="tint"):
+        faces_atlas(5, info.proxy_color, "box", info.size_mm, 1.0)
 
 def test_faces_atlas_repeatable_and_per_class() -> None:
     info = CATALOG[5]

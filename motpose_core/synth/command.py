@@ -42,8 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     looks = parser.add_mutually_exclusive_group()
     looks.add_argument("--look", choices=LOOKS, default=GeneratorConfig.look,
                        help="how proxies look: faces = every face its own glyph over the class texture "
-                            "(default); marked = one corner mark per face (the d8 pair's data and earlier "
-                            "marked pairs); plain = the class texture on every face")
+                            "(default); tinted = the same, each face also tinted its own colour; marked = "
+                            "one corner mark per face (the d8 pair's data and earlier marked pairs); plain = "
+                            "the class texture on every face")
     looks.add_argument("--plain-proxies", action="store_const", const="plain", dest="look",
                        help="the same as --look plain (the data of the lite models shipped before the "
                             "marked pair)")

@@ -13,7 +13,10 @@ colour, over the class texture (`textures.class_texture`), which stays untinted:
   the class can be read from every face;
 - each glyph keeps its shape on the object: it is drawn into the atlas cell pre-stretched by the
   face's aspect ratio, its box a fixed fraction of the face, stretched by at most 1.6 on long faces.
-The atlas depends on the object id, colour, shape and size only, never on a seed.
+The "tinted" look is the same with each face's class texture also blended toward its own tint
+(`FACE_TINTS`, weight `TINT`): a cue that survives low resolution, where a glyph is a few pixels,
+at some cost to the class colour (the class pattern stays).
+The atlas depends on the object id, colour, shape, size and tint only, never on a seed.
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ GLYPHS = "LPK473"  # one per face cell, in atlas order
 ACCENTS = ((0, 200, 255), (255, 40, 220), (255, 225, 0), (60, 230, 60), (255, 120, 0), (120, 80, 255))
 GLYPH_FRACTION = 0.7  # the glyph's box: this fraction of the face's width and height ...
 GLYPH_ASPECT = 1.6  # ... stretched at most this much (a glyph on a long face grows with it, in bounds)
+FACE_TINTS = ((230, 40, 40), (40, 200, 60), (40, 90, 240), (240, 220, 40), (220, 60, 220), (40, 220, 230))
+TINT = 0.4  # the tinted look: each face's class texture this far toward its FACE_TINTS colour
 CYLINDER_SECTORS = 4  # side sectors of 90 degrees, from azimuth 0 (+x) counter-clockwise
 _CANVAS = 96  # glyph masks are drawn on a square canvas of this size, then stretched to the face
 
@@ -86,15 +91,22 @@ def _paint_glyph(atlas: np.ndarray, window: tuple[int, int, int, int], size_mm: 
         region[stretched] = colour
 
 
-def faces_atlas(obj_id: int, color: tuple[int, int, int], kind: str, extents_mm) -> np.ndarray:
+def faces_atlas(obj_id: int, color: tuple[int, int, int], kind: str, extents_mm,
+                tint: float = 0.0) -> np.ndarray:
     """(2 * 128, 3 * 128, 3) uint8 RGB atlas of the faces look for the proxy mesh of `kind` ("box" or
-    "cylinder") with the model box `extents_mm` (3,)."""
+    "cylinder") with the model box `extents_mm` (3,); `tint` > 0: each face's texture blended that far
+    toward its `FACE_TINTS` colour (the tinted look)."""
+    if not 0.0 <= tint < 1.0:
+        raise ValueError(f"tint must be in [0, 1), got {tint}")
     sizes = _face_sizes(kind, extents_mm)
     n = ATLAS_CELL
     atlas = np.tile(class_texture(obj_id, color, n, face_fraction=1),
                     (ATLAS_ROWS, ATLAS_COLUMNS, 1)).astype(np.float64)
     tone = mark_tones(color)[0]
     for index, (window, size) in enumerate(zip(_face_windows(kind), sizes, strict=True)):
+        x0, y0, w, h = window
+        face = atlas[y0:y0 + h, x0:x0 + w]
+        face += tint * (np.asarray(FACE_TINTS[index], dtype=np.float64) - face)
         _paint_glyph(atlas, window, size, index, tone)
     return np.clip(np.rint(atlas), 0, 255).astype(np.uint8)
 
@@ -106,11 +118,11 @@ def face_cells(atlas: np.ndarray, kind: str) -> list[np.ndarray]:
 
 
 def write_faces_atlas(obj_id: int, color: tuple[int, int, int], kind: str, extents_mm,
-                      folder: Path) -> Path:
-    """Write the faces-look atlas of `obj_id` as a PNG under `folder` (once; the folder is per
-    catalogue, so the id fixes the size)."""
-    path = Path(folder) / f"faces_{kind}_{obj_id:02d}.png"
+                      folder: Path, tint: float = 0.0) -> Path:
+    """Write the faces-look atlas of `obj_id` (tinted by `tint`) as a PNG under `folder` (once; the
+    folder is per catalogue, so the id fixes the size)."""
+    path = Path(folder) / f"faces_{kind}_{obj_id:02d}_tint{round(100 * tint):02d}.png"
     if not path.is_file():
-        atlas = faces_atlas(obj_id, color, kind, extents_mm)
+        atlas = faces_atlas(obj_id, color, kind, extents_mm, tint)
         cv2.imwrite(str(path), cv2.cvtColor(atlas, cv2.COLOR_RGB2BGR))
     return path

@@ -15,7 +15,7 @@ import pybullet as p
 
 from motpose_core.catalog import ObjectCatalog, ObjectInfo
 from motpose_core.synth.config import LOOKS, PHYSICS_HZ
-from motpose_core.synth.face_look import write_faces_atlas
+from motpose_core.synth.face_look import TINT, write_faces_atlas
 from motpose_core.synth.mesh_visual import mesh_visual
 from motpose_core.synth.proxy_mesh import write_proxy_obj
 from motpose_core.synth.textures import write_class_texture, write_proxy_atlas
@@ -99,16 +99,18 @@ def object_shape(info: ObjectInfo, cache_dir: Path, look: str = "faces") -> Shap
     """The shape of a catalogue object: its BOP mesh when given (with its own texture or vertex
     colours when it has them, `mesh_visual`), else its proxy in the `look` of `config.LOOKS`:
 
-    "faces" and "marked" draw the proxy as a mesh with one atlas cell per face (`proxy_mesh`): every
-    face its own glyph (`face_look`), or one corner mark per face (`textures.proxy_atlas`), so its
-    pose can be seen; "plain" is pybullet's primitive with the class texture on every face.
+    "faces", "tinted" and "marked" draw the proxy as a mesh with one atlas cell per face (`proxy_mesh`):
+    every face its own glyph (`face_look`; "tinted" also its own tint), or one corner mark per face
+    (`textures.proxy_atlas`), so its pose can be seen; "plain" is pybullet's primitive with the class
+    texture on every face.
     """
     if look not in LOOKS:
         raise ValueError(f"look: must be one of {', '.join(LOOKS)}, got {look!r}")
     kind, cache_dir = info.proxy_shape, Path(cache_dir)
     if info.mesh_path is None and look != "plain":
-        if look == "faces":
-            atlas = write_faces_atlas(info.obj_id, info.proxy_color, kind, info.size_mm, cache_dir)
+        if look in ("faces", "tinted"):
+            atlas = write_faces_atlas(info.obj_id, info.proxy_color, kind, info.size_mm, cache_dir,
+                                      tint=TINT if look == "tinted" else 0.0)
         else:
             atlas = write_proxy_atlas(info.obj_id, info.proxy_color, kind, cache_dir)
         visual = write_proxy_obj(kind, info.size_m, cache_dir / f"proxy_{kind}_{info.obj_id:02d}.obj")
