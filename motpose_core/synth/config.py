@@ -28,9 +28,8 @@ LITE_RESOLUTION = (320, 240)
 DEFAULT_RESOLUTION = (640, 480)
 # How proxies look (objects without a BOP mesh): "faces" (default) every face its own glyph over the
 # class texture (`synth.face_look`); "tinted" the same with each face's texture tinted its own colour;
-# "marked" one corner mark per face (`textures.proxy_atlas`, the
-# data of the d8 pair and earlier marked pairs); "plain" pybullet's primitives with the class texture
-# on every face (the v4 pair and earlier).
+# "marked" one corner mark per face (`textures.proxy_atlas`, the data of the d8 pair and earlier marked
+# pairs); "plain" pybullet's primitives with the class texture on every face (the v4 pair and earlier).
 LOOKS = ("faces", "tinted", "marked", "plain")
 
 

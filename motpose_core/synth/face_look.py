@@ -103,10 +103,9 @@ def faces_atlas(obj_id: int, color: tuple[int, int, int], kind: str, extents_mm,
     atlas = np.tile(class_texture(obj_id, color, n, face_fraction=1),
                     (ATLAS_ROWS, ATLAS_COLUMNS, 1)).astype(np.float64)
     tone = mark_tones(color)[0]
-    for index, (window, size) in enumerate(zip(_face_windows(kind), sizes, strict=True)):
-        x0, y0, w, h = window
-        face = atlas[y0:y0 + h, x0:x0 + w]
+    for index, face in enumerate(face_cells(atlas, kind)):  # views into the atlas
         face += tint * (np.asarray(FACE_TINTS[index], dtype=np.float64) - face)
+    for index, (window, size) in enumerate(zip(_face_windows(kind), sizes, strict=True)):
         _paint_glyph(atlas, window, size, index, tone)
     return np.clip(np.rint(atlas), 0, 255).astype(np.uint8)
 
