@@ -210,7 +210,6 @@ def test_workers_give_the_same_output(tmp_path: Path) -> None:
     assert (serial[0].path / "scene_gt.json").read_bytes() != (serial[1].path / "scene_gt.json").read_bytes()
 
 
-
 def test_resume_keeps_finished_sequences_and_redoes_the_rest(tmp_path: Path) -> None:
     cfg = GeneratorConfig(resolution=(64, 48), frames=2, objects=3, seed=5)
     fresh = generate(cfg, tmp_path / "fresh", ["test_move3"], sequences=3, progress=False)
@@ -233,6 +232,7 @@ def test_resume_keeps_finished_sequences_and_redoes_the_rest(tmp_path: Path) -> 
     assert not sequence_complete(dataclasses.replace(cfg, frames=3), "test_move3", 1, root)
     assert not sequence_complete(dataclasses.replace(cfg, resolution=(32, 24)), "test_move3", 1, root)
     assert not sequence_complete(dataclasses.replace(cfg, look="marked"), "test_move3", 1, root)
+
 
 def test_targeted_pick_removes_the_object(tmp_path: Path) -> None:
     cfg = GeneratorConfig(resolution=(64, 48), frames=60, objects=3, seed=0)

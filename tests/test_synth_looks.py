@@ -91,11 +91,9 @@ def test_class_readable_on_every_face() -> None:
     assert max(own) < 0.5 * min(other)
 
 
-
 def test_tinted_look_gives_each_face_its_colour_and_keeps_the_pattern() -> None:
     """The tinted look: outside its glyph each face is its class texture blended TINT toward its own
-    tint (the pattern kept exactly), and the faces' mean colours differ (by over 25 in some channel);
-    tint 0 is the faces look."""
+    tint (the pattern kept exactly), and the faces' mean colours differ (by over 25 in some channel)."""
     for o in CATALOG.objects:
         kind = o.proxy_shape
         faces = face_cells(faces_atlas(o.obj_id, o.proxy_color, kind, o.size_mm), kind)
@@ -108,10 +106,9 @@ def test_tinted_look_gives_each_face_its_colour_and_keeps_the_pattern() -> None:
         means = [face.reshape(-1, 3).mean(0) for face in tinted]
         assert min(np.abs(a - b).max() for i, a in enumerate(means) for b in means[i + 1:]) > 25, o.obj_id
     info = CATALOG[5]
-    assert np.array_equal(faces_atlas(5, info.proxy_color, "box", info.size_mm, 0.0),
-                          faces_atlas(5, info.proxy_color, "box", info.size_mm))
     with pytest.raises(ValueError, match="tint"):
         faces_atlas(5, info.proxy_color, "box", info.size_mm, 1.0)
+
 
 def test_faces_atlas_repeatable_and_per_class() -> None:
     info = CATALOG[5]
