@@ -201,6 +201,16 @@ class NodeProcess(node_client.NodeProcess):
                  params_file: str | Path | None = None, remaps: dict[str, str] | None = None) -> None:
         super().__init__(params, log_path, params_file, remaps, env=isolate_ros_env(node_process_env()),
                          cwd=REPO)
+        self.started = time.monotonic()
+
+    def report(self) -> str:
+        """For an assertion message: whether the process still runs (for how long) or its exit code,
+        then its log."""
+        code = self.process.poll()
+        state = (f"running for {time.monotonic() - self.started:.0f} s" if code is None
+                 else f"exited with code {code}")
+        log = self.log()
+        return f"node process {self.pid} {state}; its log ({len(log.splitlines())} lines):\n{log}"
 
 
 # ----------------------------------------------------------------------------------------------
@@ -433,6 +443,15 @@ class NodeHarness:
             if got is not None:
                 return got
         return None
+
+    def graph(self) -> str:
+        """For an assertion message: the nodes this client has discovered and the match counts of
+        its publishers and output subscriptions."""
+        names = sorted(f"{ns.rstrip('/')}/{name}" for name, ns in self.node.get_node_names_and_namespaces())
+        pubs = {p.topic_name: p.get_subscription_count() for p in (self.image_pub, self.compressed_pub,
+                                                                   self.info_pub)}
+        outs = {c.subscription.topic_name: c.subscription.get_publisher_count() for c in self.out.values()}
+        return f"discovered nodes: {names}; subscribers of our inputs: {pubs}; publishers of outputs: {outs}"
 
     def close(self) -> None:
         for c in self.collectors():

@@ -80,7 +80,8 @@ def running_node(ros, log_path, params, ready: bool = True, compressed: bool = F
     harness = NodeHarness(ros, **harness_kwargs)
     try:
         if ready:
-            assert harness.wait_ready(STARTUP_S, compressed), f"node not ready:\n{proc.log()}"
+            assert harness.wait_ready(STARTUP_S, compressed), \
+                f"node not ready: {proc.report()}\n{harness.graph()}"
         yield proc, harness
     finally:
         harness.close()
@@ -147,7 +148,7 @@ def _wait_camera_info(proc, harness, frame_id: str) -> None:
         harness.info_pub.publish(camera_info_msg(K, W, H, 0.0, frame_id))
         return "camera_info received" in proc.log()
 
-    assert wait_until(sent_and_logged, OUTPUT_S, period=0.2), proc.log()
+    assert wait_until(sent_and_logged, OUTPUT_S, period=0.2), proc.report()
 
 
 def _diagnostic_values(harness, predicate, timeout: float = 5.0) -> dict[str, str] | None:
@@ -178,7 +179,7 @@ def test_outputs_match_the_model_and_copy_headers(live, checkpoint):
     outs = []
     for img, stamp in zip(images, stamps, strict=True):
         out = h.send_and_wait(img, stamp, "cam_a", K=K, timeout=OUTPUT_S)
-        assert out is not None, f"no output for stamp {stamp}:\n{proc.log()}"
+        assert out is not None, f"no output for stamp {stamp}:\n{proc.report()}"
         outs.append(out)
     expected = reference_detections(checkpoint, images, [K] * len(images))
     for out, exp, stamp in zip(outs, expected, stamps, strict=True):
@@ -217,7 +218,7 @@ def test_ids_stable_for_a_static_scene(live):
     ids = []
     for i in range(7):
         out = h.send_and_wait(img, 50.0 + 0.1 * i, "cam_static", K=K, timeout=OUTPUT_S)
-        assert out is not None, proc.log()
+        assert out is not None, proc.report()
         ids.append([d.id for d in out["detections"].detections])
     for later in ids[4:]:  # the window (T=4) is full: same input, same output, same ids
         assert later == ids[3]
@@ -228,12 +229,12 @@ def test_temporal_buffer_resets(live, checkpoint):
     imgs = _images(4)
     first = [h.send_and_wait(img, 20.0 + 0.1 * i, "cam_reset", K=K, timeout=OUTPUT_S)
              for i, img in enumerate(imgs)]
-    assert all(first), proc.log()
+    assert all(first), proc.report()
     before_ids = {d.id for out in first for d in out["detections"].detections}
     [back_img, gap_img, frame_img] = _images(3)
     back = h.send_and_wait(back_img, 19.0, "cam_reset", K=K, timeout=OUTPUT_S)
     assert back is not None
-    assert wait_until(lambda: "time jumped backwards" in proc.log(), 5.0), proc.log()
+    assert wait_until(lambda: "time jumped backwards" in proc.log(), 5.0), proc.report()
     # after the reset the output is the single-frame output of that image (empty buffer)
     [fresh] = reference_detections(checkpoint, [back_img], [K])
     _assert_same_as_model(back, fresh)
@@ -270,7 +271,7 @@ def test_bad_messages_are_logged_and_skipped(live):
     time.sleep(0.3)
     # the node is still running and still answers, with the last valid K
     out = h.send_and_wait(img, 60.4, "cam_bad", timeout=OUTPUT_S)
-    assert out is not None and proc.alive(), proc.log()
+    assert out is not None and proc.alive(), proc.report()
     assert all(h.outputs_for(k) is None for k in bad_keys)
     log = proc.log()
     assert "image skipped" in log and "camera_info skipped" in log and "non-finite" in log
@@ -291,7 +292,7 @@ def test_informed_detection_and_parameter_updates(live, checkpoint):
     imgs = _images(3)
     for i, img in enumerate(imgs):
         out = h.send_and_wait(img, 70.0 + 0.1 * i, "cam_known", K=K, timeout=OUTPUT_S)
-        assert out is not None, proc.log()
+        assert out is not None, proc.report()
         names = [d.results[0].hypothesis.class_id for d in out["detections"].detections]
         assert 1 <= len(names) <= 3 and set(names) <= {can, soup}
         assert names.count(can) <= 2 and names.count(soup) <= 1
@@ -331,11 +332,11 @@ def test_debug_image_while_subscribed(live):
     sent: list[float] = []
     for k in range(20):
         sent.append(80.0 + 0.1 * k)
-        assert h.send_and_wait(img, sent[-1], "cam_dbg", K=K, timeout=OUTPUT_S) is not None, proc.log()
+        assert h.send_and_wait(img, sent[-1], "cam_dbg", K=K, timeout=OUTPUT_S) is not None, proc.report()
         if wait_until(lambda s=sent[-1]: overlay_for(s) is not None, 1.0):
             break
     first = next((s for s in sent if overlay_for(s) is not None), None)  # a late overlay counts too
-    assert first is not None, f"no debug_image for any of {len(sent)} frames:\n{proc.log()}"
+    assert first is not None, f"no debug_image for any of {len(sent)} frames:\n{proc.report()}"
     msg = overlay_for(first)
     assert (msg.width, msg.height, msg.encoding, msg.header.frame_id) == (W, H, "rgb8", "cam_dbg")
     after = sent[-1] + 0.1  # newer than every frame sent
@@ -399,7 +400,7 @@ def test_fitted_model_poses_close_to_the_truth(ros, fitted_toy, tmp_path):
                 stamp = 30.0 + s + 0.1 * k
                 h.diagnostics.clear()
                 out = h.send_and_wait(rgb, stamp, frame_id, K=K_TOY, timeout=OUTPUT_S)
-                assert out is not None, f"no output for stamp {stamp}:\n{proc.log()}"
+                assert out is not None, f"no output for stamp {stamp}:\n{proc.report()}"
                 for name in ("poses", "detections", "detections_2d"):
                     _assert_header(out[name].header, stamp, frame_id)
                 _assert_same_as_model(out, expected[k])
@@ -445,17 +446,18 @@ def test_lifecycle_lossless_compressed(ros, checkpoint, tmp_path):
     with running_node(ros, tmp_path / "node.log", params, ready=False, reliable_input=True,
                       input_depth=100, remaps=remaps, node_name=LC_NODE[1:],
                       image_topic="lifecycle/image") as (proc, h):
-        assert lifecycle_state(h.node, LC_NODE, STARTUP_S) == "unconfigured", proc.log()
+        assert lifecycle_state(h.node, LC_NODE, STARTUP_S) == "unconfigured", f"{proc.report()}\n{h.graph()}"
+        assert f"waiting for a lifecycle manager or `ros2 lifecycle set {LC_NODE} configure`" in proc.log()
         assert h.compressed_pub.get_subscription_count() == 0  # not subscribed before activation
-        assert change_state(h.node, LC_NODE, "configure"), proc.log()
+        assert change_state(h.node, LC_NODE, "configure"), proc.report()
         assert lifecycle_state(h.node, LC_NODE) == "inactive"
-        assert change_state(h.node, LC_NODE, "activate"), proc.log()
-        assert h.wait_ready(STARTUP_S, compressed=True), proc.log()
+        assert change_state(h.node, LC_NODE, "activate"), proc.report()
+        assert h.wait_ready(STARTUP_S, compressed=True), f"{proc.report()}\n{h.graph()}"
 
         imgs = _images(5)
         n = 30
         keys = [h.send(msg=_compressed(imgs[i % 5], 100.0 + 0.033 * i, "cam_lossless")) for i in range(n)]
-        assert wait_until(lambda: all(h.outputs_for(k) is not None for k in keys), 60.0), proc.log()
+        assert wait_until(lambda: all(h.outputs_for(k) is not None for k in keys), 60.0), proc.report()
         order = [stamp_key(m.header.stamp) for m in h.out["detections"].messages]
         assert order == keys  # every frame, in order
         # no camera_info was ever sent: the checkpoint's training camera, with one warning
@@ -472,20 +474,20 @@ def test_lifecycle_lossless_compressed(ros, checkpoint, tmp_path):
         assert change_state(h.node, LC_NODE, "activate")
         assert h.wait_ready(OUTPUT_S, compressed=True)
         key = h.send(msg=_compressed(imgs[0], 200.0, "cam_lossless"))
-        assert h.wait_outputs(key, OUTPUT_S) is not None, proc.log()
+        assert h.wait_outputs(key, OUTPUT_S) is not None, proc.report()
         assert change_state(h.node, LC_NODE, "deactivate") and change_state(h.node, LC_NODE, "cleanup")
         assert lifecycle_state(h.node, LC_NODE) == "unconfigured"
         assert proc.alive()
         # After a new activation the first image waits for a camera_info published just after it.
         assert change_state(h.node, LC_NODE, "configure") and change_state(h.node, LC_NODE, "activate")
-        assert h.wait_ready(STARTUP_S, compressed=True), proc.log()
+        assert h.wait_ready(STARTUP_S, compressed=True), f"{proc.report()}\n{h.graph()}"
         late_K = K * np.array([[1.3], [1.3], [1.0]])  # not the training camera the fallback would use
         fallbacks = proc.log().count("no camera_info on")
         key = h.send(msg=_compressed(imgs[1], 300.0, "cam_late_info"))
         time.sleep(0.3)
         h.info_pub.publish(camera_info_msg(late_K, 64, 48, 300.0, "cam_late_info"))
         late = h.wait_outputs(key, OUTPUT_S)
-        assert late is not None, proc.log()
+        assert late is not None, proc.report()
         _assert_same_as_model(late, reference_detections(checkpoint, [imgs[1]], [late_K])[0])
         assert proc.log().count("no camera_info on") == fallbacks  # no fallback this time
 
@@ -504,7 +506,7 @@ def test_invalid_parameters_stop_the_node_with_a_reason(params, code, words, che
     params = {"checkpoint": str(checkpoint), **params}
     proc = NodeProcess(params, log_path=tmp_path / "node.log", params_file=REPO / "config" / "node.yaml")
     try:
-        assert proc.wait_exit(STARTUP_S) == code, proc.log()
+        assert proc.wait_exit(STARTUP_S) == code, proc.report()
         assert words in proc.log()
     finally:
         proc.stop()

@@ -107,25 +107,25 @@ def test_refused_lifecycle_transition_answers_false_and_the_node_keeps_running(r
     from lifecycle_msgs.srv import ChangeState
 
     with node(ros, tmp_path / "node.log", {"checkpoint": str(checkpoint)}, "usernode") as (proc, h):
-        assert h.wait_ready(STARTUP_S), proc.log()
-        assert change_state(h.node, "/usernode", "deactivate"), proc.log()
+        assert h.wait_ready(STARTUP_S), f"{proc.report()}\n{h.graph()}"
+        assert change_state(h.node, "/usernode", "deactivate"), proc.report()
         for transition in (Transition(id=Transition.TRANSITION_DEACTIVATE), Transition(label="deactivate"),
                            Transition(id=250)):
             response = call_service(h.node, ChangeState, "/usernode/change_state",
                                     ChangeState.Request(transition=transition), 10.0, retry=False)
-            assert response is not None, proc.log()
+            assert response is not None, proc.report()
             assert response.success is False
         time.sleep(0.5)
-        assert proc.alive(), proc.log()
+        assert proc.alive(), proc.report()
         assert lifecycle_state(h.node, "/usernode") == "inactive"
         log = proc.log()
         assert "lifecycle transition refused: 'deactivate' is not a transition from state 'inactive'" in log
         assert "'id 250' is not a transition" in log
         assert "RCLError" not in log
         # and it still works
-        assert change_state(h.node, "/usernode", "activate"), proc.log()
+        assert change_state(h.node, "/usernode", "activate"), proc.report()
         assert h.wait_ready(OUTPUT_S)
-        assert h.send_and_wait(_image(), 10.0, "cam", K=K, timeout=OUTPUT_S) is not None, proc.log()
+        assert h.send_and_wait(_image(), 10.0, "cam", K=K, timeout=OUTPUT_S) is not None, proc.report()
 
 
 # ---- item 2: lossless means lossless --------------------------------------------------------------
@@ -137,14 +137,14 @@ def test_lossless_alone_loses_no_frame_of_a_reliable_publisher(ros, checkpoint, 
     params = {"checkpoint": str(checkpoint), "score_threshold": 0.0, "lossless": True}
     with node(ros, tmp_path / "node.log", params, "lossless_user", params_file=False,
               reliable_input=True, input_depth=100) as (proc, h):
-        assert h.wait_ready(STARTUP_S), proc.log()
+        assert h.wait_ready(STARTUP_S), f"{proc.report()}\n{h.graph()}"
         bgr = [_image(640, 480) for _ in range(3)]
         keys = []
         for i in range(13):
             msg = image_msg(bgr[i % 3], "bgr8", 20.0 + i / 15.0, "cam_lossless")
             keys.append(h.send(msg=msg))
             time.sleep(1 / 15)
-        assert wait_until(lambda: all(h.outputs_for(k) is not None for k in keys), 60.0), proc.log()
+        assert wait_until(lambda: all(h.outputs_for(k) is not None for k in keys), 60.0), proc.report()
         assert [stamp_key(m.header.stamp) for m in h.out["detections"].messages] == keys
         _, values = _status(h, lambda s, v: int(v.get("frames_processed", 0)) == 13)
         assert values is not None
@@ -159,7 +159,7 @@ def test_lossless_alone_loses_no_frame_of_a_reliable_publisher(ros, checkpoint, 
         try:
             warning = ("publisher(s) motpose_usage_client offer best effort, which the reliable "
                        "subscription (reliable, keep last 100, auto) does not receive")
-            assert proc.wait_for_log(warning, OUTPUT_S), proc.log()
+            assert proc.wait_for_log(warning, OUTPUT_S), proc.report()
         finally:
             h.node.destroy_publisher(lossy)
 
@@ -176,7 +176,7 @@ def test_contradictory_or_mistyped_parameters_stop_the_node_with_a_reason(params
     proc = NodeProcess({"checkpoint": str(checkpoint), **params}, log_path=tmp_path / "node.log",
                        params_file=REPO / "config" / "node.yaml")
     try:
-        assert proc.wait_exit(STARTUP_S) == 2, proc.log()
+        assert proc.wait_exit(STARTUP_S) == 2, proc.report()
         assert words in proc.log()
     finally:
         proc.stop()
@@ -189,10 +189,10 @@ def test_losses_and_rejections_warn_and_a_lost_frame_does_not_reset(ros, checkpo
     params = {"checkpoint": str(checkpoint), "score_threshold": 0.0}  # max_gap_s: the default 0.5
     with node(ros, tmp_path / "node.log", params, "live_user", reliable_input=True,
               input_depth=50) as (proc, h):
-        assert h.wait_ready(STARTUP_S), proc.log()
+        assert h.wait_ready(STARTUP_S), f"{proc.report()}\n{h.graph()}"
         # the node's auto QoS follows this reliable publisher (so that no frame of the test is lost)
         status, _ = _status(h, lambda s, v: v.get("input_qos", "").startswith("reliable"), OUTPUT_S)
-        assert status is not None, proc.log()
+        assert status is not None, proc.report()
         img = _image()
         period = 1 / 3  # a 3 Hz camera
         stamps = [100.0 + i * period for i in range(5)]
@@ -200,10 +200,10 @@ def test_losses_and_rejections_warn_and_a_lost_frame_does_not_reset(ros, checkpo
         stamps.append(stamps[-1] + period)
         for i, stamp in enumerate(stamps):
             assert h.send_and_wait(img, stamp, "cam_3hz", K=K if i == 0 else None, timeout=OUTPUT_S,
-                                   tries=1) is not None, proc.log()
+                                   tries=1) is not None, proc.report()
         assert "temporal buffer reset" not in proc.log()
         status, values = _status(h, lambda s, v: int(v.get("frames_lost_upstream", 0)) >= 1)
-        assert status is not None, proc.log()
+        assert status is not None, proc.report()
         assert values["frames_lost_upstream"] == "1" and values["buffer_resets"] == "0"
         status, values = _status(h, lambda s, v: v.get("lost_upstream_in_period") == "1")
         assert status.level == status.WARN
@@ -214,7 +214,7 @@ def test_losses_and_rejections_warn_and_a_lost_frame_does_not_reset(ros, checkpo
         assert h.send_and_wait(img, stamps[-1] + 5 * period, "cam_3hz", timeout=OUTPUT_S,
                                tries=1) is not None
         reset = "temporal buffer reset: gap of 1.667 s exceeds max_gap_s 0.5 and the 0.833 s"
-        assert wait_until(lambda: reset in proc.log(), OUTPUT_S), proc.log()
+        assert wait_until(lambda: reset in proc.log(), OUTPUT_S), proc.report()
 
         # a rejected frame raises the level too (in a period of its own)
         time.sleep(1.5 * 1.0)
@@ -232,7 +232,7 @@ def test_losses_and_rejections_warn_and_a_lost_frame_does_not_reset(ros, checkpo
         for i in range(3):
             assert h.send_and_wait(img, 201.0 + i * period, "cam_3hz", timeout=OUTPUT_S) is not None
         warning = "is for 128x96 images but the images are 64x48: K is scaled to the image"
-        assert proc.log().count(warning) == 1, proc.log()
+        assert proc.log().count(warning) == 1, proc.report()
 
         # known_objects: a plain string is refused at runtime and the parameter keeps its type
         [res] = set_parameters(h.node, "/live_user", {"known_objects": "003_cracker_box"})
@@ -254,9 +254,9 @@ def test_raw_640x480_stream_from_a_default_qos_driver_arrives_with_the_default_p
     params = {"checkpoint": str(checkpoint), "score_threshold": 0.0}
     with node(ros, tmp_path / "node.log", params, "camera_user", reliable_input=True,
               input_depth=10) as (proc, h):
-        assert h.wait_ready(STARTUP_S), proc.log()
+        assert h.wait_ready(STARTUP_S), f"{proc.report()}\n{h.graph()}"
         status, _ = _status(h, lambda s, v: v.get("input_qos", "").startswith("reliable"), OUTPUT_S)
-        assert status is not None, proc.log()
+        assert status is not None, proc.report()
         h.diagnostics.clear()
         frames = [_image(640, 480) for _ in range(3)]
         n = 60
@@ -285,17 +285,17 @@ def test_publish_tf_puts_every_detection_under_the_image_frame(ros, checkpoint, 
     tf = Collector(ros.node, TFMessage, "/tf", QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
     try:
         with node(ros, tmp_path / "node.log", params, "tf_user") as (proc, h):
-            assert h.wait_ready(STARTUP_S), proc.log()
+            assert h.wait_ready(STARTUP_S), f"{proc.report()}\n{h.graph()}"
             assert tf.wait_for_publisher(OUTPUT_S)
             out = h.send_and_wait(_image(), 400.0, "camera_color_optical_frame", K=K, timeout=OUTPUT_S)
-            assert out is not None, proc.log()
+            assert out is not None, proc.report()
             key = stamp_key(out["detections"].header.stamp)
 
             def of_frame() -> list:
                 return [m for m in tf.messages
                         if m.transforms and stamp_key(m.transforms[0].header.stamp) == key]
 
-            assert wait_until(lambda: bool(of_frame()), OUTPUT_S), proc.log()
+            assert wait_until(lambda: bool(of_frame()), OUTPUT_S), proc.report()
             [msg] = of_frame()
             dets = out["detections"].detections
             assert len(msg.transforms) == len(dets) > 0
@@ -316,7 +316,7 @@ def test_publish_tf_puts_every_detection_under_the_image_frame(ros, checkpoint, 
 
 def test_no_tf_by_default(ros, checkpoint, tmp_path):
     with node(ros, tmp_path / "node.log", {"checkpoint": str(checkpoint)}, "notf_user") as (proc, h):
-        assert h.wait_ready(STARTUP_S), proc.log()
+        assert h.wait_ready(STARTUP_S), f"{proc.report()}\n{h.graph()}"
         assert ros.node.get_publishers_info_by_topic("/tf") == []
 
 

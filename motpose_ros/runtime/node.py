@@ -656,6 +656,10 @@ def main(args: list[str] | None = None) -> int:
     executor.add_node(node)
     code = 0
     try:
+        if not node.params.autostart:
+            name = node.get_fully_qualified_name()
+            node.get_logger().info(f"unconfigured (autostart false): waiting for a lifecycle manager or "
+                                   f"`ros2 lifecycle set {name} configure`")
         if node.params.autostart:
             if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
                 node.get_logger().error("autostart: configure failed (see above); exiting")
