@@ -1,6 +1,6 @@
 """Shared utilities for tests that exchange real DDS traffic (node tests, vision_msgs, bag tests).
 
-- Isolation: every test process gets its own ROS domain id (from its pid, 1..200) and discovery
+- Isolation: every test process gets its own ROS domain id (from its pid, 1..101) and discovery
   limited to localhost, so parallel test runs of other engineers never see each other's topics.
 - `RosTestContext`: `motpose_ros.offline.node_client.RosClient` (an rclpy context + one test node + an
   executor) in that isolated environment.

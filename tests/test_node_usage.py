@@ -332,7 +332,7 @@ def test_replay_through_node_runs_on_the_environments_domain(checkpoint, tmp_pat
     from motpose_ros.offline.replay import ReplaySettings, replay
     from motpose_ros.offline.replay_node import PRIVATE_DOMAIN, node_domain
 
-    domain = 1 + (private_domain_id() + 100) % 200  # never the private domain of this process
+    domain = 1 + (private_domain_id() + 50) % 101  # never the private domain of this process
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     assert node_domain(None) == (domain, False) and node_domain(PRIVATE_DOMAIN) == (private_domain_id(), True)
     bag = foreign_bag(tmp_path / "bag")

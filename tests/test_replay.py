@@ -349,3 +349,9 @@ def test_prefetched_raises_the_producers_error_and_stops_on_early_exit():
 def test_replay_settings_pass_the_precision_to_the_node(checkpoint):
     assert _settings(checkpoint).node_params().precision == "auto"
     assert _settings(checkpoint, precision="fp32").node_params().precision == "fp32"
+
+
+def test_private_domains_stay_in_the_range_ros_calls_safe():
+    domains = {private_domain_id(pid) for pid in range(1000, 1400)}
+    assert domains == set(range(1, 102))  # every pid gets one of 1..101, and each of them is used
+    assert private_domain_id() == private_domain_id(os.getpid())

@@ -1,7 +1,7 @@
 """`motpose_node` as a subprocess and an rclpy client beside it: the one harness that replay
 (`--through-node`), the node benchmark (`bench_node`) and the tests start the node and talk to it with.
 
-- `private_domain_id`: a DDS domain of this process's own (1..200 from the process id), used with
+- `private_domain_id`: a DDS domain of this process's own (1..101 from the process id), used with
   localhost-only discovery.
 - `node_command`: the `python -m motpose_ros.runtime.node --ros-args ...` command line.
 - `NodeProcess`: the node started with it, its output in a log file, stopped with SIGINT (SIGKILL
@@ -27,8 +27,13 @@ from motpose_ros.offline.environment import node_process_env
 
 
 def private_domain_id(pid: int | None = None) -> int:
-    """A DDS domain in 1..200 derived from the process id (`pid`, default this process's)."""
-    return 1 + (os.getpid() if pid is None else pid) % 200
+    """A DDS domain in 1..101 derived from the process id (`pid`, default this process's).
+
+    101 is the largest domain whose DDS ports stay below Linux's ephemeral range (32768-60999), the
+    range ROS 2 calls safe ("About Domain ID"); in a higher domain a port another socket of the
+    machine happens to hold can keep a participant from discovery.
+    """
+    return 1 + (os.getpid() if pid is None else pid) % 101
 
 
 def param_text(value: Any) -> str:
