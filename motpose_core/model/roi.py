@@ -21,6 +21,16 @@ CONTEXT = 1.25  # the sampled square is the box enlarged by this factor about it
 REDUCED_CHANNELS = 32  # the stride-8 map is reduced to this many channels before sampling
 
 
+def box_grid(boxes: torch.Tensor) -> torch.Tensor:
+    """Boxes (..., 4) cxcywh in [0, 1] -> the S x S sampling points inside each box enlarged by
+    CONTEXT, (..., S, S, 2) as (x, y) in grid_sample's [-1, 1]."""
+    steps = (torch.arange(GRID, dtype=boxes.dtype, device=boxes.device) + 0.5) / GRID - 0.5  # (S,)
+    centre, size = boxes[..., None, None, :2], boxes[..., None, None, 2:] * CONTEXT  # (..., 1, 1, 2)
+    ys, xs = torch.meshgrid(steps, steps, indexing="ij")  # (S, S) each
+    offsets = torch.stack([xs, ys], dim=-1)  # (S, S, 2)
+    return 2.0 * (centre + offsets * size) - 1.0
+
+
 class RoIFeatures(nn.Module):
     """Stride-8 map (M, C2, h8, w8) + boxes (L, M, N, 4) cxcywh normalised -> (L, M, N, d) offsets."""
 
@@ -29,21 +39,12 @@ class RoIFeatures(nn.Module):
         self.reduce = nn.Conv2d(in_channels, REDUCED_CHANNELS, kernel_size=1)
         self.embed = MLP(REDUCED_CHANNELS * GRID * GRID, d_model, d_model, 2)
         self.embed.zero_last()
-        steps = (torch.arange(GRID, dtype=torch.float32) + 0.5) / GRID - 0.5  # (S,) in (-0.5, 0.5)
-        self.register_buffer("steps", steps, persistent=False)
-
-    def sample_grid(self, boxes: torch.Tensor) -> torch.Tensor:
-        """Boxes (..., 4) cxcywh in [0, 1] -> sampling points (..., S, S, 2) as (x, y) in [-1, 1]."""
-        centre, size = boxes[..., None, None, :2], boxes[..., None, None, 2:] * CONTEXT  # (..., 1, 1, 2)
-        ys, xs = torch.meshgrid(self.steps, self.steps, indexing="ij")  # (S, S) each
-        offsets = torch.stack([xs, ys], dim=-1)  # (S, S, 2)
-        return 2.0 * (centre + offsets * size) - 1.0
 
     def sample(self, fine: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
         """(M, C2, h8, w8), boxes (L, M, N, 4) -> reduced-channel patches (L, M, N, R, S, S)."""
         layers, m, n = boxes.shape[:3]
         reduced = self.reduce(fine)  # (M, R, h8, w8)
-        grid = self.sample_grid(boxes.detach().float())  # (L, M, N, S, S, 2)
+        grid = box_grid(boxes.detach().float())  # (L, M, N, S, S, 2)
         grid = grid.permute(1, 0, 2, 3, 4, 5).reshape(m, layers * n * GRID, GRID, 2)  # (M, L*N*S, S, 2)
         patches = F.grid_sample(reduced, grid.to(reduced.dtype), mode="bilinear",
                                 padding_mode="zeros", align_corners=False)  # (M, R, L*N*S, S)

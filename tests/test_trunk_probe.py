@@ -1,0 +1,96 @@
+"""tools/research/trunk_probe.py: a frozen trunk's map sampled inside the true boxes, and a fresh
+RoI probe fitted to the keypoints those samples hold."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from motpose_core.catalog import load_catalog
+from motpose_core.model.dense_trunk import DenseTrunk
+from motpose_core.model.heads import NUM_KEYPOINTS
+from motpose_core.model.roi import CONTEXT, GRID
+
+RESEARCH = Path(__file__).resolve().parents[1] / "tools" / "research"
+sys.path.insert(0, str(RESEARCH))  # trunk_probe imports keypoint_probe from its own folder
+SPEC = importlib.util.spec_from_file_location("trunk_probe", RESEARCH / "trunk_probe.py")
+trunk_probe = importlib.util.module_from_spec(SPEC)
+SPEC.loader.exec_module(trunk_probe)
+
+
+def test_the_boxes_are_sampled_on_the_roi_grid():
+    h, w = 9, 12
+    xs = ((torch.arange(w) + 0.5) / w).expand(h, w)  # each cell's normalised centre
+    ys = ((torch.arange(h) + 0.5) / h)[:, None].expand(h, w)
+    ramp = torch.stack([xs, ys])[None]  # (1, 2, h, w)
+    boxes = torch.tensor([[0.5, 0.5, 0.4, 0.3], [0.4, 0.6, 0.2, 0.4]])
+    patches = trunk_probe.sample_boxes(ramp, boxes)
+    assert patches.shape == (2, 2, GRID, GRID)
+    middle = GRID // 2
+    assert torch.allclose(patches[:, :, middle, middle], boxes[:, :2], atol=1e-5)
+    first = 0.5 / GRID - 0.5  # the first sample's offset from the centre, in enlarged-box units
+    corner = boxes[:, :2] + first * CONTEXT * boxes[:, 2:]
+    assert torch.allclose(patches[:, :, 0, 0], corner, atol=1e-5)
+
+
+def test_collect_gives_every_visible_object_its_patches_and_truth():
+    from fitting import ToyWindows
+
+    frames = ToyWindows(3, window=1, seed=4)
+    body = trunk_probe.load_trunk("random", "resnet18", 3)
+    objects = trunk_probe.collect(body, frames, load_catalog())
+    truth = [targets[-1] for _, targets in frames.items]
+    count = sum(len(t["labels"]) for t in truth)
+    assert objects["fine"].shape == (count, body.stride8_channels, GRID, GRID)
+    assert objects["last"].shape == (count, body.num_channels, GRID, GRID)
+    assert torch.equal(objects["keypoints_gt"], torch.cat([t["keypoints"] for t in truth]))
+    assert torch.equal(objects["boxes"], torch.cat([t["boxes"] for t in truth]))
+    assert objects["size"].shape == (count, 3) and objects["R_gt"].shape == (count, 3, 3)
+
+
+def test_a_pretrained_trunk_file_loads_as_written(tmp_path):
+    torch.manual_seed(3)
+    trunk = DenseTrunk("resnet18", "group", 3, num_classes=21)
+    path = tmp_path / "trunk.pt"
+    torch.save(trunk.body.state_dict(), path)
+    body = trunk_probe.load_trunk(str(path), "resnet18", 3)
+    assert all(torch.equal(v, trunk.body.state_dict()[k]) for k, v in body.state_dict().items())
+    assert not any(p.requires_grad for p in body.parameters())
+
+
+def _objects(count: int, informative: bool, seed: int) -> dict[str, torch.Tensor]:
+    """Objects whose keypoints' in-box offsets are a fixed linear function of an 8-D pose code, with
+    fine patches that hold the code (or only noise)."""
+    g = torch.Generator().manual_seed(seed)
+    boxes = torch.cat([0.3 + 0.4 * torch.rand(count, 2, generator=g),
+                       0.1 + 0.2 * torch.rand(count, 2, generator=g)], dim=1)
+    code = torch.randn(count, 8, generator=g)
+    mix = torch.randn(8, 2 * NUM_KEYPOINTS, generator=torch.Generator().manual_seed(99)) / 8
+    offsets = (code @ mix).unflatten(-1, (NUM_KEYPOINTS, 2))  # (M, 32, 2)
+    keypoints = boxes[:, None, :2] + boxes[:, None, 2:] * offsets
+    seen = code if informative else torch.randn(count, 8, generator=g)
+    fine = seen[:, :, None, None].expand(count, 8, GRID, GRID).clone()
+    return {"fine": fine, "last": torch.randn(count, 8, GRID, GRID, generator=g), "boxes": boxes,
+            "keypoints_gt": keypoints}
+
+
+@pytest.mark.parametrize("maps", trunk_probe.MAPS)
+def test_the_probe_reads_keypoints_the_patches_hold_and_only_those(maps):
+    collapsed = lambda o: o["boxes"][:, None, :2].expand_as(o["keypoints_gt"])  # noqa: E731
+    l1 = lambda kp, o: float(trunk_probe.keypoint_probe.keypoint_l1(kp, o["keypoints_gt"]))  # noqa: E731
+    held_out = _objects(100, informative=True, seed=2)
+    probe = trunk_probe.fit_probe(_objects(200, informative=True, seed=1), maps, steps=150, lr=3e-3)
+    with torch.no_grad():
+        assert l1(probe(held_out), held_out) < 0.3 * l1(collapsed(held_out), held_out)
+    noise_held_out = _objects(100, informative=False, seed=2)
+    noise_probe = trunk_probe.fit_probe(_objects(200, informative=False, seed=1), maps, steps=150, lr=3e-3)
+    with torch.no_grad():
+        assert l1(noise_probe(noise_held_out), noise_held_out) > 0.8 * l1(collapsed(noise_held_out),
+                                                                         noise_held_out)
+
+
+def test_an_unknown_map_choice_is_refused():
+    with pytest.raises(ValueError, match="maps must be one of fine, both"):
+        trunk_probe.fit_probe(_objects(4, informative=True, seed=0), "last", steps=1, lr=1e-3)
