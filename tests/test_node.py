@@ -447,7 +447,8 @@ def test_lifecycle_lossless_compressed(ros, checkpoint, tmp_path):
                       input_depth=100, remaps=remaps, node_name=LC_NODE[1:],
                       image_topic="lifecycle/image") as (proc, h):
         assert lifecycle_state(h.node, LC_NODE, STARTUP_S) == "unconfigured", f"{proc.report()}\n{h.graph()}"
-        assert f"waiting for a lifecycle manager or `ros2 lifecycle set {LC_NODE} configure`" in proc.log()
+        waiting = f"waiting for a lifecycle manager or `ros2 lifecycle set {LC_NODE} configure`"
+        assert proc.wait_for_log(waiting, OUTPUT_S), proc.report()
         assert h.compressed_pub.get_subscription_count() == 0  # not subscribed before activation
         assert change_state(h.node, LC_NODE, "configure"), proc.report()
         assert lifecycle_state(h.node, LC_NODE) == "inactive"

@@ -656,10 +656,6 @@ def main(args: list[str] | None = None) -> int:
     executor.add_node(node)
     code = 0
     try:
-        if not node.params.autostart:
-            name = node.get_fully_qualified_name()
-            node.get_logger().info(f"unconfigured (autostart false): waiting for a lifecycle manager or "
-                                   f"`ros2 lifecycle set {name} configure`")
         if node.params.autostart:
             if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
                 node.get_logger().error("autostart: configure failed (see above); exiting")
@@ -667,6 +663,10 @@ def main(args: list[str] | None = None) -> int:
             elif node.trigger_activate() != TransitionCallbackReturn.SUCCESS:
                 node.get_logger().error("autostart: activate failed; exiting")
                 code = 1
+        else:
+            name = node.get_fully_qualified_name()
+            node.get_logger().info(f"unconfigured (autostart false): waiting for a lifecycle manager or "
+                                   f"`ros2 lifecycle set {name} configure`")
         if code == 0:
             executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
