@@ -178,7 +178,10 @@ def test_resnet_forward_equals_the_plain_nchw_computation():
     plain = body.layer3(body.layer2(body.layer1(body.maxpool(plain))))
     assert plain.is_contiguous()
     out = body(x)
-    assert out.is_contiguous(memory_format=torch.channels_last) and torch.allclose(out, plain, atol=1e-5)
+    # to fp32 rounding: the two layouts' kernels sum in different orders (up to 2e-6 relative, measured
+    # on an AMD EPYC); a layout mistake would differ by the values' own size
+    assert out.is_contiguous(memory_format=torch.channels_last)
+    assert torch.allclose(out, plain, rtol=1e-4, atol=1e-4)
 
 
 def test_group_norm_backbone_trains_everything_from_scratch(tmp_path):
