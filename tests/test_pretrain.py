@@ -202,3 +202,22 @@ def test_command_line_reports_bad_input_without_a_traceback(generated, tmp_path,
     assert "is not a folder" in capsys.readouterr().err
     assert cli_main(["pretrain", "--config", str(config), "--minutes", "0"]) == 2
     assert "--minutes must be positive" in capsys.readouterr().err
+
+
+def test_shipped_trunk_fits_the_lite_detector_and_says_how_it_was_made(repo_root):
+    from motpose_core.train.config import load_train_config
+    from motpose_core.train.pretrain_config import load_pretrain_config
+
+    info = json.loads((repo_root / "models" / "trunk_lite.json").read_text())
+    lite = load_train_config(repo_root / "config" / "synpick_lite.yaml").model
+    made = load_pretrain_config(repo_root / "config" / "pretrain_lite.yaml").model
+    assert (info["backbone"], info["backbone_norm"], info["backbone_stages"]) == \
+        (lite.backbone, lite.backbone_norm, lite.backbone_stages)
+    assert tuple(info["image_size"]) == tuple(made.image_size) == tuple(lite.image_size)
+    assert 0 < info["step"] <= info["steps"] and "command" in info and "diagnostics" in info
+    path = repo_root / info["file"]
+    trunk = torch.load(path, weights_only=True)
+    backbone = Backbone(lite.backbone, 8, pretrained=path, norm=lite.backbone_norm,
+                        stages=lite.backbone_stages)
+    assert trunk.keys() == backbone.body.state_dict().keys()
+    assert all(torch.equal(backbone.body.state_dict()[k], v) for k, v in trunk.items())
