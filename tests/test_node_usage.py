@@ -330,7 +330,7 @@ def test_replay_through_node_runs_on_the_environments_domain(checkpoint, tmp_pat
 
     from motpose_ros.offline.node_client import private_domain_id
     from motpose_ros.offline.replay import ReplaySettings, replay
-    from motpose_ros.offline.replay_node import PRIVATE_DOMAIN, node_domain
+    from motpose_ros.offline.replay_node import PRIVATE_DOMAIN, NodeRunner, node_domain
 
     domain = 1 + (private_domain_id() + 50) % 101  # never the private domain of this process
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
@@ -338,6 +338,15 @@ def test_replay_through_node_runs_on_the_environments_domain(checkpoint, tmp_pat
     bag = foreign_bag(tmp_path / "bag")
     with RosTestContext("domain_listener", domain_id=domain) as listener:
         heard = Collector(listener.node, Detection3DArray, "/motpose/detections", 100)
+        node_ready = NodeRunner.wait_ready
+
+        def ready_and_heard(self) -> None:
+            # the node's outputs are volatile: the replay starts once this listener has found them too
+            node_ready(self)
+            assert wait_until(lambda: heard.subscription.get_publisher_count() > 0, OUTPUT_S), \
+                "the listener on ROS_DOMAIN_ID never discovered the replayed node"
+
+        monkeypatch.setattr(NodeRunner, "wait_ready", ready_and_heard)
         res = replay(bag, ReplaySettings(checkpoint, score_threshold=0.0), out=tmp_path / "out",
                      through_node=True, progress=False, log=lambda _: None)
         assert res.frames == 4
