@@ -138,15 +138,33 @@ def evaluate(model: MOTPose, probe: DetectionHeads, objects: dict[str, torch.Ten
             "collapsed": summary(collapsed, objects, size)}
 
 
+def split_windows(folder: str, count: int, window: int, stride: int, image_size: tuple[int, int],
+                  catalog: ObjectCatalog, tool: str = "keypoint_probe") -> WindowDataset:
+    """Windows of `window` frames (every `stride`-th start) over the first `count` sequences of a
+    split folder; `tool` names the script in the error for an empty folder."""
+    paths = find_sequences(folder)[:count]
+    if not paths:
+        raise SystemExit(f"{tool}: no sequences under {folder}")
+    return WindowDataset([read_sequence(p, catalog=catalog) for p in paths], window=window, stride=stride,
+                         image_size=image_size, catalog=catalog, min_visib=PAPER_MIN_VISIB)
+
+
 def folder_windows(model: MOTPose, folder: str, count: int, stride: int,
                    catalog: ObjectCatalog) -> WindowDataset:
     """The model's windows over the first `count` sequences of a split folder."""
-    paths = find_sequences(folder)[:count]
-    if not paths:
-        raise SystemExit(f"keypoint_probe: no sequences under {folder}")
-    return WindowDataset([read_sequence(p, catalog=catalog) for p in paths], window=model.cfg.window,
-                         stride=stride, image_size=model.cfg.image_size, catalog=catalog,
-                         min_visib=PAPER_MIN_VISIB)
+    return split_windows(folder, count, model.cfg.window, stride, model.cfg.image_size, catalog)
+
+
+def print_rows(rows: dict[str, dict], names: Sequence[str]) -> None:
+    """One line per split and keypoint source (`names`) of `evaluate`-style rows."""
+    width = max(len(name) for name in names)
+    for split, row in rows.items():
+        for name in names:
+            r = row[name]
+            print(f"{split:5s} {name:{width}s} keypoint L1 {r['keypoint_l1']:.3f}, "
+                  f"spread x{r['spread_ratio']:.2f}, "
+                  f"PnP rotation {r['rotation_deg_modulo_half_turns']:.0f} deg modulo half turns "
+                  f"({100 * r['rotation_under_30_deg']:.0f} % under 30), {row['objects']} objects")
 
 
 def main() -> None:
@@ -172,13 +190,7 @@ def main() -> None:
     train, test = collect(model, train_windows, catalog), collect(model, test_windows, catalog)
     probe = fit_probe(model.heads, train, args.steps, args.lr)
     rows = {"train": evaluate(model, probe, train), "test": evaluate(model, probe, test)}
-    for split, row in rows.items():
-        for name in ("collapsed", "checkpoint", "probe"):
-            r = row[name]
-            print(f"{split:5s} {name:10s} keypoint L1 {r['keypoint_l1']:.3f}, "
-                  f"spread x{r['spread_ratio']:.2f}, "
-                  f"PnP rotation {r['rotation_deg_modulo_half_turns']:.0f} deg modulo half turns "
-                  f"({100 * r['rotation_under_30_deg']:.0f} % under 30), {row['objects']} objects")
+    print_rows(rows, ("collapsed", "checkpoint", "probe"))
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"checkpoint": args.checkpoint, "train": args.train, "test": args.test,

@@ -35,15 +35,13 @@ from torch import nn
 from tqdm import tqdm
 
 from motpose_core.catalog import ObjectCatalog, load_catalog
-from motpose_core.data.dataset import PAPER_MIN_VISIB, WindowDataset
-from motpose_core.data.reader import find_sequences, read_sequence
 from motpose_core.model.backbone import ResNet, load_torchvision_weights, zero_init_residuals
 from motpose_core.model.heads import MLP, NUM_KEYPOINTS
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.roi import GRID, REDUCED_CHANNELS, box_grid
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import keypoint_probe  # its summary columns, shared
+import keypoint_probe  # its summary columns, windows and printout, shared
 
 MAPS = ("fine", "both")  # layer2 alone (as model.roi), or layer2 and the last stage
 
@@ -144,16 +142,6 @@ def evaluate(probe: RoIProbe, objects: dict[str, torch.Tensor], image_size: tupl
             "collapsed": keypoint_probe.summary(collapsed, objects, image_size)}
 
 
-def folder_frames(folder: str, count: int, stride: int, image_size: tuple[int, int],
-                  catalog: ObjectCatalog) -> WindowDataset:
-    """Every `stride`-th frame of the first `count` sequences of a split folder, as single frames."""
-    paths = find_sequences(folder)[:count]
-    if not paths:
-        raise SystemExit(f"trunk_probe: no sequences under {folder}")
-    return WindowDataset([read_sequence(p, catalog=catalog) for p in paths], window=1, stride=stride,
-                         image_size=image_size, catalog=catalog, min_visib=PAPER_MIN_VISIB)
-
-
 def _size(text: str) -> tuple[int, int]:
     w, _, h = text.partition("x")
     try:
@@ -183,19 +171,13 @@ def main() -> None:
         parser.error("--steps, --sequences, --test-sequences, --stride and --test-stride must be at least 1")
     catalog = load_catalog()
     body = load_trunk(args.trunk, args.backbone, args.stages)
-    train = collect(body, folder_frames(args.train, args.sequences, args.stride, args.image_size, catalog),
-                    catalog)
-    test = collect(body, folder_frames(args.test, args.test_sequences, args.test_stride, args.image_size,
-                                       catalog), catalog)
+    windows = lambda folder, count, stride: keypoint_probe.split_windows(  # noqa: E731
+        folder, count, 1, stride, args.image_size, catalog, "trunk_probe")
+    train = collect(body, windows(args.train, args.sequences, args.stride), catalog)
+    test = collect(body, windows(args.test, args.test_sequences, args.test_stride), catalog)
     probe = fit_probe(train, args.maps, args.steps, args.lr)
     rows = {"train": evaluate(probe, train, args.image_size), "test": evaluate(probe, test, args.image_size)}
-    for split, row in rows.items():
-        for name in ("collapsed", "probe"):
-            r = row[name]
-            print(f"{split:5s} {name:9s} keypoint L1 {r['keypoint_l1']:.3f}, "
-                  f"spread x{r['spread_ratio']:.2f}, "
-                  f"PnP rotation {r['rotation_deg_modulo_half_turns']:.0f} deg modulo half turns "
-                  f"({100 * r['rotation_under_30_deg']:.0f} % under 30), {row['objects']} objects")
+    keypoint_probe.print_rows(rows, ("collapsed", "probe"))
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"trunk": args.trunk, "train": args.train, "test": args.test,
