@@ -19,7 +19,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.xml")),
         (f"share/{PACKAGE}/config/objects", glob("config/objects/*.yaml")),
-        (f"share/{PACKAGE}/models", glob("models/*.pt")),
+        (f"share/{PACKAGE}/models", glob("models/*.pt") + glob("models/*.json")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
     ],
     zip_safe=False,

@@ -37,7 +37,7 @@ def test_colcon_install_runs_the_node_with_default_parameters(tmp_path):
     share = ws / "install" / "motpose" / "share" / "motpose"
     for installed in ("package.xml", "config/node.yaml", "config/objects/ycbv.yaml",
                       "config/fastdds_large_images.xml", "launch/motpose.launch.py",
-                      "models/motpose_lite.pt"):
+                      "models/motpose_lite.pt", "models/trunk_lite.pt", "models/trunk_lite.json"):
         assert (share / installed).is_file(), installed
     executable = ws / "install" / "motpose" / "lib" / "motpose" / "motpose_node"
     assert executable.is_file()
