@@ -39,3 +39,4 @@ seed: 0
 workers: 1
 eval_every: 500
 checkpoint_every: 100
+keep_trunks: false         # true: also keep every evaluation's trunk as trunk_step<N>.pt + .json

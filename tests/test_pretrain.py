@@ -181,6 +181,27 @@ def test_resume_continues_the_step_count_and_refuses_another_trunk(generated, tm
         pretrain(pretrain_config_from_dict(tiny(generated, tmp_path / "new"), "tiny"), resume=True)
 
 
+def test_keep_trunks_keeps_every_evaluations_trunk_with_its_step(generated, tmp_path):
+    out = tmp_path / "out"
+    cfg = pretrain_config_from_dict(tiny(generated, out, keep_trunks=True), "tiny")  # evaluates at 3, 6
+    pretrain(cfg, progress=False)
+    kept = sorted(p.name for p in out.glob("trunk_step*"))
+    assert kept == ["trunk_step3.json", "trunk_step3.pt", "trunk_step6.json", "trunk_step6.pt"]
+    evals = {r["step"]: r for r in map(json.loads, (out / "metrics.jsonl").read_text().splitlines())
+             if r["type"] == "eval"}
+    for step in (3, 6):
+        info = json.loads((out / f"trunk_step{step}.json").read_text())
+        assert info["step"] == step
+        assert info["use"].startswith(f"model.pretrained: {out / f'trunk_step{step}.pt'} ")
+        assert info["diagnostics"] == {k: v for k, v in evals[step].items() if k not in ("type", "step")}
+    final, last_kept, early = (torch.load(out / name, weights_only=True)
+                               for name in ("trunk.pt", "trunk_step6.pt", "trunk_step3.pt"))
+    assert all(torch.equal(final[k], last_kept[k]) for k in final)
+    assert not all(torch.equal(final[k], early[k]) for k in final)  # three more steps changed it
+    pretrain(pretrain_config_from_dict(tiny(generated, tmp_path / "plain"), "tiny"), progress=False)
+    assert not list((tmp_path / "plain").glob("trunk_step*"))  # off by default
+
+
 def test_time_budget_stops_early_with_the_files_written(generated, tmp_path, monkeypatch):
     clock = itertools.count(0.0, 25.0)  # every reading 25 s later: the 1-minute budget ends
     monkeypatch.setattr(pretrain_module.time, "monotonic", lambda: float(next(clock)))

@@ -14,7 +14,8 @@ Output folder: `trunk.pt` (the trunk's state dict, torchvision names, GroupNorm)
 the trunk is and how it was made), `last.pt` (everything `--resume` needs: weights, optimiser, step,
 RNG), `metrics.jsonl` (training losses and the diagnostics of `eval.dense` on the test splits).
 Every file is rewritten every `checkpoint_every` steps and when the run ends or its `--minutes`
-budget runs out, so a stopped run leaves a usable trunk.
+budget runs out, so a stopped run leaves a usable trunk. With `keep_trunks` the trunk of every
+evaluation also stays as `trunk_step<N>.pt` + `trunk_step<N>.json`, to pick the step by its diagnostics.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ from motpose_core.train.pretrain_config import (
     pretrain_config_from_dict,
 )
 
-TRUNK_FILE, TRUNK_INFO, LAST_FILE, METRICS_FILE = "trunk.pt", "trunk.json", "last.pt", "metrics.jsonl"
+TRUNK, LAST_FILE, METRICS_FILE = "trunk", "last.pt", "metrics.jsonl"  # the trunk: TRUNK.pt + TRUNK.json
 
 
 @dataclass
@@ -157,13 +158,15 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, minutes: float | None = 
                 diagnostics = evaluate_trunk(model, *test_set, catalog, cfg.data.min_visib, device, dtype)
                 log.write({"type": "eval", "step": step, **diagnostics})
                 bar.write(f"step {step}: " + ", ".join(f"{k} {v:.3g}" for k, v in diagnostics.items()))
+                if cfg.keep_trunks:
+                    _write_trunk(out, f"trunk_step{step}", cfg, model, step, diagnostics)
             if finished():
                 break
             if step % cfg.checkpoint_every == 0:
                 _save(out, cfg, model, optimizer, step, diagnostics)
     bar.close()
     _save(out, cfg, model, optimizer, step, diagnostics)
-    return PretrainResult(out, step, out / TRUNK_FILE, diagnostics)
+    return PretrainResult(out, step, out / f"{TRUNK}.pt", diagnostics)
 
 
 def _train_set(cfg: PretrainConfig, catalog: ObjectCatalog) -> WindowDataset:
@@ -253,18 +256,25 @@ def evaluate_trunk(model: DenseTrunk, dataset: WindowDataset, indices: list[int]
 def _save(out: Path, cfg: PretrainConfig, model: DenseTrunk, optimizer: torch.optim.Optimizer, step: int,
           diagnostics: dict[str, Any] | None) -> None:
     """Write the trunk, its description and the resume state (each file replaced atomically)."""
+    _write_trunk(out, TRUNK, cfg, model, step, diagnostics)
+    state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": step,
+             "config": json.dumps(cfg.to_dict()), "rng": rng_state()}
+    _replace(out / LAST_FILE, lambda path: torch.save(state, path))
+
+
+def _write_trunk(out: Path, name: str, cfg: PretrainConfig, model: DenseTrunk, step: int,
+                 diagnostics: dict[str, Any] | None) -> None:
+    """Write the trunk as `out/<name>.pt` (torchvision names) and its description as `<name>.json`."""
     trunk = {k: v.detach().cpu().contiguous() for k, v in model.body.state_dict().items()}
-    _replace(out / TRUNK_FILE, lambda path: torch.save(trunk, path))
+    weights = out / f"{name}.pt"
+    _replace(weights, lambda path: torch.save(trunk, path))
     info = {"backbone": cfg.model.backbone, "backbone_norm": cfg.model.backbone_norm,
             "backbone_stages": cfg.model.backbone_stages, "image_size": list(cfg.model.image_size),
             "step": step, "steps": cfg.optim.steps, "data_root": cfg.data.root,
             "train_splits": cfg.data.train_splits, "diagnostics": diagnostics,
-            "use": f"model.pretrained: {out / TRUNK_FILE} with backbone {cfg.model.backbone}, "
+            "use": f"model.pretrained: {weights} with backbone {cfg.model.backbone}, "
                    f"backbone_norm group, backbone_stages {cfg.model.backbone_stages}"}
-    _replace(out / TRUNK_INFO, lambda path: path.write_text(json.dumps(info, indent=2) + "\n"))
-    state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": step,
-             "config": json.dumps(cfg.to_dict()), "rng": rng_state()}
-    _replace(out / LAST_FILE, lambda path: torch.save(state, path))
+    _replace(out / f"{name}.json", lambda path: path.write_text(json.dumps(info, indent=2) + "\n"))
 
 
 def _replace(path: Path, write: Any) -> None:

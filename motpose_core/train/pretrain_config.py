@@ -76,6 +76,7 @@ class PretrainConfig:
     workers: int = 1  # data-loading processes (the dense targets are read from depth and masks)
     eval_every: int = 500  # steps between diagnostics on the test splits (and at the end)
     checkpoint_every: int = 100  # steps between writes of last.pt and the trunk file
+    keep_trunks: bool = False  # also keep the trunk of every evaluation as trunk_step<N>.pt (+ .json)
     source: str = "<defaults>"
 
     def to_dict(self) -> dict[str, Any]:
