@@ -2,6 +2,7 @@
 RoI probe fitted to the keypoints those samples hold."""
 
 import importlib.util
+import json
 import sys
 from pathlib import Path
 
@@ -60,9 +61,38 @@ def test_a_pretrained_trunk_file_loads_as_written(tmp_path):
     assert not any(p.requires_grad for p in body.parameters())
 
 
+def test_the_dense_heads_map_is_read_from_a_pretraining_state(tmp_path):
+    from fitting import ToyWindows
+
+    torch.manual_seed(5)
+    trained = DenseTrunk("resnet18", "group", 3, num_classes=21)
+    path = tmp_path / "last.pt"
+    model = {"backbone": "resnet18", "backbone_norm": "group", "backbone_stages": 3, "image_size": [64, 48]}
+    torch.save({"model": trained.state_dict(), "config": json.dumps({"model": model}), "step": 1}, path)
+    dense = trunk_probe.load_dense_trunk(str(path), 21)
+    assert all(torch.equal(v, trained.state_dict()[k]) for k, v in dense.state_dict().items())
+    frames = ToyWindows(2, window=1, seed=4)
+    objects = trunk_probe.collect(dense.body, frames, load_catalog(), dense)
+    count = sum(len(targets[-1]["labels"]) for _, targets in frames.items)
+    assert objects["coords"].shape == (count, 4, GRID, GRID)
+    foreground = objects["coords"][:, 3]
+    assert foreground.min() >= 0.0 and foreground.max() <= 1.0
+    images, targets = frames[0]
+    with torch.no_grad():
+        logits, coords = trained.eval()(trunk_probe.normalize_images(images[-1:]))
+    n = len(targets[-1]["labels"])
+    background = logits.softmax(-1)[..., -1:]  # (1, h, w, 1): the no-object class
+    expected = torch.cat([coords, 1.0 - background], dim=-1).permute(0, 3, 1, 2).contiguous()
+    assert torch.allclose(objects["coords"][:n], trunk_probe.sample_boxes(expected, targets[-1]["boxes"]),
+                          atol=1e-5)
+    torch.save({"model": trained.body.state_dict()}, path)  # a trunk.pt-like file: no dense head
+    with pytest.raises(SystemExit, match=r"not a motpose pretrain last\.pt"):
+        trunk_probe.load_dense_trunk(str(path), 21)
+
+
 def _objects(count: int, informative: bool, seed: int) -> dict[str, torch.Tensor]:
     """Objects whose keypoints' in-box offsets are a fixed linear function of an 8-D pose code, with
-    fine patches that hold the code (or only noise)."""
+    fine and coords patches that hold the code (or only noise)."""
     g = torch.Generator().manual_seed(seed)
     boxes = torch.cat([0.3 + 0.4 * torch.rand(count, 2, generator=g),
                        0.1 + 0.2 * torch.rand(count, 2, generator=g)], dim=1)
@@ -72,8 +102,10 @@ def _objects(count: int, informative: bool, seed: int) -> dict[str, torch.Tensor
     keypoints = boxes[:, None, :2] + boxes[:, None, 2:] * offsets
     seen = code if informative else torch.randn(count, 8, generator=g)
     fine = seen[:, :, None, None].expand(count, 8, GRID, GRID).clone()
-    return {"fine": fine, "last": torch.randn(count, 8, GRID, GRID, generator=g), "boxes": boxes,
-            "keypoints_gt": keypoints}
+    coords = torch.zeros(count, 4, GRID, GRID)  # the code in two cells of a 4-channel map
+    coords[:, :, 0, 0], coords[:, :, 0, 1] = seen[:, :4], seen[:, 4:]
+    return {"fine": fine, "last": torch.randn(count, 8, GRID, GRID, generator=g), "coords": coords,
+            "boxes": boxes, "keypoints_gt": keypoints}
 
 
 @pytest.mark.parametrize("maps", trunk_probe.MAPS)
@@ -92,5 +124,5 @@ def test_the_probe_reads_keypoints_the_patches_hold_and_only_those(maps):
 
 
 def test_an_unknown_map_choice_is_refused():
-    with pytest.raises(ValueError, match="maps must be one of fine, both"):
+    with pytest.raises(ValueError, match="maps must be one of fine, both, coords"):
         trunk_probe.fit_probe(_objects(4, informative=True, seed=0), "last", steps=1, lr=1e-3)

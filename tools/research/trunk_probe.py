@@ -5,7 +5,10 @@ well any detector has been trained on it.
 The trunk (a trunk.pt of `motpose pretrain`, or `random`: the weights a detector trained from
 scratch starts with) is frozen. For every visible object of the frames of a training folder, its
 stride-8 map (layer2, what `model.roi` samples) and, with `--maps both`, its last stage's map are
-sampled on `model.roi`'s S x S grid inside the object's true box. A fresh probe of RoIFeatures'
+sampled on `model.roi`'s S x S grid inside the object's true box. With `--maps coords` the file is a
+pretraining run's last.pt and the probe reads what its dense head predicts instead: the normalised
+object coordinates and the foreground probability per stride-8 cell (4 channels), a geometric map
+rather than 128 channels of appearance. A fresh probe of RoIFeatures'
 shape (a 1x1 reduction per map, then an MLP) is fitted to the objects' IBB keypoints as offsets in
 their boxes (minibatch AdamW, the criterion's keypoint L1) and judged on the training objects and
 on a test folder's by `keypoint_probe.py`'s columns (keypoint L1, spread, PnP rotation modulo half
@@ -18,6 +21,7 @@ means the map tells the scenes apart but holds no orientation that generalises.
     .venv/bin/python tools/research/trunk_probe.py runs/pretrain_lite/trunk.pt \\
         --train data/synpick_lite_faces/train_pick3 --test data/ab_faces_test/test_pick3 --out probe.json
     .venv/bin/python tools/research/trunk_probe.py random --train ... --test ...   # the reference
+    .venv/bin/python tools/research/trunk_probe.py runs/pretrain_lite/last.pt --maps coords --train ...
 """
 
 from __future__ import annotations
@@ -36,14 +40,18 @@ from tqdm import tqdm
 
 from motpose_core.catalog import ObjectCatalog, load_catalog
 from motpose_core.model.backbone import ResNet, load_torchvision_weights, zero_init_residuals
+from motpose_core.model.dense_trunk import DenseTrunk
 from motpose_core.model.heads import MLP, NUM_KEYPOINTS
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.roi import GRID, REDUCED_CHANNELS, box_grid
+from motpose_core.torchfile import read_torch_file
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import keypoint_probe  # its summary columns, windows and printout, shared
 
-MAPS = ("fine", "both")  # layer2 alone (as model.roi), or layer2 and the last stage
+# the sampled maps each choice reads: layer2 alone (as model.roi), layer2 and the last stage, or the
+# dense head's coordinates and foreground probability
+MAPS = {"fine": ("fine",), "both": ("fine", "last"), "coords": ("coords",)}
 
 
 def load_trunk(spec: str, backbone: str, stages: int) -> ResNet:
@@ -57,6 +65,26 @@ def load_trunk(spec: str, backbone: str, stages: int) -> ResNet:
     return body.float().eval().requires_grad_(False)
 
 
+def load_dense_trunk(path: str, num_classes: int) -> DenseTrunk:
+    """A frozen DenseTrunk (trunk and dense head) from a `motpose pretrain` last.pt."""
+    state = read_torch_file(Path(path), "--maps coords: a motpose pretrain last.pt", SystemExit)
+    try:
+        model = json.loads(state["config"])["model"]
+        dense = DenseTrunk(model["backbone"], model["backbone_norm"], model["backbone_stages"], num_classes)
+        dense.load_state_dict(state["model"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise SystemExit(f"trunk_probe: {path}: not a motpose pretrain last.pt ({exc})") from exc
+    return dense.float().eval().requires_grad_(False)
+
+
+def dense_map(dense: DenseTrunk, images: torch.Tensor) -> torch.Tensor:
+    """Normalised images (1, 3, H, W) -> (1, 4, h8, w8): the dense head's object coordinates and its
+    foreground probability (1 - the no-object class's) per stride-8 cell."""
+    logits, coords = dense(images)  # (1, h8, w8, C+1), (1, h8, w8, 3)
+    foreground = 1.0 - logits.softmax(-1)[..., -1:]  # the last class is no-object
+    return torch.cat([coords, foreground], dim=-1).permute(0, 3, 1, 2).contiguous()
+
+
 def sample_boxes(feature_map: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
     """(1, C, h, w) map, (N, 4) cxcywh boxes -> (N, C, S, S): the map on `model.roi`'s grid per box."""
     n = len(boxes)
@@ -68,23 +96,27 @@ def sample_boxes(feature_map: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor
 
 @torch.no_grad()
 def collect(body: nn.Module, frames: Sequence[tuple[torch.Tensor, list[dict]]],
-            catalog: ObjectCatalog) -> dict[str, torch.Tensor]:
+            catalog: ObjectCatalog, dense: DenseTrunk | None = None) -> dict[str, torch.Tensor]:
     """The visible objects of single-frame items ((1, 3, H, W) images, [target dict]): fine (M, C2, S,
-    S) and last (M, C, S, S) patches at the true boxes, boxes (M, 4), keypoints_gt (M, 32, 2), K (M, 3,
-    3), R_gt (M, 3, 3), size (M, 3) m."""
+    S) and last (M, C, S, S) patches at the true boxes (with `dense`, also its coords (M, 4, S, S)),
+    boxes (M, 4), keypoints_gt (M, 32, 2), K (M, 3, 3), R_gt (M, 3, 3), size (M, 3) m."""
     parts = []
     for i in tqdm(range(len(frames)), desc="features", unit="frame", leave=False):
         images, targets = frames[i]
         target = targets[-1]
         if len(target["labels"]) == 0:
             continue
-        last, fine = body.forward_with_stride8(normalize_images(images[-1:]))  # (1, C, ...), (1, C2, ...)
+        normalised = normalize_images(images[-1:])
+        last, fine = body.forward_with_stride8(normalised)  # (1, C, ...), (1, C2, ...)
         sizes = [catalog[int(label) + 1].size_m for label in target["labels"]]  # class = obj_id - 1
-        parts.append({"fine": sample_boxes(fine.contiguous(), target["boxes"]),
-                      "last": sample_boxes(last.contiguous(), target["boxes"]),
-                      "boxes": target["boxes"], "keypoints_gt": target["keypoints"],
-                      "K": target["K"].expand(len(sizes), 3, 3), "R_gt": target["R"],
-                      "size": torch.tensor(np.array(sizes), dtype=torch.float32).reshape(-1, 3)})
+        part = {"fine": sample_boxes(fine.contiguous(), target["boxes"]),
+                "last": sample_boxes(last.contiguous(), target["boxes"]),
+                "boxes": target["boxes"], "keypoints_gt": target["keypoints"],
+                "K": target["K"].expand(len(sizes), 3, 3), "R_gt": target["R"],
+                "size": torch.tensor(np.array(sizes), dtype=torch.float32).reshape(-1, 3)}
+        if dense is not None:
+            part["coords"] = sample_boxes(dense_map(dense, normalised), target["boxes"])
+        parts.append(part)
     if not parts:
         raise SystemExit("trunk_probe: no visible objects in these frames")
     return {key: torch.cat([p[key] for p in parts]).float() for key in parts[0]}
@@ -93,17 +125,15 @@ def collect(body: nn.Module, frames: Sequence[tuple[torch.Tensor, list[dict]]],
 class RoIProbe(nn.Module):
     """Patches at the true boxes -> (M, 32, 2) keypoints, offsets from the box centre in box units."""
 
-    def __init__(self, fine_channels: int, last_channels: int | None, hidden: int = 256) -> None:
+    def __init__(self, channels: dict[str, int], hidden: int = 256) -> None:
+        """`channels`: the channel count of each sampled map the probe reads, by its key in the objects."""
         super().__init__()
-        self.reduce_fine = nn.Conv2d(fine_channels, REDUCED_CHANNELS, 1)
-        self.reduce_last = None if last_channels is None else nn.Conv2d(last_channels, REDUCED_CHANNELS, 1)
-        maps = 1 if last_channels is None else 2
-        self.mlp = MLP(maps * REDUCED_CHANNELS * GRID * GRID, hidden, NUM_KEYPOINTS * 2, 3)
+        self.reduce = nn.ModuleDict({name: nn.Conv2d(count, REDUCED_CHANNELS, 1)
+                                     for name, count in channels.items()})
+        self.mlp = MLP(len(channels) * REDUCED_CHANNELS * GRID * GRID, hidden, NUM_KEYPOINTS * 2, 3)
 
     def forward(self, objects: dict[str, torch.Tensor]) -> torch.Tensor:
-        features = [self.reduce_fine(objects["fine"]).flatten(1)]  # (M, R*S*S)
-        if self.reduce_last is not None:
-            features.append(self.reduce_last(objects["last"]).flatten(1))
+        features = [reduce(objects[name]).flatten(1) for name, reduce in self.reduce.items()]  # (M, R*S*S)
         offsets = self.mlp(torch.cat(features, dim=1)).unflatten(-1, (NUM_KEYPOINTS, 2))  # (M, 32, 2)
         boxes = objects["boxes"]
         return boxes[:, None, :2] + boxes[:, None, 2:] * offsets
@@ -119,7 +149,7 @@ def fit_probe(objects: dict[str, torch.Tensor], maps: str, steps: int, lr: float
     if maps not in MAPS:
         raise ValueError(f"maps must be one of {', '.join(MAPS)}, got {maps!r}")
     torch.manual_seed(seed)
-    probe = RoIProbe(objects["fine"].shape[1], objects["last"].shape[1] if maps == "both" else None)
+    probe = RoIProbe({name: objects[name].shape[1] for name in MAPS[maps]})
     optimiser = torch.optim.AdamW(probe.parameters(), lr=lr, weight_decay=1e-4)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, max(1, steps))
     count = len(objects["boxes"])
@@ -152,14 +182,17 @@ def _size(text: str) -> tuple[int, int]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("trunk", help="a trunk.pt of motpose pretrain, or 'random'")
+    parser.add_argument("trunk", help="a trunk.pt of motpose pretrain, or 'random'; with --maps coords "
+                        "the pretraining's last.pt (trunk and dense head)")
     parser.add_argument("--train", required=True, help="a split folder the probe is fitted on")
     parser.add_argument("--test", required=True, help="a split folder of unseen scenes")
     parser.add_argument("--sequences", type=int, default=256, help="the first N sequences of --train")
     parser.add_argument("--test-sequences", type=int, default=5, help="the first N sequences of --test")
     parser.add_argument("--stride", type=int, default=1, help="every N-th frame of --train")
     parser.add_argument("--test-stride", type=int, default=3, help="every N-th frame of --test")
-    parser.add_argument("--maps", choices=MAPS, default="fine", help="fine: layer2 alone, as model.roi")
+    parser.add_argument("--maps", choices=MAPS, default="fine",
+                        help="fine: layer2 alone, as model.roi; both: and the last stage; coords: the dense "
+                             "head's coordinates and foreground")
     parser.add_argument("--steps", type=int, default=3000, help="minibatch steps fitting the probe")
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--backbone", default="resnet18")
@@ -170,11 +203,12 @@ def main() -> None:
     if min(args.steps, args.sequences, args.test_sequences, args.stride, args.test_stride) < 1:
         parser.error("--steps, --sequences, --test-sequences, --stride and --test-stride must be at least 1")
     catalog = load_catalog()
-    body = load_trunk(args.trunk, args.backbone, args.stages)
+    dense = load_dense_trunk(args.trunk, catalog.num_classes) if args.maps == "coords" else None
+    body = dense.body if dense is not None else load_trunk(args.trunk, args.backbone, args.stages)
     windows = lambda folder, count, stride: keypoint_probe.split_windows(  # noqa: E731
         folder, count, 1, stride, args.image_size, catalog, "trunk_probe")
-    train = collect(body, windows(args.train, args.sequences, args.stride), catalog)
-    test = collect(body, windows(args.test, args.test_sequences, args.test_stride), catalog)
+    train = collect(body, windows(args.train, args.sequences, args.stride), catalog, dense)
+    test = collect(body, windows(args.test, args.test_sequences, args.test_stride), catalog, dense)
     probe = fit_probe(train, args.maps, args.steps, args.lr)
     rows = {"train": evaluate(probe, train, args.image_size), "test": evaluate(probe, test, args.image_size)}
     keypoint_probe.print_rows(rows, ("collapsed", "probe"))
