@@ -19,6 +19,7 @@ model:
   backbone_norm: group
   backbone_stages: 3
   image_size: [320, 240]
+  init_trunk: null          # a trunk file to start from (e.g. models/trunk_lite.pt); null = from scratch
 
 optim:
   steps: 3000
@@ -28,6 +29,7 @@ optim:
   warmup_steps: 100
   clip: 1.0
   precision: auto           # bf16 on CPUs with bf16 units (AMX / AVX512-BF16), fp32 elsewhere
+  train_trunk: true         # false (with init_trunk): only the dense head learns
 
 loss:
   dense_cls: 1.0

@@ -96,3 +96,4 @@ workers: 1
 seed: 42
 out_dir: runs/synpick_lite
 log_every: 50
+keep_checkpoints: false   # true: also keep every epoch's weights as step<N>.pt

@@ -68,3 +68,4 @@ workers: 8
 seed: 42
 out_dir: runs/synpick_paper
 log_every: 100
+keep_checkpoints: false   # true: also keep every epoch's weights as step<N>.pt

@@ -1,6 +1,7 @@
 """`motpose export`: turn a training checkpoint (best.pt / last.pt) into a shippable one: fp16
 weights, the model config and the training summary, without optimiser state (a few times smaller)
-and without the training-only dense head (`model.dense_stride`: inference never runs it).
+and without the training-only dense head (`model.dense_stride`: inference never runs it; the
+DenseFPN of `model.roi_map: dense` stays, as inference reads it).
 
 `--precision` (auto | fp32 | bf16 | fp16, `motpose_core.precision`) records the compute precision
 the checkpoint is shipped for as `extra["precision"]`; the default `auto` leaves the choice to the

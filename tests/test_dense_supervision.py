@@ -107,9 +107,9 @@ def test_dense_loss_values_background_and_symmetric_objects() -> None:
     both = coords.expand(1, 2, 2, 3, 3)
     assert criterion.dense_loss(two, both, [[target]])["loss_dense_cls"] < 1e-6
     assert criterion.dense_loss(two, both, [[target], [target]])["loss_dense_cls"] > 0.5
-    with pytest.raises(ValueError, match="dense_stride"):
+    with pytest.raises(ValueError, match="dense_target_stride"):
         criterion.dense_loss(torch.zeros(1, 1, 4, 6, 3), torch.zeros(1, 1, 4, 6, 3), [[target]])
-    with pytest.raises(ValueError, match="dense_stride"):
+    with pytest.raises(ValueError, match="dense_target_stride"):
         criterion.dense_loss(logits, coords, [[{"labels": torch.zeros(0)}]])
 
 

@@ -65,6 +65,9 @@ def tiny(root: Path, out: Path, **over) -> dict:
     ("data__train_splits", [], "data.train_splits: must name at least one split"),
     ("model__image_size", [4, 48], "model.image_size: must be at least 8"),
     ("data__bogus", 1, "data.bogus: unknown field"),
+    ("optim__train_trunk", False, "optim.train_trunk: false needs model.init_trunk"),
+    ("optim__train_trunk", "no", "optim.train_trunk: must be true or false"),
+    ("model__init_trunk", "", "model.init_trunk: must be a trunk file path or null"),
 ])
 def test_config_errors_name_the_field(tmp_path, dotted, value, match):
     with pytest.raises(ConfigError, match=match):
@@ -186,7 +189,8 @@ def test_keep_trunks_keeps_every_evaluations_trunk_with_its_step(generated, tmp_
     cfg = pretrain_config_from_dict(tiny(generated, out, keep_trunks=True), "tiny")  # evaluates at 3, 6
     pretrain(cfg, progress=False)
     kept = sorted(p.name for p in out.glob("trunk_step*"))
-    assert kept == ["trunk_step3.json", "trunk_step3.pt", "trunk_step6.json", "trunk_step6.pt"]
+    assert kept == ["trunk_step3.json", "trunk_step3.pt", "trunk_step3_dense_head.pt",
+                    "trunk_step6.json", "trunk_step6.pt", "trunk_step6_dense_head.pt"]
     evals = {r["step"]: r for r in map(json.loads, (out / "metrics.jsonl").read_text().splitlines())
              if r["type"] == "eval"}
     for step in (3, 6):
@@ -200,6 +204,36 @@ def test_keep_trunks_keeps_every_evaluations_trunk_with_its_step(generated, tmp_
     assert not all(torch.equal(final[k], early[k]) for k in final)  # three more steps changed it
     pretrain(pretrain_config_from_dict(tiny(generated, tmp_path / "plain"), "tiny"), progress=False)
     assert not list((tmp_path / "plain").glob("trunk_step*"))  # off by default
+
+
+def test_init_trunk_starts_from_a_trunk_and_a_frozen_one_stays_as_loaded(generated, tmp_path):
+    first = pretrain(pretrain_config_from_dict(tiny(generated, tmp_path / "first"), "tiny"), progress=False)
+    trunk = torch.load(first.trunk, weights_only=True)
+    warm = pretrain_config_from_dict(tiny(generated, tmp_path / "warm", model__init_trunk=str(first.trunk)),
+                                     "tiny")
+    start = pretrain_module._model(warm, CATALOG)
+    assert all(torch.equal(start.body.state_dict()[k], v) for k, v in trunk.items())
+    assert all(p.requires_grad for p in start.parameters())
+
+    frozen = pretrain_config_from_dict(tiny(generated, tmp_path / "frozen", optim__train_trunk=False,
+                                            model__init_trunk=str(first.trunk)), "tiny")
+    result = pretrain(frozen, progress=False)
+    after = torch.load(result.trunk, weights_only=True)
+    assert all(torch.equal(after[k], v) for k, v in trunk.items())  # the trunk never moved
+    info = json.loads((tmp_path / "frozen" / "trunk.json").read_text())
+    assert info["init_trunk"] == str(first.trunk) and info["train_trunk"] is False
+    head_path = tmp_path / "frozen" / f"trunk{pretrain_module.DENSE_HEAD_SUFFIX}"
+    assert info["dense_head"] == str(head_path)
+    pretrain_module.seed_everything(frozen.seed)  # the head as the run started it
+    fresh = pretrain_module._model(frozen, CATALOG).fpn.state_dict()
+    fitted = torch.load(head_path, weights_only=True)
+    assert fitted.keys() == fresh.keys()
+    assert not all(torch.equal(fitted[k], v) for k, v in fresh.items())  # the head learned
+
+    missing = pretrain_config_from_dict(tiny(generated, tmp_path / "x", model__init_trunk="nowhere.pt"),
+                                        "t.yaml")
+    with pytest.raises(ConfigError, match=r"t\.yaml: model\.init_trunk: .*not found: nowhere\.pt"):
+        pretrain(missing, progress=False)
 
 
 def test_time_budget_stops_early_with_the_files_written(generated, tmp_path, monkeypatch):

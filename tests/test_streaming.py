@@ -64,7 +64,7 @@ AIDS = {"keypoints_in_box": True, "rotation_from_embedding": True}
                                        {"temporal_fusion": False}, QS, AIDS])
 def test_streaming_equals_windowed_forward(catalog, overrides):
     model = random_model(tiny_cfg(**overrides))
-    stream = StreamingPredictor(model, catalog)
+    stream = StreamingPredictor(model, catalog, precision="fp32")  # as the reference (auto: bf16 here?)
     images = frames(T + 2)
     tensors = torch.stack([prepare_image(im, K_NP, (W, H))[0] for im in images])  # (T+2, 3, H, W)
     K = torch.tensor(K_NP, dtype=torch.float32)

@@ -248,6 +248,28 @@ def test_early_stopping_validate_hook_and_step_log(tmp_path):
     assert [r["val"]["score"] for r in records if r["type"] == "epoch"] == [1.0, 1.0, 1.0]
 
 
+def test_keep_checkpoints_keeps_every_epochs_weights_by_step(tmp_path):
+    cfg = train_config_from_dict(tiny_config(tmp_path, optim={"epochs": 3}, keep_checkpoints=True))
+    weights = []
+
+    def validate(model, cfg, epoch):  # the weights at each epoch's end, before its checkpoints
+        weights.append(_params(model))
+        return {"loss": 1.0}
+
+    train(cfg, datasets=(ToyWindows(2, 2), None), collate_fn=collate_toy, progress=False,
+          validate_fn=validate)
+    run = tmp_path / "run"
+    assert sorted(p.name for p in run.glob("step*.pt")) == ["step1.pt", "step2.pt", "step3.pt"]
+    for epoch, step in enumerate((1, 2, 3)):
+        model, _, extra = load_checkpoint(run / f"step{step}.pt")
+        assert extra["step"] == step and extra["epoch"] == epoch
+        assert all(torch.equal(v, weights[epoch][k]) for k, v in _params(model).items())
+    assert "training" not in torch.load(run / "step1.pt", weights_only=True)
+    plain = train_config_from_dict(tiny_config(tmp_path / "plain", optim={"epochs": 1}))
+    train(plain, datasets=(ToyWindows(2, 2), None), collate_fn=collate_toy, progress=False)
+    assert not list((tmp_path / "plain" / "run").glob("step*.pt"))  # off by default
+
+
 @pytest.mark.parametrize("all_frames", [False, True])
 def test_training_on_windows_of_random_length(tmp_path, all_frames):
     lengths = []

@@ -240,5 +240,11 @@ class Backbone(nn.Module):
 
     def forward_with_stride8(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, 3, H, W) -> the projected map (B, d, H/s, W/s) and layer2's (B, C2, H/8, W/8)."""
+        projected, fine, _ = self.forward_maps(images)
+        return projected, fine
+
+    def forward_maps(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(B, 3, H, W) -> the projected map (B, d, H/s, W/s), layer2's (B, C2, H/8, W/8) and the last
+        stage's before the projection (B, C, H/s, W/s)."""
         last, fine = self.body.forward_with_stride8(images)
-        return self.input_proj(last), fine
+        return self.input_proj(last), fine, last

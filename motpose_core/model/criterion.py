@@ -15,10 +15,11 @@ query selection, `enc_bbox` / `enc_giou` train the box every such cell proposes 
 ground-truth box (L1 and 1 - GIoU, averaged over the covered cells).
 
 Not in the paper either, off by default: `dense_cls` and `dense_coords`, the losses of the model's dense
-head (`dense_stride`; targets from `data.dense_targets`): per-cell class NLL over every cell (background
-included, unweighted) and the L1 of the normalised object coordinates, averaged over the cells and axes
-with a valid coordinate. Symmetric objects get no coordinate loss (their object frame is ambiguous up to
-the symmetry, which the catalogue does not describe); their cells still train the class.
+head (`dense_stride` or `roi_map: dense`; targets from `data.dense_targets`): per-cell class NLL over
+every cell (background included, unweighted) and the L1 of the normalised object coordinates, averaged
+over the cells and axes with a valid coordinate. Symmetric objects get no coordinate loss (their object
+frame is ambiguous up to the symmetry, which the catalogue does not describe); their cells still train
+the class.
 
 Normalisation (DETR): sums over matched objects are divided by the number of ground-truth objects,
 averaged over the data-parallel group. Our choices where the paper is silent: keypoint L1 is summed over
@@ -335,7 +336,7 @@ class SetCriterion(nn.Module):
         def stacked(key: str) -> torch.Tensor:  # (B, F, ...)
             if key not in frame_targets[0][0]:
                 raise ValueError(f"the dense head's outputs need dense targets ('{key}'): build the "
-                                 "training windows with dense_stride = model.dense_stride")
+                                 "training windows with dense_stride = model.dense_target_stride")
             return torch.stack([torch.stack([t[key] for t in targets]) for targets in frame_targets],
                                dim=1).to(logits.device)
 
@@ -343,7 +344,7 @@ class SetCriterion(nn.Module):
         if labels.shape[2:] != logits.shape[2:4]:
             raise ValueError(f"dense targets of {labels.shape[3]}x{labels.shape[2]} cells for a dense head "
                              f"map of {logits.shape[3]}x{logits.shape[2]}: the targets' stride must be the "
-                             "model's dense_stride")
+                             "model's dense_target_stride")
         return dense_losses(logits, coords, labels, stacked("dense_coords"), stacked("dense_coord_mask"),
                             self.symmetric)
 

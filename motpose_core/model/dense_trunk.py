@@ -8,13 +8,10 @@ stand-in for the ImageNet weights the paper starts from.
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from motpose_core.model.backbone import ResNet, zero_init_residuals
-from motpose_core.model.dense_head import DenseHead
-
-FPN_WIDTH = 128  # channels of the joined stride-8 map the dense head reads
+from motpose_core.model.dense_head import DenseFPN
 
 
 class DenseTrunk(nn.Module):
@@ -26,12 +23,9 @@ class DenseTrunk(nn.Module):
         self.body = ResNet(backbone, norm, stages)
         if norm == "group":
             zero_init_residuals(self.body, skip_layer1=False)
-        self.lateral = nn.Conv2d(self.body.stride8_channels, FPN_WIDTH, 1)
-        self.top = nn.Conv2d(self.body.num_channels, FPN_WIDTH, 1)
-        self.head = DenseHead(FPN_WIDTH, num_classes)
+        self.fpn = DenseFPN(self.body.stride8_channels, self.body.num_channels, num_classes)
         self.to(memory_format=torch.channels_last)
 
     def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         last, fine = self.body.forward_with_stride8(images)  # (B, C, H/s, W/s), (B, C2, H/8, W/8)
-        top = F.interpolate(self.top(last), size=fine.shape[-2:], mode="nearest")  # (B, FPN_WIDTH, H/8, W/8)
-        return self.head(self.lateral(fine) + top)
+        return self.fpn(fine, last)

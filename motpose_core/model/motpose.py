@@ -27,7 +27,10 @@ A disabled module is the identity; with no past frame the result is the single-f
     `query_selection` also enc_boxes (B, T, h, w, 4), the box each encoder cell proposes (cxcywh).
     With the config's `dense_stride`, in training mode only: dense_logits (B, T, h, w, C+1) and
     dense_coords (B, T, h, w, 3), the dense head's class and normalised object coordinates per cell
-    of the backbone map of that stride (a training aid; inference never runs the head).
+    of the backbone map of that stride (a training aid; inference never runs the head). With
+    `roi_map: dense` the dense head is a `DenseFPN` on layer2 + the last stage that runs at inference
+    too: the RoI reader samples its geometry (coordinates + foreground, detached, so only the dense
+    losses train it), and in training mode its dense_logits / dense_coords are output as above.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from torch import nn
 
 from motpose_core.model.backbone import Backbone
 from motpose_core.model.config import ModelConfig
-from motpose_core.model.dense_head import DenseHead
+from motpose_core.model.dense_head import GEOMETRY_CHANNELS, DenseFPN, DenseHead, geometry_map
 from motpose_core.model.heads import POSE_DIM, DetectionHeads, PoseHeads, decode_pose
 from motpose_core.model.position_encoding import PositionEmbeddingSine, relative_frame_encoding
 from motpose_core.model.preprocess import normalize_images
@@ -45,6 +48,7 @@ from motpose_core.model.query_selection import QuerySelection
 from motpose_core.model.roi import RoIFeatures
 from motpose_core.model.temporal import TEFM, TOFM
 from motpose_core.model.transformer import Transformer
+from motpose_core.torchfile import read_torch_file
 
 # A frame's cached single-frame state: "embeddings" (B, N, d), "keypoints" (B, N, 32, 2),
 # "pose" (B, N, 9); stacked over past frames in time order they get a P axis after B.
@@ -68,7 +72,9 @@ class MOTPose(nn.Module):
             self.query_embed = nn.Embedding(cfg.num_queries, d)
         self.heads = DetectionHeads(d, cfg.num_classes, cfg.keypoints_in_box)
         self.pose_heads = PoseHeads(d, cfg.depth_prior, cfg.rotation_from_embedding, cfg.rotation_init_norm)
-        self.roi = RoIFeatures(self.backbone.body.stride8_channels, d) if cfg.roi_features else None
+        geometry = cfg.roi_map == "dense"
+        roi_channels = GEOMETRY_CHANNELS if geometry else self.backbone.body.stride8_channels
+        self.roi = RoIFeatures(roi_channels, d) if cfg.roi_features else None
         self.tefm = TEFM(d, cfg.nheads, cfg.dropout, cfg.tefm_norm_init) if cfg.use_tefm else None
         self.tofm_keypoints = TOFM(64, d, cfg.nheads, cfg.dropout) if cfg.use_tofm_keypoints else None
         self.tofm_pose = TOFM(POSE_DIM, d, cfg.nheads, cfg.dropout) if cfg.use_tofm_pose else None
@@ -77,7 +83,12 @@ class MOTPose(nn.Module):
         self.register_buffer("past_rfe", relative_frame_encoding(offsets, d), persistent=False)  # (T-1, d)
         # Built last, so that every other module starts as in the same model without it (same seed).
         self.dense_head = None
-        if cfg.dense_stride:
+        if geometry:
+            body = self.backbone.body
+            self.dense_head = DenseFPN(body.stride8_channels, body.num_channels, cfg.num_classes)
+            if load_pretrained and cfg.dense_map_pretrained is not None:
+                _load_dense_map(self.dense_head, cfg.dense_map_pretrained)
+        elif cfg.dense_stride:
             channels = self.backbone.body.stride8_channels if cfg.dense_stride == 8 else d
             self.dense_head = DenseHead(channels, cfg.num_classes)
 
@@ -97,11 +108,18 @@ class MOTPose(nn.Module):
         outputs join them (`_pixel_outputs`)."""
         normalized = normalize_images(images)
         pixel_head = dense_outputs and self.training and self.dense_head is not None
-        if self.roi is None and not (pixel_head and self.cfg.dense_stride == 8):
-            features, fine = self.backbone(normalized), None  # (M, d, h, w)
+        if self.cfg.roi_map == "dense":
+            # (M, d, h, w), (M, C2, h8, w8), (M, C, h, w)
+            features, fine, last = self.backbone.forward_maps(normalized)
+            logits, coords = self.dense_head(fine, last)  # (M, h8, w8, C+1), (M, h8, w8, 3)
+            fine = geometry_map(logits, coords).detach()  # (M, 4, h8, w8): what the RoI reader samples
+            pixel = {"dense_logits": logits, "dense_coords": coords} if pixel_head else {}
         else:
-            features, fine = self.backbone.forward_with_stride8(normalized)  # ..., (M, C2, h8, w8)
-        pixel = self._pixel_outputs(features, fine) if pixel_head else {}
+            if self.roi is None and not (pixel_head and self.cfg.dense_stride == 8):
+                features, fine = self.backbone(normalized), None  # (M, d, h, w)
+            else:
+                features, fine = self.backbone.forward_with_stride8(normalized)  # ..., (M, C2, h8, w8)
+            pixel = self._pixel_outputs(features, fine) if pixel_head else {}
         pos = self.position(features)
         if not self.cfg.query_selection:
             hs, memory = self.transformer(features, pos, self.query_embed.weight)  # learned queries
@@ -126,7 +144,8 @@ class MOTPose(nn.Module):
     def _add_roi(self, hs: torch.Tensor, fine: torch.Tensor | None,
                  reference: torch.Tensor | None) -> torch.Tensor:
         """Decoder outputs (L, M, N, d) plus, with `roi_features`, the RoI features of the boxes
-        they predict on the stride-8 map (M, C2, h8, w8)."""
+        they predict on the stride-8 map (M, C2, h8, w8) (with roi_map dense the geometry map
+        (M, 4, h8, w8))."""
         if self.roi is None:
             return hs
         return hs + self.roi(fine, self.heads.boxes(hs, reference))
@@ -235,6 +254,20 @@ class MOTPose(nn.Module):
         if tuple(K.shape) != (b, t, 3, 3):
             raise ValueError(f"K must be (B, T, 3, 3) = ({b}, {t}, 3, 3), got {tuple(K.shape)}")
         return b, t
+
+
+def _load_dense_map(head: DenseFPN, path: str) -> None:
+    """Load a `motpose pretrain` dense head file (DenseFPN names) into `head`; a missing or mismatched
+    file is a ValueError naming the config field."""
+    what = "dense head file (config field 'dense_map_pretrained')"
+    state = read_torch_file(path, what, missing=FileNotFoundError)
+    if not isinstance(state, dict):
+        raise ValueError(f"{path}: expected a DenseFPN state dict ({what}), got {type(state).__name__}")
+    try:
+        head.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        raise ValueError(f"{path}: does not match the model's dense head (dense_map_pretrained; a trunk "
+                         f"of the same backbone and catalogue is needed): {exc}") from exc
 
 
 def _paired(fn, x, extra, *shared: torch.Tensor | None):

@@ -114,6 +114,9 @@ class TrainConfig:
     seed: int = 42
     out_dir: str = "runs/motpose"
     log_every: int = 50  # also write a JSON-lines record every this many steps; 0 = epoch records only
+    # true: also keep every epoch's weights as step<N>.pt (N = the training step at the epoch's end; no
+    # optimiser state), to judge one run at several steps
+    keep_checkpoints: bool = False
     source: str = field(default="<memory>", compare=False, repr=False)
 
     @property
@@ -286,11 +289,13 @@ def _validate(cfg: TrainConfig) -> None:
             fail_field(src, f"loss.weights.{key}",
                        "needs model.query_selection: true (the proposals it trains)")
     dense = [key for key in ("dense_cls", "dense_coords") if getattr(lo.weights, key) > 0]
-    if dense and not cfg.model.dense_stride:
-        fail_field(src, f"loss.weights.{dense[0]}", "needs model.dense_stride > 0 (the dense head it trains)")
-    if cfg.model.dense_stride and not dense:
-        fail_field(src, "model.dense_stride", "needs loss.weights.dense_cls or dense_coords > 0 (the losses "
-              "that train the dense head)")
+    if dense and not cfg.model.dense_target_stride:
+        fail_field(src, f"loss.weights.{dense[0]}", "needs model.dense_stride > 0 or model.roi_map: dense "
+                   "(the dense head it trains)")
+    if cfg.model.dense_target_stride and not dense:
+        field_name = "model.roi_map" if cfg.model.roi_map == "dense" else "model.dense_stride"
+        fail_field(src, field_name, "needs loss.weights.dense_cls or dense_coords > 0 (the losses "
+                   "that train the dense head)")
     if cfg.model.query_selection and lo.weights.enc_cls <= 0:
         fail_field(src, "loss.weights.enc_cls", "must be > 0 with model.query_selection (it trains the "
               "scores that select the queries)")

@@ -2,9 +2,9 @@
 
 `train(cfg)` runs the whole schedule: per epoch one pass over the training windows (or
 `optim.steps_per_epoch` steps), a validation pass (loss terms, plus whatever `validate_fn` returns),
-`last.pt` every epoch and `best.pt` when the monitored metric improves, early stopping after
-`optim.patience` epochs without improvement, one JSON line per epoch (and every `log_every` steps) in
-`metrics.jsonl`. Checkpoints are `motpose_core.checkpoint` files (loadable for inference) with a
+`last.pt` every epoch (with `keep_checkpoints` also `step<N>.pt`) and `best.pt` when the monitored
+metric improves, early stopping after `optim.patience` epochs without improvement, one JSON line per
+epoch (and every `log_every` steps) in `metrics.jsonl`. Checkpoints are `motpose_core.checkpoint` files (loadable for inference) with a
 `training` entry (optimiser, scheduler, grad scaler, RNG states, epoch) for `resume`.
 Under torchrun every process trains on its shard (DistributedSampler) inside DistributedDataParallel;
 rank 0 alone writes files.
@@ -219,8 +219,8 @@ def split_sequences(cfg: TrainConfig, catalog) -> tuple[list, list]:
 def build_datasets(cfg: TrainConfig, catalog, sequences: tuple[list, list] | None = None
                    ) -> tuple[Dataset, Dataset | None]:
     """Training and validation WindowDatasets of `split_sequences` (read here unless given). With
-    `model.dense_stride` the training windows carry the dense head's targets (validation runs the
-    model in eval mode, without the head)."""
+    a dense head (`model.dense_stride`, or `roi_map: dense`) the training windows carry its targets
+    (validation runs the model in eval mode, without the dense losses)."""
     from motpose_core.data.dataset import WindowDataset
 
     d = cfg.data
@@ -237,7 +237,7 @@ def build_datasets(cfg: TrainConfig, catalog, sequences: tuple[list, list] | Non
         return _limit(ds, limit)
 
     train_ds = windows(train_seqs, d.stride, d.max_train_windows, "training", d.augment,
-                       cfg.model.dense_stride)
+                       cfg.model.dense_target_stride)
     val_ds = windows(val_seqs, d.val_stride, d.max_val_windows, "validation", False) if val_seqs else None
     return train_ds, val_ds
 
@@ -431,7 +431,7 @@ class Trainer:
         or the checkpoint's is left out."""
         state, ckpt_cfg, _ = read_checkpoint(path)
         ours, theirs = self.cfg.model.to_dict(), ckpt_cfg.to_dict()
-        free = ("pretrained", "dense_stride")
+        free = ("pretrained", "dense_stride", "dense_map_pretrained")
         differ = sorted(k for k in ours if k not in free and ours[k] != theirs.get(k))
         if differ:
             details = ", ".join(f"{k}: {theirs.get(k)!r} vs {ours[k]!r}" for k in differ)
@@ -486,6 +486,9 @@ class Trainer:
         save_training_checkpoint(self.out_dir / "last.pt", self.model, self.cfg, extra, training)
         if best:
             save_training_checkpoint(self.out_dir / "best.pt", self.model, self.cfg, extra, None)
+        if self.cfg.keep_checkpoints:
+            path = self.out_dir / f"step{record['step']}.pt"
+            save_training_checkpoint(path, self.model, self.cfg, extra | {"step": record["step"]}, None)
 
     def fit(self) -> TrainResult:
         cfg, info = self.cfg, self.info

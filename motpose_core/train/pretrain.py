@@ -11,11 +11,15 @@ frames, many per second. Then:
     motpose train --config config/synpick_lite.yaml --set model.pretrained=runs/pretrain_lite/trunk.pt
 
 Output folder: `trunk.pt` (the trunk's state dict, torchvision names, GroupNorm), `trunk.json` (what
-the trunk is and how it was made), `last.pt` (everything `--resume` needs: weights, optimiser, step,
-RNG), `metrics.jsonl` (training losses and the diagnostics of `eval.dense` on the test splits).
-Every file is rewritten every `checkpoint_every` steps and when the run ends or its `--minutes`
-budget runs out, so a stopped run leaves a usable trunk. With `keep_trunks` the trunk of every
-evaluation also stays as `trunk_step<N>.pt` + `trunk_step<N>.json`, to pick the step by its diagnostics.
+the trunk is and how it was made), `trunk_dense_head.pt` (the dense head, `DenseFPN` names, which the
+detector's `model.dense_map_pretrained` loads for `model.roi_map: dense`), `last.pt` (everything
+`--resume` needs: weights, optimiser, step, RNG), `metrics.jsonl` (training losses and the
+diagnostics of `eval.dense` on the test splits). Every file is rewritten every `checkpoint_every`
+steps and when the run ends or its `--minutes` budget runs out, so a stopped run leaves a usable
+trunk. With `keep_trunks` the trunk of every evaluation also stays as `trunk_step<N>.pt` +
+`trunk_step<N>.json` (+ its dense head), to pick the step by its diagnostics. `model.init_trunk`
+starts from an existing trunk (your data after the shipped trunk's); with `optim.train_trunk: false`
+only the dense head learns, fitted to that trunk as it is.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ from motpose_core.data.dataset import WindowDataset, collate_windows
 from motpose_core.data.reader import DataError
 from motpose_core.device import resolve_device
 from motpose_core.eval.dense import DenseScores
+from motpose_core.model.backbone import load_torchvision_weights
 from motpose_core.model.criterion import dense_losses
 from motpose_core.model.dense_trunk import DenseTrunk
 from motpose_core.model.preprocess import normalize_images
@@ -56,6 +61,7 @@ from motpose_core.train.pretrain_config import (
 )
 
 TRUNK, LAST_FILE, METRICS_FILE = "trunk", "last.pt", "metrics.jsonl"  # the trunk: TRUNK.pt + TRUNK.json
+DENSE_HEAD_SUFFIX = "_dense_head.pt"  # the dense head beside each trunk file
 
 
 @dataclass
@@ -120,9 +126,9 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, minutes: float | None = 
     dtype = autocast_dtype(cfg.optim.precision, device)
     catalog = load_catalog(cfg.data.catalog)
     seed_everything(cfg.seed)
-    model = DenseTrunk(cfg.model.backbone, cfg.model.backbone_norm, cfg.model.backbone_stages,
-                       catalog.num_classes).to(device)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+    model = _model(cfg, catalog).to(device)
+    trained = [param for param in model.parameters() if param.requires_grad]
+    optimizer = torch.optim.AdamW(trained, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
     step = _resume(out / LAST_FILE, cfg, model, optimizer) if resume else 0
     train_set = _train_set(cfg, catalog)
     if len(train_set) < cfg.optim.batch_size:
@@ -167,6 +173,19 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, minutes: float | None = 
     bar.close()
     _save(out, cfg, model, optimizer, step, diagnostics)
     return PretrainResult(out, step, out / f"{TRUNK}.pt", diagnostics)
+
+
+def _model(cfg: PretrainConfig, catalog: ObjectCatalog) -> DenseTrunk:
+    """The trunk + dense head; the trunk loaded from `model.init_trunk` and frozen without `train_trunk`."""
+    m = cfg.model
+    model = DenseTrunk(m.backbone, m.backbone_norm, m.backbone_stages, catalog.num_classes)
+    if m.init_trunk is not None:
+        try:
+            load_torchvision_weights(model.body, m.init_trunk)
+        except (FileNotFoundError, ValueError) as exc:
+            raise ConfigError(f"{cfg.source}: model.init_trunk: {exc}") from exc
+    model.body.requires_grad_(cfg.optim.train_trunk)
+    return model
 
 
 def _train_set(cfg: PretrainConfig, catalog: ObjectCatalog) -> WindowDataset:
@@ -230,7 +249,7 @@ def _train_step(model: DenseTrunk, optimizer: torch.optim.Optimizer, scaler: tor
     scaler.scale(total).backward()
     if cfg.optim.clip > 0:
         scaler.unscale_(optimizer)
-        nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.clip)
+        nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], cfg.optim.clip)
     scaler.step(optimizer)
     scaler.update()
     return {k: float(v.detach()) for k, v in losses.items()} | {"loss": float(total.detach())}
@@ -264,14 +283,17 @@ def _save(out: Path, cfg: PretrainConfig, model: DenseTrunk, optimizer: torch.op
 
 def _write_trunk(out: Path, name: str, cfg: PretrainConfig, model: DenseTrunk, step: int,
                  diagnostics: dict[str, Any] | None) -> None:
-    """Write the trunk as `out/<name>.pt` (torchvision names) and its description as `<name>.json`."""
-    trunk = {k: v.detach().cpu().contiguous() for k, v in model.body.state_dict().items()}
-    weights = out / f"{name}.pt"
-    _replace(weights, lambda path: torch.save(trunk, path))
+    """Write the trunk as `out/<name>.pt` (torchvision names), its dense head as
+    `<name>_dense_head.pt` (DenseFPN names) and their description as `<name>.json`."""
+    weights, head = out / f"{name}.pt", out / f"{name}{DENSE_HEAD_SUFFIX}"
+    for module, path in ((model.body, weights), (model.fpn, head)):
+        state = {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
+        _replace(path, lambda partial, state=state: torch.save(state, partial))
     info = {"backbone": cfg.model.backbone, "backbone_norm": cfg.model.backbone_norm,
             "backbone_stages": cfg.model.backbone_stages, "image_size": list(cfg.model.image_size),
             "step": step, "steps": cfg.optim.steps, "data_root": cfg.data.root,
-            "train_splits": cfg.data.train_splits, "diagnostics": diagnostics,
+            "train_splits": cfg.data.train_splits, "init_trunk": cfg.model.init_trunk,
+            "train_trunk": cfg.optim.train_trunk, "dense_head": str(head), "diagnostics": diagnostics,
             "use": f"model.pretrained: {weights} with backbone {cfg.model.backbone}, "
                    f"backbone_norm group, backbone_stages {cfg.model.backbone_stages}"}
     _replace(out / f"{name}.json", lambda path: path.write_text(json.dumps(info, indent=2) + "\n"))

@@ -45,6 +45,9 @@ class PretrainModel:
     backbone_norm: str = "group"  # a trunk trained from scratch needs trainable norms
     backbone_stages: int = 3
     image_size: tuple[int, int] = (320, 240)  # (W, H) the images are resized to
+    # start the trunk from this trunk file (a `motpose pretrain` trunk.pt, e.g. models/trunk_lite.pt)
+    # instead of from scratch; the dense head starts fresh
+    init_trunk: str | None = None
 
 
 @dataclass
@@ -56,6 +59,7 @@ class PretrainOptim:
     warmup_steps: int = 100  # linear warm-up, then cosine decay to 1 % of lr at `steps`
     clip: float = 1.0  # gradient-norm clipping; 0 = off
     precision: str = "auto"  # auto | fp32 | bf16 | fp16 (motpose_core.precision)
+    train_trunk: bool = True  # false: the trunk stays as model.init_trunk loads it; only the head learns
 
 
 @dataclass
@@ -113,6 +117,13 @@ def _validate(cfg: PretrainConfig) -> None:
               f"normalises nothing), got {m.backbone_norm!r}")
     if m.backbone_stages not in BACKBONE_STAGES:
         fail_field(src, "model.backbone_stages", f"must be 3 or 4, got {m.backbone_stages!r}")
+    if m.init_trunk is not None and not (isinstance(m.init_trunk, str) and m.init_trunk):
+        fail_field(src, "model.init_trunk", f"must be a trunk file path or null, got {m.init_trunk!r}")
+    if not isinstance(o.train_trunk, bool):
+        fail_field(src, "optim.train_trunk", f"must be true or false, got {o.train_trunk!r}")
+    if not o.train_trunk and m.init_trunk is None:
+        fail_field(src, "optim.train_trunk", "false needs model.init_trunk (a head fitted to a random "
+                   "trunk that never learns is no use)")
     if min(m.image_size) < DENSE_STRIDE:
         fail_field(src, "model.image_size",
                    f"must be at least {DENSE_STRIDE} pixels each way, got {list(m.image_size)}")
