@@ -1,5 +1,5 @@
-"""`motpose pretrain`: the config's validation, the dense diagnostics (Kabsch rotation, accuracy,
-coordinate L1), a tiny run that learns, resume and the time budget, and the trunk it writes loading
+"""`motpose pretrain`: the config's validation, the dense diagnostics (Kabsch and PnP rotation,
+accuracy, coordinate L1), a tiny run that learns, resume and the time budget, and the trunk it writes loading
 into MOTPose through `model.pretrained` (and refused by a frozen-BatchNorm config)."""
 
 from __future__ import annotations
@@ -113,6 +113,8 @@ def test_dense_scores_of_exact_turned_and_zero_predictions(generated):
     assert summary["fg_accuracy"] == 1.0 and summary["coord_l1"] == 0.0
     assert summary["coord_l1_predict_zero"] > 0.1
     assert summary["rotation_median_deg"] < 0.5 and summary["rotation_half_turns_under_30deg"] == 1.0
+    # the true points at their own pixels: PnP without depth recovers the pose as well
+    assert summary["pnp_half_turns_median_deg"] < 1.0 and summary["pnp_half_turns_under_30deg"] == 1.0
 
     # Every object's metric points turned 90 deg about its z axis: the fit sees that turn, which is
     # not one of a box's half turns.
@@ -126,6 +128,7 @@ def test_dense_scores_of_exact_turned_and_zero_predictions(generated):
     turned.add(frame, labels, turned_coords, targets, CATALOG, min_visib=0.0)
     assert turned.summary()["rotation_median_deg"] == pytest.approx(90.0, abs=0.5)
     assert turned.summary()["rotation_half_turns_median_deg"] == pytest.approx(90.0, abs=0.5)
+    assert turned.summary()["pnp_half_turns_median_deg"] == pytest.approx(90.0, abs=1.0)
 
     zero = DenseScores()
     background = np.full_like(labels, CATALOG.num_classes)
@@ -133,6 +136,7 @@ def test_dense_scores_of_exact_turned_and_zero_predictions(generated):
     summary = zero.summary()
     assert summary["fg_accuracy"] == 0.0 and summary["coord_l1"] == summary["coord_l1_predict_zero"]
     assert summary["rotation_median_deg"] == np.inf and summary["rotation_half_turns_under_30deg"] == 0.0
+    assert summary["pnp_half_turns_median_deg"] == np.inf and summary["pnp_half_turns_under_30deg"] == 0.0
 
 
 def test_tiny_pretraining_learns_and_writes_a_trunk_mot_pose_loads(generated, tmp_path):

@@ -40,9 +40,10 @@ def dense_grid_size(image_size: tuple[int, int], stride: int) -> tuple[int, int]
     return math.ceil(image_size[0] / stride), math.ceil(image_size[1] / stride)
 
 
-def _sample_pixels(frame: Frame, image_size: tuple[int, int], stride: int) -> tuple[np.ndarray, np.ndarray]:
-    """On-disk pixel columns (w,) and rows (h,) nearest to the cell centres."""
-    w, h = dense_grid_size(image_size, stride)
+def cell_pixels(frame: Frame, grid: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """A (w, h) grid over the frame -> the on-disk pixel columns (w,) and rows (h,) nearest to the cell
+    centres: the pixels whose depth and masks give the cells' targets."""
+    w, h = grid
     w0, h0 = frame.image_size
     us = np.clip(np.rint((np.arange(w) + 0.5) / w * w0 - 0.5), 0, w0 - 1).astype(np.int64)
     vs = np.clip(np.rint((np.arange(h) + 0.5) / h * h0 - 0.5), 0, h0 - 1).astype(np.int64)
@@ -66,7 +67,7 @@ def dense_frame_targets(frame: Frame, image_size: tuple[int, int], stride: int,
     if catalog.num_classes > 254:
         raise ValueError(f"dense targets hold class indices as uint8: at most 254 classes, "
                          f"got {catalog.num_classes}")
-    us, vs = _sample_pixels(frame, image_size, stride)
+    us, vs = cell_pixels(frame, dense_grid_size(image_size, stride))
     depth = _checked(load_depth(frame), frame, frame.depth_path, "depth")[np.ix_(vs, us)]  # (h, w) metres
     K = np.asarray(frame.K, dtype=np.float64)
     u, v = np.meshgrid(us.astype(np.float64), vs.astype(np.float64))  # (h, w) each

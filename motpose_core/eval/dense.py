@@ -11,20 +11,27 @@ Per frame, against its dense targets (`data.dense_targets`, the same grid):
   (`eval.rotation`); predicted points that do not span a plane hold no rotation and count as
   infinitely wrong. An object counts when it is at least `min_visib` visible, has at least
   `MIN_CELLS` valid cells, is alone of its class in the frame and is not symmetric in the catalogue.
+- per object, the same without depth, as an RGB camera would have it: the pose from PnP between the
+  predicted object points and the pixels of those cells (OpenCV's EPnP in RANSAC, `PNP_REPROJECTION_PX`,
+  then Levenberg-Marquardt on the inliers), its rotation error modulo half turns; a failed PnP counts
+  as infinitely wrong.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from motpose_core.catalog import ObjectCatalog
+from motpose_core.data.dense_targets import cell_pixels
 from motpose_core.data.types import Frame
 from motpose_core.eval.rotation import rotation_error_deg, rotation_error_modulo_half_turns_deg
 
 MIN_CELLS = 6
+PNP_REPROJECTION_PX = 8.0  # RANSAC inlier threshold of the depth-free fit, in on-disk pixels
 
 
 @dataclass
@@ -38,6 +45,7 @@ class DenseScores:
     zero_error: float = 0.0
     rotation_deg: list[float] = field(default_factory=list)
     rotation_half_turns_deg: list[float] = field(default_factory=list)
+    pnp_half_turns_deg: list[float] = field(default_factory=list)
 
     def add(self, frame: Frame, labels: np.ndarray, coords: np.ndarray, targets: dict[str, np.ndarray],
             catalog: ObjectCatalog, min_visib: float) -> None:
@@ -52,6 +60,8 @@ class DenseScores:
         self.zero_error += float(np.abs(goal[valid]).mean(axis=1).sum())
         ids = [o.obj_id for o in frame.objects]
         symmetric = set(catalog.symmetric_ids())
+        us, vs = cell_pixels(frame, (true.shape[1], true.shape[0]))  # (w,), (h,)
+        pixels = np.stack(np.meshgrid(us, vs), axis=-1).astype(np.float64)  # (h, w, 2) as (u, v)
         for obj in frame.objects:
             if obj.visib_fract < min_visib or ids.count(obj.obj_id) > 1 or obj.obj_id in symmetric:
                 continue
@@ -59,6 +69,9 @@ class DenseScores:
             if cells.sum() < MIN_CELLS:
                 continue
             half = catalog[obj.obj_id].size_m / 2.0  # (3,)
+            R_pnp = pnp_rotation(coords[cells] * half, pixels[cells], frame.K)
+            self.pnp_half_turns_deg.append(np.inf if R_pnp is None else float(
+                rotation_error_modulo_half_turns_deg(R_pnp[None], obj.R[None])[0]))
             rotation = fitted_rotation(coords[cells] * half, goal[cells] * half)
             if rotation is None:
                 self.rotation_deg.append(np.inf)
@@ -72,15 +85,18 @@ class DenseScores:
         def median(values: list[float]) -> float:
             return float(np.median(values)) if values else float("nan")
 
-        half_turns = np.asarray(self.rotation_half_turns_deg)
-        under_30 = float((half_turns < 30.0).mean()) if half_turns.size else 0.0
+        def under_30(values: list[float]) -> float:
+            return float((np.asarray(values) < 30.0).mean()) if values else 0.0
+
         return {"fg_accuracy": self.fg_correct / max(self.fg_cells, 1),
                 "coord_l1": self.coord_error / max(self.coord_cells, 1),
                 "coord_l1_predict_zero": self.zero_error / max(self.coord_cells, 1),
                 "objects": len(self.rotation_deg),
                 "rotation_median_deg": median(self.rotation_deg),
                 "rotation_half_turns_median_deg": median(self.rotation_half_turns_deg),
-                "rotation_half_turns_under_30deg": under_30}
+                "rotation_half_turns_under_30deg": under_30(self.rotation_half_turns_deg),
+                "pnp_half_turns_median_deg": median(self.pnp_half_turns_deg),
+                "pnp_half_turns_under_30deg": under_30(self.pnp_half_turns_deg)}
 
 
 def fitted_rotation(predicted: np.ndarray, true: np.ndarray) -> np.ndarray | None:
@@ -94,3 +110,24 @@ def fitted_rotation(predicted: np.ndarray, true: np.ndarray) -> np.ndarray | Non
         return None
     rotation, _ = Rotation.align_vectors(a, b)
     return rotation.as_matrix()
+
+
+def pnp_rotation(points: np.ndarray, pixels: np.ndarray, K: np.ndarray) -> np.ndarray | None:
+    """(n, 3) predicted object points (metres) seen at (n, 2) pixels through K -> the (3, 3) rotation of
+    the pose PnP fits (object to camera), or None when PnP finds none in front of the camera."""
+    object_pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 1, 3)
+    image_pts = np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
+    K = np.asarray(K, dtype=np.float64)
+    try:
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(object_pts, image_pts, K, None, flags=cv2.SOLVEPNP_EPNP,
+                                                     reprojectionError=PNP_REPROJECTION_PX,
+                                                     iterationsCount=100)
+        if not ok or inliers is None or len(inliers) < 4:
+            return None
+        kept = inliers[:, 0]
+        rvec, tvec = cv2.solvePnPRefineLM(object_pts[kept], image_pts[kept], K, None, rvec, tvec)
+    except cv2.error:
+        return None
+    if not (np.all(np.isfinite(rvec)) and np.isfinite(tvec[2, 0]) and tvec[2, 0] > 0):
+        return None
+    return cv2.Rodrigues(rvec)[0]

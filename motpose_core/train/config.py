@@ -65,6 +65,9 @@ class OptimConfig:
 
     lr: float = 1e-4
     lr_backbone: float = 1e-5  # DETR trains the backbone at a tenth of the lr
+    # lr of the pose path (a deviation): the RoI reader (model.roi), the keypoint MLP and the pose heads,
+    # which learn from the keypoint and pose losses alone; null = lr
+    lr_pose: float | None = None
     weight_decay: float = 1e-4
     epochs: int = 150
     batch_size: int = 4  # windows per step and per process; frames per step = batch_size * window
@@ -268,6 +271,8 @@ def _validate(cfg: TrainConfig) -> None:
                         d.max_val_windows), ("optim.steps_per_epoch", o.steps_per_epoch)):
         if value is not None and value < 1:
             fail_field(src, name, f"must be >= 1 or null, got {value}")
+    if o.lr_pose is not None and not o.lr_pose > 0:
+        fail_field(src, "optim.lr_pose", f"must be a positive number or null, got {o.lr_pose}")
     for name, value in (("optim.lr", o.lr), ("optim.gamma", o.gamma), ("optim.eps", o.eps)):
         if not value > 0:
             fail_field(src, name, f"must be a positive number, got {value}")

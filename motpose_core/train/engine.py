@@ -4,8 +4,9 @@
 `optim.steps_per_epoch` steps), a validation pass (loss terms, plus whatever `validate_fn` returns),
 `last.pt` every epoch (with `keep_checkpoints` also `step<N>.pt`) and `best.pt` when the monitored
 metric improves, early stopping after `optim.patience` epochs without improvement, one JSON line per
-epoch (and every `log_every` steps) in `metrics.jsonl`. Checkpoints are `motpose_core.checkpoint` files (loadable for inference) with a
-`training` entry (optimiser, scheduler, grad scaler, RNG states, epoch) for `resume`.
+epoch (and every `log_every` steps) in `metrics.jsonl`. Checkpoints are `motpose_core.checkpoint`
+files (loadable for inference) with a `training` entry (optimiser, scheduler, grad scaler, RNG
+states, epoch) for `resume`.
 Under torchrun every process trains on its shard (DistributedSampler) inside DistributedDataParallel;
 rank 0 alone writes files.
 """
@@ -46,6 +47,7 @@ MAIN_TERMS = ("loss", "loss_ce", "loss_bbox", "loss_giou", "loss_kp", "loss_cr",
               "loss_dense_coords", "class_error")
 DENSE_HEAD_PREFIX = "dense_head."  # the training-only dense head (model.dense_stride)
 BACKBONE_PREFIX = "backbone.body."  # the ResNet trunk; its 1x1 projection trains at the full lr
+POSE_PREFIXES = ("roi.", "heads.keypoint_embed.", "pose_heads.")  # the pose path of optim.lr_pose
 
 
 @dataclass
@@ -80,12 +82,21 @@ def build_criterion(cfg: TrainConfig, catalog) -> SetCriterion:
 
 
 def build_optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
-    """AdamW with two parameter groups: the ResNet trunk at lr_backbone, the rest at lr (DETR)."""
-    backbone, rest = [], []
+    """AdamW with parameter groups: the ResNet trunk at lr_backbone, the rest at lr (DETR); with
+    `lr_pose` the pose path (POSE_PREFIXES) at that lr."""
+    backbone, pose, rest = [], [], []
     for name, param in model.named_parameters():
-        if param.requires_grad:
-            (backbone if name.startswith(BACKBONE_PREFIX) else rest).append(param)
+        if not param.requires_grad:
+            continue
+        if name.startswith(BACKBONE_PREFIX):
+            backbone.append(param)
+        elif cfg.optim.lr_pose is not None and name.startswith(POSE_PREFIXES):
+            pose.append(param)
+        else:
+            rest.append(param)
     groups = [{"params": rest, "lr": cfg.optim.lr}]
+    if pose:
+        groups.append({"params": pose, "lr": cfg.optim.lr_pose})
     if backbone and cfg.optim.lr_backbone > 0:
         groups.append({"params": backbone, "lr": cfg.optim.lr_backbone})
     elif backbone:
