@@ -1,6 +1,7 @@
-"""`model.roi_map: dense`: the RoI reader samples the geometry of a DenseFPN head (normalised object
-coordinates + foreground), which runs at inference too, is trained only by the dense losses, loads a
-`motpose pretrain` dense head, survives export, and whose config errors name the field."""
+"""`model.roi_map: dense` / `both`: the RoI reader samples the geometry of a DenseFPN head (normalised
+object coordinates + foreground; with both beside layer2's channels), which runs at inference too, is
+trained only by the dense losses, loads a `motpose pretrain` dense head, survives export, and whose
+config errors name the field."""
 
 from __future__ import annotations
 
@@ -23,9 +24,9 @@ from motpose_core.train.config import ConfigError, load_train_config
 DENSE_KEYS = ("dense_logits", "dense_coords")
 
 
-def _model(**overrides) -> MOTPose:
+def _model(roi_map: str = "dense", **overrides) -> MOTPose:
     torch.manual_seed(0)
-    return MOTPose(tiny_cfg(roi_features=True, roi_map="dense", backbone_norm="group", **overrides))
+    return MOTPose(tiny_cfg(roi_features=True, roi_map=roi_map, backbone_norm="group", **overrides))
 
 
 def _wake_roi(model: MOTPose) -> None:
@@ -45,9 +46,10 @@ def test_geometry_map_is_coordinates_and_foreground_probability() -> None:
     assert geometry[0, 3, 1, 2] == pytest.approx(0.75)
 
 
-def test_the_head_runs_at_inference_and_the_roi_reads_it() -> None:
-    model = _model()
-    assert isinstance(model.dense_head, DenseFPN) and model.roi.reduce.in_channels == 4
+@pytest.mark.parametrize(("roi_map", "channels"), [("dense", 4), ("both", 128 + 4)])  # resnet18 layer2: 128
+def test_the_head_runs_at_inference_and_the_roi_reads_it(roi_map: str, channels: int) -> None:
+    model = _model(roi_map)
+    assert isinstance(model.dense_head, DenseFPN) and model.roi.reduce.in_channels == channels
     images, K = torch.rand(2, 3, 3, 48, 64), camera()
     model.train()
     out = model(images, K)
@@ -108,6 +110,7 @@ def test_a_pretrained_head_loads_and_export_keeps_it(tmp_path: Path) -> None:
     ({"roi_map": "dense"}, "roi_map"),  # needs roi_features
     ({"roi_map": "dense", "roi_features": True, "dense_stride": 8}, "dense_stride"),
     ({"dense_map_pretrained": "head.pt", "roi_features": True}, "dense_map_pretrained"),
+    ({"roi_map": "both", "roi_features": True, "dense_stride": 8}, "dense_stride"),
 ])
 def test_model_config_errors_name_the_field(overrides, field) -> None:
     with pytest.raises(ValueError, match=field):

@@ -19,7 +19,7 @@ from typing import Any
 BACKBONES = ("resnet18", "resnet34", "resnet50")
 BACKBONE_NORMS = ("frozen_bn", "group")
 BACKBONE_STAGES = (3, 4)
-ROI_MAPS = ("layer2", "dense")  # what the RoI reader samples (roi_map)
+ROI_MAPS = ("layer2", "dense", "both")  # what the RoI reader samples (roi_map)
 
 
 @dataclass
@@ -69,10 +69,10 @@ class ModelConfig:
     # convergence aid (not in the paper): every query's embedding also reads a grid sampled from the
     # stride-8 map inside its box (model.roi), the layout inside the object that attention pools away
     roi_features: bool = False
-    # what model.roi samples: "layer2" (the trunk's stride-8 map) or "dense" (a deviation, for
+    # what model.roi samples: "layer2" (the trunk's stride-8 map), "dense" (a deviation, for
     # roi_features): the geometry of a DenseFPN head (model.dense_head), normalised object coordinates
     # and foreground probability per stride-8 cell, run at inference too and trained by the dense
-    # losses (criterion dense_cls / dense_coords)
+    # losses (criterion dense_cls / dense_coords), or "both" (layer2's channels and the geometry's)
     roi_map: str = "layer2"
     # the DenseFPN weights of roi_map "dense" at the start: a `motpose pretrain` trunk_dense_head.pt
     # (written beside the trunk that `pretrained` loads); null = a fresh head
@@ -104,8 +104,13 @@ class ModelConfig:
     @property
     def dense_target_stride(self) -> int:
         """Stride of the per-pixel targets the dense losses need: dense_stride's head, or the stride-8
-        DenseFPN of roi_map "dense"; 0 = no dense head."""
-        return 8 if self.roi_map == "dense" else self.dense_stride
+        DenseFPN of roi_map "dense" / "both"; 0 = no dense head."""
+        return 8 if self.geometry_head else self.dense_stride
+
+    @property
+    def geometry_head(self) -> bool:
+        """The RoI reader samples the DenseFPN's geometry (roi_map "dense" or "both")."""
+        return self.roi_map != "layer2"
 
     @property
     def backbone_stride(self) -> int:
@@ -150,15 +155,16 @@ class ModelConfig:
                   f"{self.backbone_stride}, got {self.dense_stride!r}")
         if self.roi_map not in ROI_MAPS:
             _fail(where, "roi_map", f"must be one of {', '.join(ROI_MAPS)}, got {self.roi_map!r}")
-        if self.roi_map == "dense" and not self.roi_features:
-            _fail(where, "roi_map", "dense needs roi_features: true (the RoI reader samples the dense map)")
-        if self.roi_map == "dense" and self.dense_stride:
-            _fail(where, "dense_stride", f"must be 0 with roi_map dense (its head is the dense head), "
-                  f"got {self.dense_stride}")
-        if self.dense_map_pretrained is not None and (self.roi_map != "dense"
+        if self.geometry_head and not self.roi_features:
+            _fail(where, "roi_map", f"{self.roi_map} needs roi_features: true (the RoI reader samples the "
+                  "dense map)")
+        if self.geometry_head and self.dense_stride:
+            _fail(where, "dense_stride", f"must be 0 with roi_map {self.roi_map} (its head is the dense "
+                  f"head), got {self.dense_stride}")
+        if self.dense_map_pretrained is not None and (not self.geometry_head
                                                       or not isinstance(self.dense_map_pretrained, str)):
-            _fail(where, "dense_map_pretrained", f"must be null, or a file path with roi_map dense, got "
-                  f"{self.dense_map_pretrained!r}")
+            _fail(where, "dense_map_pretrained", f"must be null, or a file path with roi_map dense / both, "
+                  f"got {self.dense_map_pretrained!r}")
         if self.temporal_fusion and self.window < 2:
             _fail(where, "window", f"must be >= 2 with temporal_fusion, got {self.window}")
         for name in ("f_train", "depth_prior", "tefm_norm_init", "rotation_init_norm"):

@@ -30,7 +30,8 @@ A disabled module is the identity; with no past frame the result is the single-f
     of the backbone map of that stride (a training aid; inference never runs the head). With
     `roi_map: dense` the dense head is a `DenseFPN` on layer2 + the last stage that runs at inference
     too: the RoI reader samples its geometry (coordinates + foreground, detached, so only the dense
-    losses train it), and in training mode its dense_logits / dense_coords are output as above.
+    losses train it; with `both`, beside layer2's channels), and in training mode its dense_logits /
+    dense_coords are output as above.
 """
 
 from __future__ import annotations
@@ -72,8 +73,9 @@ class MOTPose(nn.Module):
             self.query_embed = nn.Embedding(cfg.num_queries, d)
         self.heads = DetectionHeads(d, cfg.num_classes, cfg.keypoints_in_box)
         self.pose_heads = PoseHeads(d, cfg.depth_prior, cfg.rotation_from_embedding, cfg.rotation_init_norm)
-        geometry = cfg.roi_map == "dense"
-        roi_channels = GEOMETRY_CHANNELS if geometry else self.backbone.body.stride8_channels
+        geometry = cfg.geometry_head
+        roi_channels = {"layer2": self.backbone.body.stride8_channels, "dense": GEOMETRY_CHANNELS,
+                        "both": self.backbone.body.stride8_channels + GEOMETRY_CHANNELS}[cfg.roi_map]
         self.roi = RoIFeatures(roi_channels, d) if cfg.roi_features else None
         self.tefm = TEFM(d, cfg.nheads, cfg.dropout, cfg.tefm_norm_init) if cfg.use_tefm else None
         self.tofm_keypoints = TOFM(64, d, cfg.nheads, cfg.dropout) if cfg.use_tofm_keypoints else None
@@ -108,11 +110,13 @@ class MOTPose(nn.Module):
         outputs join them (`_pixel_outputs`)."""
         normalized = normalize_images(images)
         pixel_head = dense_outputs and self.training and self.dense_head is not None
-        if self.cfg.roi_map == "dense":
+        if self.cfg.geometry_head:
             # (M, d, h, w), (M, C2, h8, w8), (M, C, h, w)
             features, fine, last = self.backbone.forward_maps(normalized)
             logits, coords = self.dense_head(fine, last)  # (M, h8, w8, C+1), (M, h8, w8, 3)
-            fine = geometry_map(logits, coords).detach()  # (M, 4, h8, w8): what the RoI reader samples
+            geometry = geometry_map(logits, coords).detach()  # (M, 4, h8, w8)
+            # what the RoI reader samples: (M, 4, h8, w8), or with "both" (M, C2 + 4, h8, w8)
+            fine = geometry if self.cfg.roi_map == "dense" else torch.cat([fine, geometry.to(fine.dtype)], 1)
             pixel = {"dense_logits": logits, "dense_coords": coords} if pixel_head else {}
         else:
             if self.roi is None and not (pixel_head and self.cfg.dense_stride == 8):
@@ -145,7 +149,7 @@ class MOTPose(nn.Module):
                  reference: torch.Tensor | None) -> torch.Tensor:
         """Decoder outputs (L, M, N, d) plus, with `roi_features`, the RoI features of the boxes
         they predict on the stride-8 map (M, C2, h8, w8) (with roi_map dense the geometry map
-        (M, 4, h8, w8))."""
+        (M, 4, h8, w8), with both their channels side by side)."""
         if self.roi is None:
             return hs
         return hs + self.roi(fine, self.heads.boxes(hs, reference))

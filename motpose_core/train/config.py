@@ -296,9 +296,9 @@ def _validate(cfg: TrainConfig) -> None:
     dense = [key for key in ("dense_cls", "dense_coords") if getattr(lo.weights, key) > 0]
     if dense and not cfg.model.dense_target_stride:
         fail_field(src, f"loss.weights.{dense[0]}", "needs model.dense_stride > 0 or model.roi_map: dense "
-                   "(the dense head it trains)")
+                   "/ both (the dense head it trains)")
     if cfg.model.dense_target_stride and not dense:
-        field_name = "model.roi_map" if cfg.model.roi_map == "dense" else "model.dense_stride"
+        field_name = "model.roi_map" if cfg.model.geometry_head else "model.dense_stride"
         fail_field(src, field_name, "needs loss.weights.dense_cls or dense_coords > 0 (the losses "
                    "that train the dense head)")
     if cfg.model.query_selection and lo.weights.enc_cls <= 0:
