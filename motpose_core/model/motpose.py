@@ -108,22 +108,8 @@ class MOTPose(nn.Module):
         class head, and without `dense_outputs` unless query selection needs them) and the
         reference boxes (M, N, 4) or None. With `dense_outputs` in training mode the dense head's
         outputs join them (`_pixel_outputs`)."""
-        normalized = normalize_images(images)
         pixel_head = dense_outputs and self.training and self.dense_head is not None
-        if self.cfg.geometry_head:
-            # (M, d, h, w), (M, C2, h8, w8), (M, C, h, w)
-            features, fine, last = self.backbone.forward_maps(normalized)
-            logits, coords = self.dense_head(fine, last)  # (M, h8, w8, C+1), (M, h8, w8, 3)
-            geometry = geometry_map(logits, coords).detach()  # (M, 4, h8, w8)
-            # what the RoI reader samples: (M, 4, h8, w8), or with "both" (M, C2 + 4, h8, w8)
-            fine = geometry if self.cfg.roi_map == "dense" else torch.cat([fine, geometry.to(fine.dtype)], 1)
-            pixel = {"dense_logits": logits, "dense_coords": coords} if pixel_head else {}
-        else:
-            if self.roi is None and not (pixel_head and self.cfg.dense_stride == 8):
-                features, fine = self.backbone(normalized), None  # (M, d, h, w)
-            else:
-                features, fine = self.backbone.forward_with_stride8(normalized)  # ..., (M, C2, h8, w8)
-            pixel = self._pixel_outputs(features, fine) if pixel_head else {}
+        features, fine, pixel = self._backbone_maps(normalize_images(images), pixel_head)
         pos = self.position(features)
         if not self.cfg.query_selection:
             hs, memory = self.transformer(features, pos, self.query_embed.weight)  # learned queries
@@ -138,6 +124,23 @@ class MOTPose(nn.Module):
         tgt, query_pos, reference = self.query_selection(memory_grid, dense["enc_logits"], dense["enc_boxes"])
         hs = self.transformer.decode(tgt, memory, pos, query_pos)
         return self._add_roi(hs, fine, reference), dense, reference
+
+    def _backbone_maps(self, normalized: torch.Tensor, pixel_head: bool
+                       ) -> tuple[torch.Tensor, torch.Tensor | None, dict[str, torch.Tensor]]:
+        """Normalised images (M, 3, H, W) -> the projected map (M, d, h, w), the map the RoI reader
+        samples (layer2's (M, C2, h8, w8); with roi_map dense the geometry (M, 4, h8, w8), with both
+        (M, C2 + 4, h8, w8); None when nothing needs it) and, with `pixel_head`, the dense outputs."""
+        if not self.cfg.geometry_head:
+            if self.roi is None and not (pixel_head and self.cfg.dense_stride == 8):
+                features, fine = self.backbone(normalized), None
+            else:
+                features, fine = self.backbone.forward_with_stride8(normalized)  # ..., (M, C2, h8, w8)
+            return features, fine, self._pixel_outputs(features, fine) if pixel_head else {}
+        features, fine, last = self.backbone.forward_maps(normalized)  # ..., (M, C, h, w)
+        logits, coords = self.dense_head(fine, last)  # (M, h8, w8, C+1), (M, h8, w8, 3)
+        geometry = geometry_map(logits, coords).detach()  # (M, 4, h8, w8)
+        sampled = geometry if self.cfg.roi_map == "dense" else torch.cat([fine, geometry.to(fine.dtype)], 1)
+        return features, sampled, {"dense_logits": logits, "dense_coords": coords} if pixel_head else {}
 
     def _pixel_outputs(self, features: torch.Tensor, fine: torch.Tensor | None) -> dict[str, torch.Tensor]:
         """The dense head's "dense_logits" (M, h, w, C+1) and "dense_coords" (M, h, w, 3) on the map of
