@@ -345,6 +345,9 @@ def test_replay_through_node_runs_on_the_environments_domain(checkpoint, tmp_pat
             node_ready(self)
             assert wait_until(lambda: heard.subscription.get_publisher_count() > 0, OUTPUT_S), \
                 "the listener on ROS_DOMAIN_ID never discovered the replayed node"
+            # DDS matches the two ends separately: the node's writer may learn of this reader a moment
+            # after the reader learned of it (CI once heard 0 of 4 frames after the check above)
+            time.sleep(1.0)
 
         monkeypatch.setattr(NodeRunner, "wait_ready", ready_and_heard)
         res = replay(bag, ReplaySettings(checkpoint, score_threshold=0.0), out=tmp_path / "out",
