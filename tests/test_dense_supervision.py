@@ -196,6 +196,8 @@ def test_checkpoints_without_the_head_load_and_with_it_infer_the_same(tmp_path: 
     ({"dense_stride": 8}, {}, "model.dense_stride"),  # needs a dense loss weight
     ({"dense_stride": 16}, {"dense_coords": 1.0}, "dense_stride"),  # 16 needs backbone_stages 3
     ({"dense_stride": 4}, {"dense_coords": 1.0}, "dense_stride"),
+    ({"roi_features": True, "roi_map": "dense"}, {}, "model.roi_map"),  # its head needs a dense loss weight
+    ({"roi_features": True}, {"dense_cls": 1.0}, "loss.weights.dense_cls"),  # layer2: no dense head
 ])
 def test_config_errors_name_the_field(tmp_path: Path, model, weights, field) -> None:
     path = tmp_path / "bad.yaml"

@@ -19,7 +19,7 @@ from motpose_core.export import export_checkpoint
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.dense_head import DenseFPN, geometry_map
 from motpose_core.model.motpose import MOTPose
-from motpose_core.train.config import ConfigError, load_train_config
+from motpose_core.train.config import load_train_config
 
 DENSE_KEYS = ("dense_logits", "dense_coords")
 
@@ -117,16 +117,8 @@ def test_model_config_errors_name_the_field(overrides, field) -> None:
         ModelConfig(**overrides)
 
 
-@pytest.mark.parametrize(("model", "weights", "field"), [
-    ({"roi_features": True, "roi_map": "dense"}, {}, "model.roi_map"),  # needs a dense loss weight
-    ({"roi_features": True}, {"dense_cls": 1.0}, "loss.weights.dense_cls"),  # no dense head
-])
-def test_train_config_needs_the_dense_losses(tmp_path: Path, model, weights, field) -> None:
-    path = tmp_path / "bad.yaml"
-    path.write_text(yaml.safe_dump(tiny_config(tmp_path, model=model, loss={"weights": weights})))
-    with pytest.raises(ConfigError) as err:
-        load_train_config(path)
-    assert str(path) in str(err.value) and field in str(err.value)
+def test_train_config_with_a_dense_loss_trains_the_head_on_stride_8_targets(tmp_path: Path) -> None:
+    # (the configs refused without the dense losses: test_dense_supervision's config-error cases)
     good = tmp_path / "good.yaml"
     good.write_text(yaml.safe_dump(tiny_config(tmp_path, model={"roi_features": True, "roi_map": "dense"},
                                                loss={"weights": {"dense_coords": 1.0}})))

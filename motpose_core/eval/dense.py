@@ -69,10 +69,11 @@ class DenseScores:
             if cells.sum() < MIN_CELLS:
                 continue
             half = catalog[obj.obj_id].size_m / 2.0  # (3,)
-            R_pnp = pnp_rotation(coords[cells] * half, pixels[cells], frame.K)
+            points = coords[cells] * half  # (n, 3) predicted object points in metres
+            R_pnp = pnp_rotation(points, pixels[cells], frame.K)
             self.pnp_half_turns_deg.append(np.inf if R_pnp is None else float(
                 rotation_error_modulo_half_turns_deg(R_pnp[None], obj.R[None])[0]))
-            rotation = fitted_rotation(coords[cells] * half, goal[cells] * half)
+            rotation = fitted_rotation(points, goal[cells] * half)
             if rotation is None:
                 self.rotation_deg.append(np.inf)
                 self.rotation_half_turns_deg.append(np.inf)

@@ -249,7 +249,7 @@ def _train_step(model: DenseTrunk, optimizer: torch.optim.Optimizer, scaler: tor
     scaler.scale(total).backward()
     if cfg.optim.clip > 0:
         scaler.unscale_(optimizer)
-        nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], cfg.optim.clip)
+        nn.utils.clip_grad_norm_(optimizer.param_groups[0]["params"], cfg.optim.clip)  # the trained ones
     scaler.step(optimizer)
     scaler.update()
     return {k: float(v.detach()) for k, v in losses.items()} | {"loss": float(total.detach())}
