@@ -369,8 +369,8 @@ def test_query_selection_model_outputs_and_every_parameter_trains():
     assert out["enc_boxes"].shape == (2, T, 3, 4, 4) and out["pred_boxes"].shape == (2, N, 4)
     assert out["frame_references"].shape == (2, T, N, 4) and not out["frame_references"].requires_grad
     assert ((out["enc_boxes"] > 0) & (out["enc_boxes"] < 1)).all()
-    hs, reference = model.encode_frames(torch.rand(3, 3, H, W))
-    assert hs.shape == (cfg.dec_layers, 3, N, D) and reference.shape == (3, N, 4)
+    hs, reference, read = model.encode_frames(torch.rand(3, 3, H, W))
+    assert hs.shape == (cfg.dec_layers, 3, N, D) and reference.shape == (3, N, 4) and read is None
     tensors = list(output_tensors({k: v for k, v in out.items() if k != "frame_outputs"}))
     for frame in out["frame_outputs"]:
         tensors += list(output_tensors(frame))
@@ -660,3 +660,40 @@ def test_roi_features_start_as_the_model_without_and_every_parameter_trains():
     assert_all_grads(model)
     with pytest.raises(ValueError, match="'roi_features'"):
         ModelConfig.from_dict({"roi_features": "yes"})
+
+
+READER = {"roi_features": True, "keypoint_reader": True, "keypoints_in_box": True}
+
+
+def test_keypoint_reader_adds_box_unit_offsets_that_only_the_keypoints_train():
+    model = MOTPose(tiny_cfg(**READER)).eval()
+    images, K = torch.rand(1, 1, 3, H, W), camera(1, 1)
+
+    def without_reader(fn):
+        reader, model.keypoint_reader = model.keypoint_reader, None
+        try:
+            return fn()
+        finally:
+            model.keypoint_reader = reader
+
+    with torch.no_grad():
+        assert torch.equal(model(images, K)["pred_keypoints"],
+                           without_reader(lambda: model(images, K)["pred_keypoints"]))  # zero last layer
+    perturb_zero_init(model)
+    with torch.no_grad():
+        out, plain = model(images, K, aux=False), without_reader(lambda: model(images, K, aux=False))
+        read = model.encode_frames(images[0])[2]  # (L, 1, N, 32, 2)
+    assert read.shape == (2, 1, N, 32, 2) and torch.equal(out["pred_boxes"], plain["pred_boxes"])
+    size = out["pred_boxes"][..., None, 2:]  # (1, N, 1, 2)
+    assert torch.allclose(out["pred_keypoints"] - plain["pred_keypoints"], size * read[-1], atol=1e-6)
+    model.train()
+    out = model(torch.rand(2, T, 3, H, W), camera())
+    weighted_sum([out["pred_logits"], out["pred_boxes"]]).backward(retain_graph=True)
+    assert all(p.grad is None for p in model.keypoint_reader.parameters())  # not the class / box losses
+    weighted_sum(output_tensors(out)).backward()
+    assert_all_grads(model)
+    for bad, field in (({"keypoint_reader": True, "keypoints_in_box": True}, "keypoint_reader"),
+                       ({"keypoint_reader": True, "roi_features": True}, "keypoint_reader"),
+                       ({"keypoint_reader": 1}, "keypoint_reader")):
+        with pytest.raises(ValueError, match=f"'{field}'"):
+            ModelConfig.from_dict(bad)

@@ -58,10 +58,11 @@ def frames(count: int) -> list[np.ndarray]:
 
 QS = {"encoder_class_head": True, "query_selection": True, "backbone_stages": 3}
 AIDS = {"keypoints_in_box": True, "rotation_from_embedding": True}
+READER = {"roi_features": True, "keypoint_reader": True, "keypoints_in_box": True}
 
 
 @pytest.mark.parametrize("overrides", [{}, {"tefm": False}, {"tofm_keypoints": False}, {"tofm_pose": False},
-                                       {"temporal_fusion": False}, QS, AIDS])
+                                       {"temporal_fusion": False}, QS, AIDS, READER])
 def test_streaming_equals_windowed_forward(catalog, overrides):
     model = random_model(tiny_cfg(**overrides))
     stream = StreamingPredictor(model, catalog, precision="fp32")  # as the reference (auto: bf16 here?)
@@ -87,23 +88,25 @@ def test_streaming_equals_windowed_forward(catalog, overrides):
 
 
 @pytest.mark.parametrize("overrides", [{}, {"tefm": False}, {"tofm_keypoints": False}, {"tofm_pose": False},
-                                       QS, AIDS])
+                                       QS, AIDS, READER])
 def test_predict_with_state_equals_frame_state(overrides):
     model = random_model(tiny_cfg(**overrides))
     emb = torch.randn(2, T, N, 32)
     reference = torch.rand(2, T, N, 4) if model.cfg.query_selection else None
     ref = (lambda frames: None) if reference is None else (lambda frames: reference[:, frames])
+    offsets = torch.randn(2, T, N, 32, 2) * 0.1 if model.cfg.keypoint_reader else None
+    read = (lambda frames: None) if offsets is None else (lambda frames: offsets[:, frames])
     K = torch.tensor(K_NP, dtype=torch.float32).expand(2, 3, 3)
-    past = model.frame_state(emb[:, :-1], ref(slice(0, -1)))
+    past = model.frame_state(emb[:, :-1], ref(slice(0, -1)), read(slice(0, -1)))
     with torch.no_grad():
         for p in (None, past):
-            out = model.predict(emb[:, -1], p, K, ref(-1), with_state=True)
-            expected = model.frame_state(emb[:, -1], ref(-1))
+            out = model.predict(emb[:, -1], p, K, ref(-1), read(-1), with_state=True)
+            expected = model.frame_state(emb[:, -1], ref(-1), read(-1))
             state = out["frame_state"]
             assert state.keys() == expected.keys()
             for key, value in expected.items():
                 assert torch.allclose(state[key], value, atol=1e-6), key
-            plain = model.predict(emb[:, -1], p, K, ref(-1))
+            plain = model.predict(emb[:, -1], p, K, ref(-1), read(-1))
             for key in COMPARED:
                 assert torch.allclose(out[key], plain[key], atol=1e-6), key
 

@@ -168,15 +168,15 @@ def test_backbone_gets_its_own_lr(tmp_path):
 def test_pose_path_gets_lr_pose(tmp_path):
     from motpose_core.model.motpose import MOTPose
 
-    model_cfg = {"roi_features": True}
+    model_cfg = {"roi_features": True, "keypoint_reader": True, "keypoints_in_box": True}
     cfg = train_config_from_dict(tiny_config(tmp_path, model=model_cfg,
                                              optim={"lr": 1e-4, "lr_backbone": 1e-5, "lr_pose": 1e-3}))
     model = MOTPose(cfg.model)
     groups = {g["lr"]: {id(p) for p in g["params"]} for g in build_optimizer(model, cfg).param_groups}
     assert sorted(groups) == [1e-5, 1e-4, 1e-3]
     pose = {id(p) for n, p in model.named_parameters()
-            if n.startswith(("roi.", "heads.keypoint_embed.", "pose_heads."))}
-    assert groups[1e-3] == pose and len(pose) > 0
+            if n.startswith(("roi.", "keypoint_reader.", "heads.keypoint_embed.", "pose_heads."))}
+    assert groups[1e-3] == pose and id(model.keypoint_reader.mlp.layers[0].weight) in pose
     assert id(model.heads.class_embed.weight) in groups[1e-4]
     plain = train_config_from_dict(tiny_config(tmp_path, model=model_cfg, optim={"lr_backbone": 1e-5}))
     assert len(build_optimizer(model, plain).param_groups) == 2  # null: the pose path at lr

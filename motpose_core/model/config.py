@@ -77,6 +77,11 @@ class ModelConfig:
     # the DenseFPN weights of roi_map "dense" at the start: a `motpose pretrain` trunk_dense_head.pt
     # (written beside the trunk that `pretrained` loads); null = a fresh head
     dense_map_pretrained: str | None = None
+    # convergence aid (not in the paper; needs roi_features and keypoints_in_box): a second reader of
+    # the map roi_map names (model.keypoint_reader) whose MLP turns the patch inside each query's box
+    # into keypoint offsets added to the keypoint head's, so the keypoint losses read the object's
+    # layout directly instead of through the embedding the class and box heads share
+    keypoint_reader: bool = False
     # convergence aid (not in the paper): a dense head (model.dense_head) on the backbone map of this
     # stride, trained per pixel to the class and normalised object coordinates (criterion dense_cls /
     # dense_coords); 0 = none. 8 = layer2's map; the backbone's output stride (16 with
@@ -142,7 +147,7 @@ class ModelConfig:
             _fail(where, "dropout", f"must be in [0, 1), got {self.dropout!r}")
         for name in ("freeze_stem", "temporal_fusion", "tefm", "tofm_keypoints", "tofm_pose",
                      "encoder_class_head", "query_selection", "keypoints_in_box",
-                     "rotation_from_embedding", "roi_features"):
+                     "rotation_from_embedding", "roi_features", "keypoint_reader"):
             if not isinstance(getattr(self, name), bool):
                 _fail(where, name, f"must be true or false, got {getattr(self, name)!r}")
         if self.query_selection and not self.encoder_class_head:
@@ -158,6 +163,9 @@ class ModelConfig:
         if self.geometry_head and not self.roi_features:
             _fail(where, "roi_map", f"{self.roi_map} needs roi_features: true (the RoI reader samples the "
                   "dense map)")
+        if self.keypoint_reader and not (self.roi_features and self.keypoints_in_box):
+            _fail(where, "keypoint_reader", "needs roi_features: true (it reads the RoI map) and "
+                  "keypoints_in_box: true (its offsets are in units of the box)")
         if self.geometry_head and self.dense_stride:
             _fail(where, "dense_stride", f"must be 0 with roi_map {self.roi_map} (its head is the dense "
                   f"head), got {self.dense_stride}")

@@ -79,11 +79,16 @@ class DetectionHeads(nn.Module):
 
     @full_precision
     def keypoints(self, emb: torch.Tensor, reference: torch.Tensor | None = None,
-                  boxes: torch.Tensor | None = None) -> torch.Tensor:
+                  boxes: torch.Tensor | None = None, read: torch.Tensor | None = None) -> torch.Tensor:
         """(..., N, d) -> (..., N, 32, 2) normalised keypoints: offsets from the image centre or from
         the centres of reference boxes (..., N, 4); with `keypoints_in_box`, from the centre of the
-        predicted box (`boxes`, computed when not given) in units of its width and height."""
+        predicted box (`boxes`, computed when not given) in units of its width and height, plus the
+        keypoint reader's offsets `read` (..., N, 32, 2) in the same units when given."""
         offsets = self.keypoint_embed(emb).unflatten(-1, (NUM_KEYPOINTS, 2))  # (..., N, 32, 2)
+        if read is not None:
+            if not self.keypoints_in_box:
+                raise ValueError("the keypoint reader's offsets need keypoints_in_box")
+            offsets = offsets + read.float()
         if self.keypoints_in_box:
             boxes = self.boxes(emb, reference) if boxes is None else boxes
             return boxes[..., None, :2] + boxes[..., None, 2:] * offsets
@@ -91,13 +96,15 @@ class DetectionHeads(nn.Module):
         return centre + offsets
 
     @full_precision
-    def forward(self, emb: torch.Tensor, reference: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """Embeddings (..., N, d), with query selection their reference boxes (..., N, 4) cxcywh."""
+    def forward(self, emb: torch.Tensor, reference: torch.Tensor | None = None,
+                read: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Embeddings (..., N, d), with query selection their reference boxes (..., N, 4) cxcywh, with
+        the keypoint reader its offsets (..., N, 32, 2)."""
         boxes = self.boxes(emb, reference)
         return {
             "pred_logits": self.class_embed(emb),
             "pred_boxes": boxes,
-            "pred_keypoints": self.keypoints(emb, reference, boxes),
+            "pred_keypoints": self.keypoints(emb, reference, boxes, read),
         }
 
 

@@ -31,7 +31,10 @@ A disabled module is the identity; with no past frame the result is the single-f
     `roi_map: dense` the dense head is a `DenseFPN` on layer2 + the last stage that runs at inference
     too: the RoI reader samples its geometry (coordinates + foreground, detached, so only the dense
     losses train it; with `both`, beside layer2's channels), and in training mode its dense_logits /
-    dense_coords are output as above.
+    dense_coords are output as above. With `keypoint_reader` a second reader of the same RoI map
+    turns the patch inside each query's predicted box into keypoint offsets (box units) that are
+    added to the keypoint head's (`motpose_core.model.keypoint_reader`); they are per frame, like
+    the reference boxes, so the fused keypoints of a frame use its own reader's offsets.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ from motpose_core.model.backbone import Backbone
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.dense_head import GEOMETRY_CHANNELS, DenseFPN, DenseHead, geometry_map
 from motpose_core.model.heads import POSE_DIM, DetectionHeads, PoseHeads, decode_pose
+from motpose_core.model.keypoint_reader import KeypointReader
 from motpose_core.model.position_encoding import PositionEmbeddingSine, relative_frame_encoding
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.query_selection import QuerySelection
@@ -93,21 +97,24 @@ class MOTPose(nn.Module):
         elif cfg.dense_stride:
             channels = self.backbone.body.stride8_channels if cfg.dense_stride == 8 else d
             self.dense_head = DenseHead(channels, cfg.num_classes)
+        self.keypoint_reader = KeypointReader(roi_channels) if cfg.keypoint_reader else None
 
     # ---- single-frame path -------------------------------------------------------------------
-    def encode_frames(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """(M, 3, H, W) images in [0, 1] -> decoder outputs of every layer (L, M, N, d) and, with
-        query selection, the queries' reference boxes (M, N, 4) cxcywh (else None)."""
-        hs, _, reference = self._encode(images, dense_outputs=False)
-        return hs, reference
+    def encode_frames(self, images: torch.Tensor
+                      ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+        """(M, 3, H, W) images in [0, 1] -> decoder outputs of every layer (L, M, N, d), with query
+        selection the queries' reference boxes (M, N, 4) cxcywh, with the keypoint reader its
+        offsets (L, M, N, 32, 2) (each None without)."""
+        hs, _, reference, read = self._encode(images, dense_outputs=False)
+        return hs, reference, read
 
     def _encode(self, images: torch.Tensor, dense_outputs: bool
-                ) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor | None]:
+                ) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor | None, torch.Tensor | None]:
         """(M, 3, H, W) -> decoder outputs (L, M, N, d), the dense encoder outputs ("enc_logits"
         (M, h, w, C+1), with query selection "enc_boxes" (M, h, w, 4); empty without the encoder
-        class head, and without `dense_outputs` unless query selection needs them) and the
-        reference boxes (M, N, 4) or None. With `dense_outputs` in training mode the dense head's
-        outputs join them (`_pixel_outputs`)."""
+        class head, and without `dense_outputs` unless query selection needs them), the reference
+        boxes (M, N, 4) or None and the keypoint reader's offsets (L, M, N, 32, 2) or None. With
+        `dense_outputs` in training mode the dense head's outputs join them (`_pixel_outputs`)."""
         pixel_head = dense_outputs and self.training and self.dense_head is not None
         features, fine, pixel = self._backbone_maps(normalize_images(images), pixel_head)
         pos = self.position(features)
@@ -116,14 +123,16 @@ class MOTPose(nn.Module):
             dense = dict(pixel)
             if dense_outputs and self.encoder_class_head is not None:
                 dense["enc_logits"] = self.encoder_class_head(memory.unflatten(1, features.shape[-2:]))
-            return self._add_roi(hs, fine, None), dense, None
+            hs, read = self._read_queries(hs, fine, None)
+            return hs, dense, None, read
         memory, pos = self.transformer.encode(features, pos)  # (M, hw, d) each
         memory_grid = memory.unflatten(1, features.shape[-2:])  # (M, h, w, d)
         dense = {"enc_logits": self.encoder_class_head(memory_grid),
                  "enc_boxes": self.query_selection.proposals(memory_grid), **pixel}
         tgt, query_pos, reference = self.query_selection(memory_grid, dense["enc_logits"], dense["enc_boxes"])
         hs = self.transformer.decode(tgt, memory, pos, query_pos)
-        return self._add_roi(hs, fine, reference), dense, reference
+        hs, read = self._read_queries(hs, fine, reference)
+        return hs, dense, reference, read
 
     def _backbone_maps(self, normalized: torch.Tensor, pixel_head: bool
                        ) -> tuple[torch.Tensor, torch.Tensor | None, dict[str, torch.Tensor]]:
@@ -148,26 +157,31 @@ class MOTPose(nn.Module):
         logits, coords = self.dense_head(fine if self.cfg.dense_stride == 8 else features)
         return {"dense_logits": logits, "dense_coords": coords}
 
-    def _add_roi(self, hs: torch.Tensor, fine: torch.Tensor | None,
-                 reference: torch.Tensor | None) -> torch.Tensor:
+    def _read_queries(self, hs: torch.Tensor, fine: torch.Tensor | None, reference: torch.Tensor | None
+                      ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Decoder outputs (L, M, N, d) plus, with `roi_features`, the RoI features of the boxes
         they predict on the stride-8 map (M, C2, h8, w8) (with roi_map dense the geometry map
-        (M, 4, h8, w8), with both their channels side by side)."""
+        (M, 4, h8, w8), with both their channels side by side); and with `keypoint_reader` its
+        offsets (L, M, N, 32, 2) read on the same map inside the boxes the new embeddings predict."""
         if self.roi is None:
-            return hs
-        return hs + self.roi(fine, self.heads.boxes(hs, reference))
+            return hs, None
+        hs = hs + self.roi(fine, self.heads.boxes(hs, reference))
+        if self.keypoint_reader is None:
+            return hs, None
+        return hs, self.keypoint_reader(fine, self.heads.boxes(hs, reference))
 
     @property
     def _state_has_keypoints(self) -> bool:
         """Frame states carry keypoints for TOFM1 and TOFM2 (the pose heads' input), pose for TOFM2."""
         return self.tofm_keypoints is not None or self.tofm_pose is not None
 
-    def frame_state(self, embeddings: torch.Tensor, reference: torch.Tensor | None = None) -> FrameState:
+    def frame_state(self, embeddings: torch.Tensor, reference: torch.Tensor | None = None,
+                    read: torch.Tensor | None = None) -> FrameState:
         """Single-frame (unfused) values that later frames fuse: (..., N, d) with the reference boxes
-        (..., N, 4) of query selection -> FrameState."""
+        (..., N, 4) of query selection and the keypoint reader's offsets (..., N, 32, 2) -> FrameState."""
         state = {"embeddings": embeddings}
         if self._state_has_keypoints:
-            keypoints = self.heads.keypoints(embeddings, reference)
+            keypoints = self.heads.keypoints(embeddings, reference, read=read)
             state["keypoints"] = keypoints
             if self.tofm_pose is not None:
                 state["pose"] = self.pose_heads(keypoints, embeddings)
@@ -175,9 +189,11 @@ class MOTPose(nn.Module):
 
     # ---- fusion and outputs for the current frame ----------------------------------------------
     def predict(self, emb: torch.Tensor, past: FrameState | None, K: torch.Tensor,
-                reference: torch.Tensor | None = None, with_state: bool = False) -> dict[str, torch.Tensor]:
+                reference: torch.Tensor | None = None, read: torch.Tensor | None = None,
+                with_state: bool = False) -> dict[str, torch.Tensor]:
         """Current embeddings (B, N, d), past states (B, P, ...) or None, K (B, 3, 3), with query
-        selection the current reference boxes (B, N, 4) -> outputs.
+        selection the current reference boxes (B, N, 4), with the keypoint reader the current
+        frame's offsets (B, N, 32, 2) -> outputs.
 
         `with_state` also returns "frame_state", the current frame's own `frame_state(emb)` for a
         streaming cache, computed in the same head passes as the fused outputs (one batched call
@@ -187,7 +203,7 @@ class MOTPose(nn.Module):
         rfe = self.past_rfe[self.past_rfe.shape[0] - p:]  # (P, d) offsets P..1, oldest first
         state_kp = with_state and self._state_has_keypoints
         fused = self.tefm(emb, past["embeddings"], rfe) if self.tefm is not None and p else emb
-        out, own = _paired(self.heads, fused, emb if state_kp else None, reference)
+        out, own = _paired(self.heads, fused, emb if state_kp else None, reference, read)
         keypoints = out["pred_keypoints"]  # (B, N, 32, 2)
         if self.tofm_keypoints is not None and p:
             flat = self.tofm_keypoints(keypoints.flatten(-2), past["keypoints"].flatten(-2), rfe)
@@ -218,18 +234,21 @@ class MOTPose(nn.Module):
         its own earlier frames of the window only (as streaming would produce them).
         """
         b, t = self._check_inputs(images, K)
-        hs, dense, reference = self._encode(images.flatten(0, 1), dense_outputs=True)  # (L, B*T, N, d), ...
+        hs, dense, reference, read = self._encode(images.flatten(0, 1), dense_outputs=True)  # (L, B*T, N, d)
         hs = hs.unflatten(1, (b, t))  # (L, B, T, N, d)
         if reference is not None:
             reference = reference.unflatten(0, (b, t))  # (B, T, N, 4)
+        if read is not None:
+            read = read.unflatten(1, (b, t))  # (L, B, T, N, 32, 2)
         frame_embeddings = hs[-1]  # (B, T, N, d)
         fuse = self.cfg.temporal_fusion and t > 1
         states = None
         if fuse:
             past_reference = None if reference is None else reference[:, :-1]  # (B, T-1, N, 4)
-            states = self.frame_state(frame_embeddings[:, :-1], past_reference)
+            past_read = None if read is None else read[-1, :, :-1]  # (B, T-1, N, 32, 2)
+            states = self.frame_state(frame_embeddings[:, :-1], past_reference, past_read)
         frames = range(t) if all_frames else [t - 1]
-        outputs = [self._frame_output(hs, states, K[:, k], k, aux, reference) for k in frames]
+        outputs = [self._frame_output(hs, states, K[:, k], k, aux, reference, read) for k in frames]
         out = outputs[-1]
         if all_frames:
             out["frame_outputs"] = outputs[:-1]
@@ -240,14 +259,18 @@ class MOTPose(nn.Module):
         return out
 
     def _frame_output(self, hs: torch.Tensor, states: FrameState | None, K: torch.Tensor, k: int,
-                      aux: bool, reference: torch.Tensor | None) -> dict:
+                      aux: bool, reference: torch.Tensor | None, read: torch.Tensor | None) -> dict:
         """Outputs of window frame k from decoder outputs hs (L, B, T, N, d) (and reference boxes
-        (B, T, N, 4)), fused with frames < k."""
+        (B, T, N, 4), the keypoint reader's offsets (L, B, T, N, 32, 2)), fused with frames < k."""
         past = None if states is None or k == 0 else {key: v[:, :k] for key, v in states.items()}
         ref = None if reference is None else reference[:, k]
-        out = self.predict(hs[-1, :, k], past, K, ref)
+
+        def layer(i: int) -> dict:
+            return self.predict(hs[i, :, k], past, K, ref, None if read is None else read[i, :, k])
+
+        out = layer(-1)
         if aux:
-            out["aux_outputs"] = [self.predict(hs[i, :, k], past, K, ref) for i in range(hs.shape[0] - 1)]
+            out["aux_outputs"] = [layer(i) for i in range(hs.shape[0] - 1)]
         return out
 
     def _check_inputs(self, images: torch.Tensor, K: torch.Tensor) -> tuple[int, int]:

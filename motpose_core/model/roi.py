@@ -31,6 +31,18 @@ def box_grid(boxes: torch.Tensor) -> torch.Tensor:
     return 2.0 * (centre + offsets * size) - 1.0
 
 
+def sample_patches(reduced: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+    """A reduced stride-8 map (M, R, h8, w8) and boxes (L, M, N, 4) -> the S x S patches inside the
+    boxes (`box_grid`; no gradient through the boxes), (L, M, N, R, S, S)."""
+    layers, m, n = boxes.shape[:3]
+    grid = box_grid(boxes.detach().float())  # (L, M, N, S, S, 2)
+    grid = grid.permute(1, 0, 2, 3, 4, 5).reshape(m, layers * n * GRID, GRID, 2)  # (M, L*N*S, S, 2)
+    patches = F.grid_sample(reduced, grid.to(reduced.dtype), mode="bilinear",
+                            padding_mode="zeros", align_corners=False)  # (M, R, L*N*S, S)
+    patches = patches.unflatten(2, (layers, n, GRID))  # (M, R, L, N, S, S)
+    return patches.permute(2, 0, 3, 1, 4, 5)
+
+
 class RoIFeatures(nn.Module):
     """Stride-8 map (M, C2, h8, w8) + boxes (L, M, N, 4) cxcywh normalised -> (L, M, N, d) offsets."""
 
@@ -42,14 +54,7 @@ class RoIFeatures(nn.Module):
 
     def sample(self, fine: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
         """(M, C2, h8, w8), boxes (L, M, N, 4) -> reduced-channel patches (L, M, N, R, S, S)."""
-        layers, m, n = boxes.shape[:3]
-        reduced = self.reduce(fine)  # (M, R, h8, w8)
-        grid = box_grid(boxes.detach().float())  # (L, M, N, S, S, 2)
-        grid = grid.permute(1, 0, 2, 3, 4, 5).reshape(m, layers * n * GRID, GRID, 2)  # (M, L*N*S, S, 2)
-        patches = F.grid_sample(reduced, grid.to(reduced.dtype), mode="bilinear",
-                                padding_mode="zeros", align_corners=False)  # (M, R, L*N*S, S)
-        patches = patches.unflatten(2, (layers, n, GRID))  # (M, R, L, N, S, S)
-        return patches.permute(2, 0, 3, 1, 4, 5)
+        return sample_patches(self.reduce(fine), boxes)
 
     def forward(self, fine: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
         return self.embed(self.sample(fine, boxes).flatten(3))  # (L, M, N, d)

@@ -47,7 +47,8 @@ MAIN_TERMS = ("loss", "loss_ce", "loss_bbox", "loss_giou", "loss_kp", "loss_cr",
               "loss_dense_coords", "class_error")
 DENSE_HEAD_PREFIX = "dense_head."  # the training-only dense head (model.dense_stride)
 BACKBONE_PREFIX = "backbone.body."  # the ResNet trunk; its 1x1 projection trains at the full lr
-POSE_PREFIXES = ("roi.", "heads.keypoint_embed.", "pose_heads.")  # the pose path of optim.lr_pose
+# the pose path of optim.lr_pose
+POSE_PREFIXES = ("roi.", "keypoint_reader.", "heads.keypoint_embed.", "pose_heads.")
 
 
 @dataclass
