@@ -126,3 +126,47 @@ def test_the_probe_reads_keypoints_the_patches_hold_and_only_those(maps):
 def test_an_unknown_map_choice_is_refused():
     with pytest.raises(ValueError, match="maps must be one of fine, both, coords"):
         trunk_probe.fit_probe(_objects(4, informative=True, seed=0), "last", steps=1, lr=1e-3)
+
+
+def test_displaced_boxes_move_as_much_as_asked():
+    boxes = torch.tensor([[0.5, 0.5, 0.2, 0.1]]).expand(400, 4)
+    assert torch.equal(trunk_probe.displaced_boxes(boxes, 0.0, torch.Generator()), boxes)
+    assert torch.allclose(trunk_probe.box_iou(boxes, boxes), torch.ones(400))
+    ious = [float(trunk_probe.box_iou(trunk_probe.displaced_boxes(boxes, s, torch.Generator().manual_seed(0)),
+                                      boxes).mean()) for s in (0.05, 0.15, 0.3)]
+    assert 1.0 > ious[0] > ious[1] > ious[2] > 0.2
+
+
+def _rotation_objects(count: int, informative: bool, seed: int) -> dict[str, torch.Tensor]:
+    """Objects whose rotation is a smooth function of a code the fine patches hold (or not)."""
+    from motpose_core.model.geometry import rot6d_to_matrix
+
+    objects = _objects(count, informative, seed)
+    code = objects["fine"][:, :, 0, 0] if informative else torch.randn(count, 8,
+                                                                       generator=torch.Generator().manual_seed(seed))
+    mix = torch.randn(8, 6, generator=torch.Generator().manual_seed(98))
+    identity = torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+    objects["R_gt"] = rot6d_to_matrix(identity + 0.5 * code @ mix)
+    return objects
+
+
+def test_the_rotation_probe_reads_rotations_the_patches_hold_modulo_half_turns():
+    R = _rotation_objects(5, informative=True, seed=0)["R_gt"]
+    turned = R @ torch.diag(torch.tensor([1.0, -1.0, -1.0]))
+    assert float(trunk_probe.half_turn_loss(turned, R)) < 1e-10  # a half turn of the truth is the truth
+    assert float(trunk_probe.half_turn_loss(R.flip(0), R)) > 1e-3
+    train, held_out = _rotation_objects(300, True, 1), _rotation_objects(100, True, 2)
+    probe = trunk_probe.fit_probe(train, "fine", steps=300, lr=3e-3, batch=64, target="rotation")
+    constant = trunk_probe.mean_rotation(train["R_gt"].double().numpy())
+    row = trunk_probe.evaluate_rotation(probe, held_out, constant)
+    assert row["objects"] == 100
+    error = {guess: row[guess]["rotation_deg_modulo_half_turns"] for guess in ("probe", "constant")}
+    assert error["probe"] < 0.5 * error["constant"]
+    noise, noise_held_out = _rotation_objects(300, False, 1), _rotation_objects(100, False, 2)
+    noise_probe = trunk_probe.fit_probe(noise, "fine", steps=300, lr=3e-3, batch=64, target="rotation")
+    noise_row = trunk_probe.evaluate_rotation(noise_probe, noise_held_out,
+                                              trunk_probe.mean_rotation(noise["R_gt"].double().numpy()))
+    assert (noise_row["probe"]["rotation_deg_modulo_half_turns"]
+            > 0.8 * noise_row["constant"]["rotation_deg_modulo_half_turns"])  # nothing to read: no better
+    with pytest.raises(ValueError, match="target must be one of keypoints, rotation"):
+        trunk_probe.fit_probe(train, "fine", steps=1, lr=1e-3, target="pose")

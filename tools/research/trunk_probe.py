@@ -14,6 +14,17 @@ their boxes (minibatch AdamW, the criterion's keypoint L1) and judged on the tra
 on a test folder's by `keypoint_probe.py`'s columns (keypoint L1, spread, PnP rotation modulo half
 turns), against the collapsed guess (every point at the box centre).
 
+`--target rotation` fits the same probe shape to the object's rotation instead (a 6-D output, Zhou
+et al., the loss the squared Frobenius distance to the nearest of the true rotation's half turns): a
+learned read of the rotation from the patch, as GDR-Net's Patch-PnP reads it from dense
+correspondences, judged by the error modulo half turns against a constant guess (the training
+rotations' mean).
+
+`--box-noise SIGMA` samples (and expresses the keypoints) at boxes displaced from the true ones as
+a detector's are: each centre moved by SIGMA times the box size (normal, per axis) and each side
+scaled by exp(SIGMA x a standard normal), on the training and the test objects alike (the printout
+gives the boxes' mean IoU with the true ones).
+
 A probe far below the collapsed guess on the test objects means the trunk's map carries the
 orientation where a detector's RoI features can read it; one that fits the training objects only
 means the map tells the scenes apart but holds no orientation that generalises.
@@ -39,8 +50,10 @@ from torch import nn
 from tqdm import tqdm
 
 from motpose_core.catalog import ObjectCatalog, load_catalog
+from motpose_core.eval.rotation import HALF_TURNS, rotation_error_modulo_half_turns_deg
 from motpose_core.model.backbone import ResNet, load_torchvision_weights, zero_init_residuals
 from motpose_core.model.dense_trunk import DenseTrunk
+from motpose_core.model.geometry import rot6d_to_matrix
 from motpose_core.model.heads import MLP, NUM_KEYPOINTS
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.roi import GRID, REDUCED_CHANNELS, box_grid
@@ -94,12 +107,33 @@ def sample_boxes(feature_map: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor
     return patches[0].unflatten(1, (n, GRID)).permute(1, 0, 2, 3)  # (N, C, S, S)
 
 
+def displaced_boxes(boxes: torch.Tensor, sigma: float, generator: torch.Generator) -> torch.Tensor:
+    """True boxes (M, 4) cxcywh -> boxes as a detector's (`--box-noise`): centres moved by sigma x
+    size, sides scaled by exp(sigma x N(0, 1)); sigma 0 returns them unchanged."""
+    if sigma == 0:
+        return boxes
+    noise = torch.randn(boxes.shape, generator=generator) * sigma  # (M, 4)
+    centre = boxes[:, :2] + noise[:, :2] * boxes[:, 2:]
+    return torch.cat([centre, boxes[:, 2:] * noise[:, 2:].exp()], dim=1)
+
+
+def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """IoU of paired cxcywh boxes (M, 4), (M, 4) -> (M,)."""
+    lo = torch.maximum(a[:, :2] - a[:, 2:] / 2, b[:, :2] - b[:, 2:] / 2)
+    hi = torch.minimum(a[:, :2] + a[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2)
+    inter = (hi - lo).clamp(min=0).prod(1)
+    return inter / (a[:, 2:].prod(1) + b[:, 2:].prod(1) - inter)
+
+
 @torch.no_grad()
 def collect(body: nn.Module, frames: Sequence[tuple[torch.Tensor, list[dict]]],
-            catalog: ObjectCatalog, dense: DenseTrunk | None = None) -> dict[str, torch.Tensor]:
+            catalog: ObjectCatalog, dense: DenseTrunk | None = None,
+            box_noise: float = 0.0) -> dict[str, torch.Tensor]:
     """The visible objects of single-frame items ((1, 3, H, W) images, [target dict]): fine (M, C2, S,
-    S) and last (M, C, S, S) patches at the true boxes (with `dense`, also its coords (M, 4, S, S)),
-    boxes (M, 4), keypoints_gt (M, 32, 2), K (M, 3, 3), R_gt (M, 3, 3), size (M, 3) m."""
+    S) and last (M, C, S, S) patches at the true boxes (with `box_noise`, displaced ones:
+    `displaced_boxes`; with `dense`, also its coords (M, 4, S, S)), those boxes (M, 4), their IoU
+    with the true ones (M,), keypoints_gt (M, 32, 2), K (M, 3, 3), R_gt (M, 3, 3), size (M, 3) m."""
+    generator = torch.Generator().manual_seed(0)
     parts = []
     for i in tqdm(range(len(frames)), desc="features", unit="frame", leave=False):
         images, targets = frames[i]
@@ -109,34 +143,51 @@ def collect(body: nn.Module, frames: Sequence[tuple[torch.Tensor, list[dict]]],
         normalised = normalize_images(images[-1:])
         last, fine = body.forward_with_stride8(normalised)  # (1, C, ...), (1, C2, ...)
         sizes = [catalog[int(label) + 1].size_m for label in target["labels"]]  # class = obj_id - 1
-        part = {"fine": sample_boxes(fine.contiguous(), target["boxes"]),
-                "last": sample_boxes(last.contiguous(), target["boxes"]),
-                "boxes": target["boxes"], "keypoints_gt": target["keypoints"],
+        boxes = displaced_boxes(target["boxes"], box_noise, generator)
+        part = {"fine": sample_boxes(fine.contiguous(), boxes),
+                "last": sample_boxes(last.contiguous(), boxes),
+                "boxes": boxes, "iou": box_iou(boxes, target["boxes"]), "keypoints_gt": target["keypoints"],
                 "K": target["K"].expand(len(sizes), 3, 3), "R_gt": target["R"],
                 "size": torch.tensor(np.array(sizes), dtype=torch.float32).reshape(-1, 3)}
         if dense is not None:
-            part["coords"] = sample_boxes(dense_map(dense, normalised), target["boxes"])
+            part["coords"] = sample_boxes(dense_map(dense, normalised), boxes)
         parts.append(part)
     if not parts:
         raise SystemExit("trunk_probe: no visible objects in these frames")
     return {key: torch.cat([p[key] for p in parts]).float() for key in parts[0]}
 
 
-class RoIProbe(nn.Module):
-    """Patches at the true boxes -> (M, 32, 2) keypoints, offsets from the box centre in box units."""
+TARGETS = ("keypoints", "rotation")
 
-    def __init__(self, channels: dict[str, int], hidden: int = 256) -> None:
+
+class RoIProbe(nn.Module):
+    """Patches at the boxes -> (M, 32, 2) keypoints, offsets from the box centre in box units, or with
+    target "rotation" (M, 3, 3) rotations."""
+
+    def __init__(self, channels: dict[str, int], hidden: int = 256, target: str = "keypoints") -> None:
         """`channels`: the channel count of each sampled map the probe reads, by its key in the objects."""
         super().__init__()
+        self.target = target
         self.reduce = nn.ModuleDict({name: nn.Conv2d(count, REDUCED_CHANNELS, 1)
                                      for name, count in channels.items()})
-        self.mlp = MLP(len(channels) * REDUCED_CHANNELS * GRID * GRID, hidden, NUM_KEYPOINTS * 2, 3)
+        out = NUM_KEYPOINTS * 2 if target == "keypoints" else 6
+        self.mlp = MLP(len(channels) * REDUCED_CHANNELS * GRID * GRID, hidden, out, 3)
 
     def forward(self, objects: dict[str, torch.Tensor]) -> torch.Tensor:
         features = [reduce(objects[name]).flatten(1) for name, reduce in self.reduce.items()]  # (M, R*S*S)
-        offsets = self.mlp(torch.cat(features, dim=1)).unflatten(-1, (NUM_KEYPOINTS, 2))  # (M, 32, 2)
+        out = self.mlp(torch.cat(features, dim=1))
+        if self.target == "rotation":
+            return rot6d_to_matrix(out)  # (M, 3, 3)
+        offsets = out.unflatten(-1, (NUM_KEYPOINTS, 2))  # (M, 32, 2)
         boxes = objects["boxes"]
         return boxes[:, None, :2] + boxes[:, None, 2:] * offsets
+
+
+def half_turn_loss(R: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
+    """Mean over (M, 3, 3) pairs of the squared Frobenius distance to the nearest half turn of R_gt."""
+    turns = torch.as_tensor(HALF_TURNS, dtype=R.dtype)  # (4, 3, 3)
+    distances = ((R[:, None] - R_gt[:, None] @ turns) ** 2).sum((-1, -2))  # (M, 4)
+    return distances.min(dim=1).values.mean()
 
 
 def _rows(objects: dict[str, torch.Tensor], index: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -144,18 +195,23 @@ def _rows(objects: dict[str, torch.Tensor], index: torch.Tensor) -> dict[str, to
 
 
 def fit_probe(objects: dict[str, torch.Tensor], maps: str, steps: int, lr: float, batch: int = 256,
-              seed: int = 0) -> RoIProbe:
-    """A fresh RoIProbe fitted to the keypoints of `objects` (minibatches of `batch` objects)."""
+              seed: int = 0, target: str = "keypoints") -> RoIProbe:
+    """A fresh RoIProbe fitted to the keypoints (or rotations) of `objects` (minibatches of `batch`)."""
     if maps not in MAPS:
         raise ValueError(f"maps must be one of {', '.join(MAPS)}, got {maps!r}")
+    if target not in TARGETS:
+        raise ValueError(f"target must be one of {', '.join(TARGETS)}, got {target!r}")
     torch.manual_seed(seed)
-    probe = RoIProbe({name: objects[name].shape[1] for name in MAPS[maps]})
+    probe = RoIProbe({name: objects[name].shape[1] for name in MAPS[maps]}, target=target)
     optimiser = torch.optim.AdamW(probe.parameters(), lr=lr, weight_decay=1e-4)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, max(1, steps))
     count = len(objects["boxes"])
     for _ in tqdm(range(steps), desc="probe", unit="step", leave=False):
         rows = _rows(objects, torch.randint(count, (min(batch, count),)))
-        loss = keypoint_probe.keypoint_l1(probe(rows), rows["keypoints_gt"])
+        if target == "rotation":
+            loss = half_turn_loss(probe(rows), rows["R_gt"])
+        else:
+            loss = keypoint_probe.keypoint_l1(probe(rows), rows["keypoints_gt"])
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
@@ -170,6 +226,28 @@ def evaluate(probe: RoIProbe, objects: dict[str, torch.Tensor], image_size: tupl
     collapsed = objects["boxes"][:, None, :2].expand_as(objects["keypoints_gt"])
     return {"objects": len(objects["boxes"]), "probe": keypoint_probe.summary(fitted, objects, image_size),
             "collapsed": keypoint_probe.summary(collapsed, objects, image_size)}
+
+
+def evaluate_rotation(probe: RoIProbe, objects: dict[str, torch.Tensor], constant: np.ndarray) -> dict:
+    """The probe's rotations and the `constant` guess (3, 3) on `objects`: median error modulo half
+    turns (degrees) and the fraction under 30 degrees."""
+    with torch.no_grad():
+        R = probe(objects).double().numpy()
+    R_gt = objects["R_gt"].double().numpy()
+
+    def summary(pred: np.ndarray) -> dict:
+        errors = rotation_error_modulo_half_turns_deg(pred, R_gt)
+        return {"rotation_deg_modulo_half_turns": float(np.median(errors)),
+                "rotation_under_30_deg": float(np.mean(errors < 30.0))}
+
+    return {"objects": len(R), "probe": summary(R),
+            "constant": summary(np.broadcast_to(constant, R_gt.shape).copy())}
+
+
+def mean_rotation(R: np.ndarray) -> np.ndarray:
+    """(M, 3, 3) -> their chordal mean (3, 3)."""
+    U, _, Vt = np.linalg.svd(R.mean(axis=0))
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -195,27 +273,53 @@ def main() -> None:
                              "head's coordinates and foreground")
     parser.add_argument("--steps", type=int, default=3000, help="minibatch steps fitting the probe")
     parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--batch", type=int, default=256, help="objects per minibatch step")
+    parser.add_argument("--target", choices=TARGETS, default="keypoints",
+                        help="what the probe is fitted to: the IBB keypoints, or the rotation (module doc)")
+    parser.add_argument("--box-noise", type=float, default=0.0,
+                        help="read at boxes displaced as a detector's (module doc); 0: the true boxes")
     parser.add_argument("--backbone", default="resnet18")
     parser.add_argument("--stages", type=int, default=3)
     parser.add_argument("--image-size", type=_size, default=(320, 240), help="WIDTHxHEIGHT")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
-    if min(args.steps, args.sequences, args.test_sequences, args.stride, args.test_stride) < 1:
-        parser.error("--steps, --sequences, --test-sequences, --stride and --test-stride must be at least 1")
+    if min(args.steps, args.sequences, args.test_sequences, args.stride, args.test_stride, args.batch) < 1:
+        parser.error("--steps, --sequences, --test-sequences, --stride, --test-stride and --batch must be "
+                     "at least 1")
     catalog = load_catalog()
     dense = load_dense_trunk(args.trunk, catalog.num_classes) if args.maps == "coords" else None
     body = dense.body if dense is not None else load_trunk(args.trunk, args.backbone, args.stages)
     windows = lambda folder, count, stride: keypoint_probe.split_windows(  # noqa: E731
         folder, count, 1, stride, args.image_size, catalog, "trunk_probe")
-    train = collect(body, windows(args.train, args.sequences, args.stride), catalog, dense)
-    test = collect(body, windows(args.test, args.test_sequences, args.test_stride), catalog, dense)
-    probe = fit_probe(train, args.maps, args.steps, args.lr)
-    rows = {"train": evaluate(probe, train, args.image_size), "test": evaluate(probe, test, args.image_size)}
-    keypoint_probe.print_rows(rows, ("collapsed", "probe"))
+    if args.box_noise < 0:
+        parser.error("--box-noise must be at least 0")
+    train = collect(body, windows(args.train, args.sequences, args.stride), catalog, dense, args.box_noise)
+    test = collect(body, windows(args.test, args.test_sequences, args.test_stride), catalog, dense,
+                   args.box_noise)
+    print(f"boxes: mean IoU with the true ones {train['iou'].mean():.2f} (train), "
+          f"{test['iou'].mean():.2f} (test)")
+    probe = fit_probe(train, args.maps, args.steps, args.lr, args.batch, target=args.target)
+    if args.target == "rotation":
+        constant = mean_rotation(train["R_gt"].double().numpy())
+        rows = {name: evaluate_rotation(probe, objects, constant)
+                for name, objects in (("train", train), ("test", test))}
+        for name, row in rows.items():
+            for guess in ("constant", "probe"):
+                deg, under = row[guess]["rotation_deg_modulo_half_turns"], row[guess]["rotation_under_30_deg"]
+                print(f"{name:5s} {guess:8s} rotation {deg:.0f} deg modulo half turns "
+                      f"({100 * under:.0f} % under 30), {row['objects']} objects")
+    else:
+        rows = {name: evaluate(probe, objects, args.image_size)
+                for name, objects in (("train", train), ("test", test))}
+        keypoint_probe.print_rows(rows, ("collapsed", "probe"))
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"trunk": args.trunk, "train": args.train, "test": args.test,
-                                        "maps": args.maps, "steps": args.steps, "lr": args.lr, **rows},
+                                        "maps": args.maps, "steps": args.steps, "lr": args.lr,
+                                        "batch": args.batch, "target": args.target,
+                                        "box_noise": args.box_noise,
+                                        "box_iou": {"train": float(train["iou"].mean()),
+                                                    "test": float(test["iou"].mean())}, **rows},
                                        indent=2) + "\n")
 
 
