@@ -4,7 +4,8 @@ queries whose top class, no-object included, is wrong), the IBB keypoints' mean 
 and their spread (mean distance from their centroid) relative to the ground truth's, the rotation
 error in degrees (also modulo a box's half turns), the spread of the predicted rotations (their median
 angle from their mean, next to the ground truth's) and the translation error in centimetres (medians
-over the matched queries). A spread far below 1 means the keypoints have collapsed
+over the matched queries), and the matched boxes' IoU with the true ones (a reader of the RoI map reads
+at those boxes). A spread far below 1 means the keypoints have collapsed
 towards the object's centre: the model cannot tell the object's orientation.
 
     .venv/bin/python tools/research/query_errors.py models/motpose_lite.pt \\
@@ -31,7 +32,7 @@ from motpose_core.eval.rotation import (
 )
 from motpose_core.geometry import keypoint_spread
 from motpose_core.model.criterion import class_error
-from motpose_core.model.matcher import HungarianMatcher
+from motpose_core.model.matcher import HungarianMatcher, box_cxcywh_to_xyxy, box_iou
 
 
 @torch.no_grad()
@@ -56,16 +57,19 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
         R, R_gt = out["pred_R"][0, src].double().numpy(), target["R"][tgt].double().numpy()
         t, t_gt = out["pred_t"][0, src].double().numpy(), target["t"][tgt].double().numpy()
         modulo = rotation_error_modulo_half_turns_deg(R, R_gt)
+        boxes = [box_cxcywh_to_xyxy(b) for b in (out["pred_boxes"][0, src], target["boxes"][tgt])]
+        iou = torch.diagonal(box_iou(*boxes)[0]).double().numpy()
         rows.append(np.stack([np.linalg.norm(kp - kp_gt, axis=-1).mean(-1),
                               keypoint_spread(kp) / keypoint_spread(kp_gt),
-                              rotation_error_deg(R, R_gt), modulo, np.linalg.norm(t - t_gt, axis=-1) * 100.0],
-                             axis=-1))
+                              rotation_error_deg(R, R_gt), modulo, np.linalg.norm(t - t_gt, axis=-1) * 100.0,
+                              iou], axis=-1))
         rotations.append(R)
         rotations_gt.append(R_gt)
     a = np.median(np.concatenate(rows), axis=0)
     return {"checkpoint": path, "windows": len(data), "class_error": float(np.mean(errors)),
             "keypoint_px": float(a[0]), "keypoint_spread_ratio": float(a[1]), "rotation_deg": float(a[2]),
             "rotation_deg_modulo_half_turns": float(a[3]), "translation_cm": float(a[4]),
+            "box_iou": float(a[5]),
             "rotation_spread_deg": rotation_spread_deg(np.concatenate(rotations)),
             "rotation_spread_gt_deg": rotation_spread_deg(np.concatenate(rotations_gt))}
 
@@ -86,7 +90,8 @@ def main() -> None:
               f"(spread x{r['keypoint_spread_ratio']:.2f}), rotation {r['rotation_deg']:.0f} deg "
               f"({r['rotation_deg_modulo_half_turns']:.0f} modulo half turns; spread "
               f"{r['rotation_spread_deg']:.0f}, ground truth {r['rotation_spread_gt_deg']:.0f}), "
-              f"translation {r['translation_cm']:.1f} cm, over {r['windows']} windows")
+              f"translation {r['translation_cm']:.1f} cm, box IoU {r['box_iou']:.2f}, "
+              f"over {r['windows']} windows")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"data": args.data, "sequences": [str(s.path) for s in sequences],

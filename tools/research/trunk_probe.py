@@ -55,6 +55,7 @@ from motpose_core.model.backbone import ResNet, load_torchvision_weights, zero_i
 from motpose_core.model.dense_trunk import DenseTrunk
 from motpose_core.model.geometry import rot6d_to_matrix
 from motpose_core.model.heads import MLP, NUM_KEYPOINTS
+from motpose_core.model.matcher import box_cxcywh_to_xyxy, box_iou
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.roi import GRID, REDUCED_CHANNELS, box_grid
 from motpose_core.torchfile import read_torch_file
@@ -117,12 +118,9 @@ def displaced_boxes(boxes: torch.Tensor, sigma: float, generator: torch.Generato
     return torch.cat([centre, boxes[:, 2:] * noise[:, 2:].exp()], dim=1)
 
 
-def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+def paired_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """IoU of paired cxcywh boxes (M, 4), (M, 4) -> (M,)."""
-    lo = torch.maximum(a[:, :2] - a[:, 2:] / 2, b[:, :2] - b[:, 2:] / 2)
-    hi = torch.minimum(a[:, :2] + a[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2)
-    inter = (hi - lo).clamp(min=0).prod(1)
-    return inter / (a[:, 2:].prod(1) + b[:, 2:].prod(1) - inter)
+    return torch.diagonal(box_iou(box_cxcywh_to_xyxy(a), box_cxcywh_to_xyxy(b))[0])
 
 
 @torch.no_grad()
@@ -146,7 +144,8 @@ def collect(body: nn.Module, frames: Sequence[tuple[torch.Tensor, list[dict]]],
         boxes = displaced_boxes(target["boxes"], box_noise, generator)
         part = {"fine": sample_boxes(fine.contiguous(), boxes),
                 "last": sample_boxes(last.contiguous(), boxes),
-                "boxes": boxes, "iou": box_iou(boxes, target["boxes"]), "keypoints_gt": target["keypoints"],
+                "boxes": boxes, "iou": paired_iou(boxes, target["boxes"]),
+                "keypoints_gt": target["keypoints"],
                 "K": target["K"].expand(len(sizes), 3, 3), "R_gt": target["R"],
                 "size": torch.tensor(np.array(sizes), dtype=torch.float32).reshape(-1, 3)}
         if dense is not None:
