@@ -346,3 +346,19 @@ def test_encoder_box_loss_trains_covered_cells_towards_their_box():
     empty = {key: value[:0] for key, value in tgt.items()}
     none = _simple_criterion()({**_perfect_outputs(tgt, 4, 3), "enc_boxes": enc}, [empty])
     assert none["loss_enc_bbox"].item() == 0.0 and none["loss_enc_giou"].item() == 0.0
+
+
+def test_reader_loss_compares_the_teacher_keypoints_with_every_true_object_in_order():
+    tgt = _target()
+    crit = _simple_criterion(weights=LossWeights(reader_kp=3.0))
+    out = _perfect_outputs(tgt, 4, 3)
+    out2 = {k: torch.cat([v, v]) for k, v in out.items()}
+    plain = crit(out2, [tgt, tgt])
+    assert "loss_reader_kp" not in plain
+    teacher = torch.cat([tgt["keypoints"], tgt["keypoints"]]).clone()  # two images of the same two objects
+    teacher[3] += 0.05  # L1 (x + y) 0.1 per point on the last of 4 objects
+    losses = crit({**out2, "teacher_keypoints": teacher}, [tgt, tgt])
+    assert losses["loss_reader_kp"].item() == pytest.approx(0.1 / 4, abs=1e-6)
+    assert losses["loss"].item() == pytest.approx(plain["loss"].item() + 3.0 * 0.1 / 4, abs=1e-5)
+    with pytest.raises(ValueError, match="teacher_keypoints"):
+        crit({**out2, "teacher_keypoints": teacher[:3]}, [tgt, tgt])

@@ -20,6 +20,7 @@ from motpose_core.model.position_encoding import (
     box_sine_encoding,
     relative_frame_encoding,
 )
+from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.query_selection import BOX_PRIOR, QuerySelection, cell_anchors
 from motpose_core.model.roi import CONTEXT, GRID, REDUCED_CHANNELS, RoIFeatures
 from motpose_core.model.temporal import TEFM, TOFM, cross_attention
@@ -695,5 +696,42 @@ def test_keypoint_reader_adds_box_unit_offsets_that_only_the_keypoints_train():
     for bad, field in (({"keypoint_reader": True, "keypoints_in_box": True}, "keypoint_reader"),
                        ({"keypoint_reader": True, "roi_features": True}, "keypoint_reader"),
                        ({"keypoint_reader": 1}, "keypoint_reader")):
+        with pytest.raises(ValueError, match=f"'{field}'"):
+            ModelConfig.from_dict(bad)
+
+
+TEACHER = {**READER, "keypoint_reader_teacher": True}
+
+
+def test_teacher_forced_reader_reads_at_the_true_boxes_and_only_its_loss_trains_it():
+    model = MOTPose(tiny_cfg(**TEACHER, reader_box_noise=0.0))
+    perturb_zero_init(model)
+    images, K = torch.rand(2, T, 3, H, W), camera()
+    boxes = [torch.tensor([[0.4, 0.5, 0.3, 0.2], [0.7, 0.3, 0.2, 0.4]]), torch.tensor([[0.5, 0.5, 0.5, 0.5]])]
+    with pytest.raises(ValueError, match="needs the true boxes"):
+        model(images, K)
+    out = model(images, K, boxes=boxes)
+    kp = out["teacher_keypoints"]  # (3, 32, 2): the first window's two objects, then the second's
+    assert kp.shape == (3, 32, 2)
+    # With no displacement, box centre + size x the reader's offsets on the last frame's map.
+    fine = model.backbone.forward_with_stride8(normalize_images(images[:, -1]))[1]  # (2, C2, h8, w8)
+    for window, rows in ((0, slice(0, 2)), (1, slice(2, 3))):
+        box = boxes[window]
+        read = model.keypoint_reader(fine[window:window + 1], box[None, None])[0, 0]  # (G, 32, 2)
+        assert torch.allclose(kp[rows], box[:, None, :2] + box[:, None, 2:] * read, atol=1e-5)
+    # The query path's keypoint loss does not reach the reader; the teacher's does.
+    weighted_sum([out["pred_keypoints"]] + [a["pred_keypoints"] for a in out["aux_outputs"]]).backward(
+        retain_graph=True)
+    assert all(p.grad is None for p in model.keypoint_reader.parameters())
+    weighted_sum([kp]).backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.keypoint_reader.parameters())
+    # Displaced boxes move the read; evaluation ignores the boxes and outputs no teacher keypoints.
+    noisy = MOTPose(tiny_cfg(**TEACHER, reader_box_noise=0.2))
+    noisy.load_state_dict(model.state_dict())
+    assert not torch.allclose(noisy(images, K, boxes=boxes)["teacher_keypoints"], kp)
+    assert "teacher_keypoints" not in model.eval()(images, K, boxes=boxes)
+    for bad, field in (({"keypoint_reader_teacher": True}, "keypoint_reader_teacher"),
+                       ({**TEACHER, "reader_box_noise": 2.0}, "reader_box_noise"),
+                       ({**TEACHER, "reader_box_noise": "x"}, "reader_box_noise")):
         with pytest.raises(ValueError, match=f"'{field}'"):
             ModelConfig.from_dict(bad)

@@ -60,6 +60,9 @@ def test_shipped_configs(repo_root):
     ("loss", {"weights": {"enc_cls": 1.0}}, "loss.weights.enc_cls"),  # needs model.encoder_class_head
     ("loss", {"weights": {"enc_bbox": 5.0}}, "loss.weights.enc_bbox"),  # needs model.query_selection
     ("model", {"encoder_class_head": True, "query_selection": True}, "loss.weights.enc_cls"),  # must be > 0
+    ("loss", {"weights": {"reader_kp": 1.0}}, "loss.weights.reader_kp"),  # needs the teacher-forced reader
+    ("model", {"roi_features": True, "keypoint_reader": True, "keypoints_in_box": True,
+               "keypoint_reader_teacher": True}, "loss.weights.reader_kp"),  # must be > 0
     ("device", "tpu", "device"),
 ])
 def test_config_errors_name_file_and_field(tmp_path, section, values, field):
@@ -182,6 +185,22 @@ def test_pose_path_gets_lr_pose(tmp_path):
     assert len(build_optimizer(model, plain).param_groups) == 2  # null: the pose path at lr
     with pytest.raises(ConfigError, match=r"optim\.lr_pose: must be a positive number"):
         train_config_from_dict(tiny_config(tmp_path, optim={"lr_pose": 0.0}))
+
+
+def test_the_teacher_forced_reader_trains_on_its_own_loss(tmp_path):
+    model_cfg = {"roi_features": True, "keypoint_reader": True, "keypoints_in_box": True,
+                 "keypoint_reader_teacher": True, "reader_box_noise": 0.0}
+    cfg = train_config_from_dict(tiny_config(tmp_path, model=model_cfg, log_every=1, optim={"epochs": 5},
+                                             loss={"weights": {"reader_kp": 10.0}}))
+    trainer = Trainer(cfg, (ToyWindows(4, 2, seed=1), None), progress=False, collate_fn=collate_toy)
+    start = _params(trainer.model)
+    trainer.fit()
+    records = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    reader = [r["loss_reader_kp"] for r in records if r["type"] == "step"]
+    assert len(reader) == 10 and all(math.isfinite(v) and v > 0 for v in reader)
+    assert sum(reader[-2:]) < sum(reader[:2])  # the same 4 windows in the first and the last epoch
+    moved = _params(trainer.model)
+    assert any(not torch.equal(start[k], moved[k]) for k in start if k.startswith("keypoint_reader.mlp"))
 
 
 # ---- checkpoints and resume ----------------------------------------------------------------------

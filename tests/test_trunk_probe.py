@@ -12,7 +12,7 @@ import torch
 from motpose_core.catalog import load_catalog
 from motpose_core.model.dense_trunk import DenseTrunk
 from motpose_core.model.heads import NUM_KEYPOINTS
-from motpose_core.model.roi import CONTEXT, GRID
+from motpose_core.model.roi import CONTEXT, GRID, displaced_boxes
 
 RESEARCH = Path(__file__).resolve().parents[1] / "tools" / "research"
 sys.path.insert(0, str(RESEARCH))  # trunk_probe imports keypoint_probe from its own folder
@@ -130,9 +130,9 @@ def test_an_unknown_map_choice_is_refused():
 
 def test_displaced_boxes_move_as_much_as_asked():
     boxes = torch.tensor([[0.5, 0.5, 0.2, 0.1]]).expand(400, 4)
-    assert torch.equal(trunk_probe.displaced_boxes(boxes, 0.0, torch.Generator()), boxes)
+    assert torch.equal(displaced_boxes(boxes, 0.0, torch.Generator()), boxes)
     assert torch.allclose(trunk_probe.paired_iou(boxes, boxes), torch.ones(400))
-    displaced = [trunk_probe.displaced_boxes(boxes, sigma, torch.Generator().manual_seed(0))
+    displaced = [displaced_boxes(boxes, sigma, torch.Generator().manual_seed(0))
                  for sigma in (0.05, 0.15, 0.3)]
     ious = [float(trunk_probe.paired_iou(b, boxes).mean()) for b in displaced]
     assert 1.0 > ious[0] > ious[1] > ious[2] > 0.2

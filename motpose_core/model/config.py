@@ -82,6 +82,14 @@ class ModelConfig:
     # into keypoint offsets added to the keypoint head's, so the keypoint losses read the object's
     # layout directly instead of through the embedding the class and box heads share
     keypoint_reader: bool = False
+    # with keypoint_reader (training only): the reader is trained on the true boxes of the supervised
+    # frame (teacher forcing, as two-stage detectors train their RoI heads on matched proposals), by
+    # its own loss (criterion reader_kp), and not by the query path's keypoint loss; at inference it
+    # reads at the predicted boxes as before
+    keypoint_reader_teacher: bool = False
+    # the true boxes the teacher-forced reader reads at are displaced as a detector's would be:
+    # centres moved by this times the box size, sides scaled by exp(this x N(0, 1)); 0 = the true boxes
+    reader_box_noise: float = 0.1
     # convergence aid (not in the paper): a dense head (model.dense_head) on the backbone map of this
     # stride, trained per pixel to the class and normalised object coordinates (criterion dense_cls /
     # dense_coords); 0 = none. 8 = layer2's map; the backbone's output stride (16 with
@@ -147,7 +155,7 @@ class ModelConfig:
             _fail(where, "dropout", f"must be in [0, 1), got {self.dropout!r}")
         for name in ("freeze_stem", "temporal_fusion", "tefm", "tofm_keypoints", "tofm_pose",
                      "encoder_class_head", "query_selection", "keypoints_in_box",
-                     "rotation_from_embedding", "roi_features", "keypoint_reader"):
+                     "rotation_from_embedding", "roi_features", "keypoint_reader", "keypoint_reader_teacher"):
             if not isinstance(getattr(self, name), bool):
                 _fail(where, name, f"must be true or false, got {getattr(self, name)!r}")
         if self.query_selection and not self.encoder_class_head:
@@ -166,6 +174,11 @@ class ModelConfig:
         if self.keypoint_reader and not (self.roi_features and self.keypoints_in_box):
             _fail(where, "keypoint_reader", "needs roi_features: true (it reads the RoI map) and "
                   "keypoints_in_box: true (its offsets are in units of the box)")
+        if self.keypoint_reader_teacher and not self.keypoint_reader:
+            _fail(where, "keypoint_reader_teacher", "needs keypoint_reader: true (the reader it trains)")
+        if (isinstance(self.reader_box_noise, bool) or not isinstance(self.reader_box_noise, int | float)
+                or not 0.0 <= float(self.reader_box_noise) <= 1.0):
+            _fail(where, "reader_box_noise", f"must be a number in [0, 1], got {self.reader_box_noise!r}")
         if self.geometry_head and self.dense_stride:
             _fail(where, "dense_stride", f"must be 0 with roi_map {self.roi_map} (its head is the dense "
                   f"head), got {self.dense_stride}")

@@ -21,6 +21,10 @@ over the cells and axes with a valid coordinate. Symmetric objects get no coordi
 frame is ambiguous up to the symmetry, which the catalogue does not describe); their cells still train
 the class.
 
+Not in the paper, off by default: `reader_kp`, the keypoint L1 of the teacher-forced keypoint reader
+(`model.keypoint_reader_teacher`): its keypoints at the true boxes of the supervised frame
+(`teacher_keypoints`, no matching needed) against those objects' keypoints.
+
 Normalisation (DETR): sums over matched objects are divided by the number of ground-truth objects,
 averaged over the data-parallel group. Our choices where the paper is silent: keypoint L1 is summed over
 (x, y) and averaged over the 32 points of an object; translation L2 is the squared distance in metres;
@@ -66,6 +70,7 @@ class LossWeights:
     enc_giou: float = 0.0  # not in the paper: dense encoder box GIoU
     dense_cls: float = 0.0  # not in the paper: per-pixel class NLL of the dense head
     dense_coords: float = 0.0  # not in the paper: per-pixel object-coordinate L1 of the dense head
+    reader_kp: float = 0.0  # not in the paper: keypoint L1 of the teacher-forced keypoint reader
 
     def per_term(self) -> dict[str, float]:
         """Weight of each loss key the criterion returns (both pose parts share the pose weight)."""
@@ -73,7 +78,8 @@ class LossWeights:
                 "loss_kp": self.keypoints, "loss_cr": self.cross_ratio, "loss_t": self.pose,
                 "loss_rot": self.pose, "loss_temporal": self.temporal, "loss_enc_cls": self.enc_cls,
                 "loss_enc_bbox": self.enc_bbox, "loss_enc_giou": self.enc_giou,
-                "loss_dense_cls": self.dense_cls, "loss_dense_coords": self.dense_coords}
+                "loss_dense_cls": self.dense_cls, "loss_dense_coords": self.dense_coords,
+                "loss_reader_kp": self.reader_kp}
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -233,8 +239,18 @@ class SetCriterion(nn.Module):
         if "dense_logits" in outputs:
             pixel_frames = window_targets if window_targets is not None else [t for _, t in pairs]
             losses.update(self.dense_loss(outputs["dense_logits"], outputs["dense_coords"], pixel_frames))
+        if "teacher_keypoints" in outputs:
+            losses["loss_reader_kp"] = self.reader_loss(outputs["teacher_keypoints"], targets)
         losses["loss"] = self.weighted_total(losses)
         return losses
+
+    def reader_loss(self, keypoints: torch.Tensor, targets: list[dict[str, torch.Tensor]]) -> torch.Tensor:
+        """The teacher-forced reader's keypoints (K, 32, 2) at every true box of the supervised frame, in
+        the targets' order, against their keypoints: the L1 summed over objects / number of objects."""
+        goal = torch.cat([t["keypoints"] for t in targets]).to(keypoints.device).float()  # (K, 32, 2)
+        if goal.shape != keypoints.shape:
+            raise ValueError(f"teacher_keypoints {tuple(keypoints.shape)} for targets of {tuple(goal.shape)}")
+        return keypoint_l1(keypoints.float(), goal).sum() / num_targets_global(targets, keypoints.device)
 
     def layer_losses(self, outputs: dict, targets: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
         """The terms of one frame's outputs: the last decoder layer (with `class_error`) and each

@@ -34,7 +34,11 @@ A disabled module is the identity; with no past frame the result is the single-f
     dense_coords are output as above. With `keypoint_reader` a second reader of the same RoI map
     turns the patch inside each query's predicted box into keypoint offsets (box units) that are
     added to the keypoint head's (`motpose_core.model.keypoint_reader`); they are per frame, like
-    the reference boxes, so the fused keypoints of a frame use its own reader's offsets.
+    the reference boxes, so the fused keypoints of a frame use its own reader's offsets. With
+    `keypoint_reader_teacher`, in training mode, `forward(..., boxes=)` takes the true boxes of the
+    supervised frame and outputs teacher_keypoints (K, 32, 2), the reader's keypoints at those boxes
+    (displaced by `reader_box_noise`) in the targets' order, for the criterion's reader loss; the
+    query path then uses the reader's offsets without gradient, so only that loss trains the reader.
 """
 
 from __future__ import annotations
@@ -50,7 +54,7 @@ from motpose_core.model.keypoint_reader import KeypointReader
 from motpose_core.model.position_encoding import PositionEmbeddingSine, relative_frame_encoding
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.query_selection import QuerySelection
-from motpose_core.model.roi import RoIFeatures
+from motpose_core.model.roi import RoIFeatures, displaced_boxes
 from motpose_core.model.temporal import TEFM, TOFM
 from motpose_core.model.transformer import Transformer
 from motpose_core.torchfile import read_torch_file
@@ -124,7 +128,7 @@ class MOTPose(nn.Module):
             if dense_outputs and self.encoder_class_head is not None:
                 dense["enc_logits"] = self.encoder_class_head(memory.unflatten(1, features.shape[-2:]))
             hs, read = self._read_queries(hs, fine, None)
-            return hs, dense, None, read
+            return hs, self._with_teacher_map(dense, fine, dense_outputs), None, read
         memory, pos = self.transformer.encode(features, pos)  # (M, hw, d) each
         memory_grid = memory.unflatten(1, features.shape[-2:])  # (M, h, w, d)
         dense = {"enc_logits": self.encoder_class_head(memory_grid),
@@ -132,7 +136,32 @@ class MOTPose(nn.Module):
         tgt, query_pos, reference = self.query_selection(memory_grid, dense["enc_logits"], dense["enc_boxes"])
         hs = self.transformer.decode(tgt, memory, pos, query_pos)
         hs, read = self._read_queries(hs, fine, reference)
-        return hs, dense, reference, read
+        return hs, self._with_teacher_map(dense, fine, dense_outputs), reference, read
+
+    @property
+    def _teacher(self) -> bool:
+        """The keypoint reader is trained on true boxes (training mode only)."""
+        return self.training and self.keypoint_reader is not None and self.cfg.keypoint_reader_teacher
+
+    def _with_teacher_map(self, dense: dict[str, torch.Tensor], fine: torch.Tensor | None,
+                          dense_outputs: bool) -> dict[str, torch.Tensor]:
+        """The dense outputs plus, for the teacher-forced reader, "roi_map" (M, C, h8, w8) it reads."""
+        return {**dense, "roi_map": fine} if dense_outputs and self._teacher else dense
+
+    def _teacher_keypoints(self, fine: torch.Tensor, boxes: list[torch.Tensor]) -> torch.Tensor:
+        """The reader on the supervised frame's map (B, C, h8, w8) at the true boxes of each window
+        (B tensors (G_b, 4) cxcywh), displaced by `reader_box_noise` -> keypoints (sum G_b, 32, 2)
+        normalised, in the order of the boxes."""
+        if len(boxes) != fine.shape[0]:
+            raise ValueError(f"keypoint_reader_teacher: {len(boxes)} box sets for {fine.shape[0]} windows")
+        counts = [len(b) for b in boxes]
+        padded = fine.new_full((len(boxes), max([*counts, 1]), 4), 0.5, dtype=torch.float32)  # (B, G, 4)
+        for b, box in enumerate(boxes):
+            padded[b, :counts[b]] = box.float()
+        shown = displaced_boxes(padded, float(self.cfg.reader_box_noise))  # (B, G, 4)
+        offsets = self.keypoint_reader(fine, shown[None])[0].float()  # (B, G, 32, 2) box units
+        keypoints = shown[..., None, :2] + shown[..., None, 2:] * offsets  # (B, G, 32, 2)
+        return torch.cat([keypoints[b, :n] for b, n in enumerate(counts)])
 
     def _backbone_maps(self, normalized: torch.Tensor, pixel_head: bool
                        ) -> tuple[torch.Tensor, torch.Tensor | None, dict[str, torch.Tensor]]:
@@ -168,7 +197,8 @@ class MOTPose(nn.Module):
         hs = hs + self.roi(fine, self.heads.boxes(hs, reference))
         if self.keypoint_reader is None:
             return hs, None
-        return hs, self.keypoint_reader(fine, self.heads.boxes(hs, reference))
+        read = self.keypoint_reader(fine, self.heads.boxes(hs, reference))  # (L, M, N, 32, 2)
+        return hs, read.detach() if self._teacher else read
 
     @property
     def _state_has_keypoints(self) -> bool:
@@ -227,14 +257,19 @@ class MOTPose(nn.Module):
         return out
 
     def forward(self, images: torch.Tensor, K: torch.Tensor, aux: bool = True,
-                all_frames: bool = False) -> dict:
+                all_frames: bool = False, boxes: list[torch.Tensor] | None = None) -> dict:
         """Window (B, T, 3, H, W) in [0, 1] with K (B, T, 3, 3) -> outputs for frame T-1 (module doc).
 
         With `all_frames`, `frame_outputs` also holds the outputs of frames 0..T-2, each fused with
-        its own earlier frames of the window only (as streaming would produce them).
+        its own earlier frames of the window only (as streaming would produce them). `boxes`, the
+        true boxes of frame T-1 (B tensors (G_b, 4) cxcywh), are read only by the teacher-forced
+        keypoint reader in training mode (and needed there).
         """
         b, t = self._check_inputs(images, K)
+        if self._teacher and boxes is None:
+            raise ValueError("keypoint_reader_teacher: training needs the true boxes, forward(..., boxes=)")
         hs, dense, reference, read = self._encode(images.flatten(0, 1), dense_outputs=True)  # (L, B*T, N, d)
+        roi_map = dense.pop("roi_map", None)
         hs = hs.unflatten(1, (b, t))  # (L, B, T, N, d)
         if reference is not None:
             reference = reference.unflatten(0, (b, t))  # (B, T, N, 4)
@@ -256,6 +291,8 @@ class MOTPose(nn.Module):
         if reference is not None:
             out["frame_references"] = reference  # (B, T, N, 4)
         out.update({key: value.unflatten(0, (b, t)) for key, value in dense.items()})  # (B, T, h, w, ...)
+        if roi_map is not None:
+            out["teacher_keypoints"] = self._teacher_keypoints(roi_map.unflatten(0, (b, t))[:, -1], boxes)
         return out
 
     def _frame_output(self, hs: torch.Tensor, states: FrameState | None, K: torch.Tensor, k: int,

@@ -43,6 +43,17 @@ def sample_patches(reduced: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
     return patches.permute(2, 0, 3, 1, 4, 5)
 
 
+def displaced_boxes(boxes: torch.Tensor, sigma: float,
+                    generator: torch.Generator | None = None) -> torch.Tensor:
+    """True boxes (..., 4) cxcywh -> boxes as a detector's: centres moved by sigma x size, sides
+    scaled by exp(sigma x N(0, 1)); sigma 0 returns them unchanged."""
+    if sigma == 0:
+        return boxes
+    noise = torch.randn(boxes.shape, generator=generator, device=boxes.device, dtype=boxes.dtype) * sigma
+    centre = boxes[..., :2] + noise[..., :2] * boxes[..., 2:]
+    return torch.cat([centre, boxes[..., 2:] * noise[..., 2:].exp()], dim=-1)
+
+
 class RoIFeatures(nn.Module):
     """Stride-8 map (M, C2, h8, w8) + boxes (L, M, N, 4) cxcywh normalised -> (L, M, N, d) offsets."""
 

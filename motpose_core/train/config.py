@@ -301,6 +301,9 @@ def _validate(cfg: TrainConfig) -> None:
         field_name = "model.roi_map" if cfg.model.geometry_head else "model.dense_stride"
         fail_field(src, field_name, "needs loss.weights.dense_cls or dense_coords > 0 (the losses "
                    "that train the dense head)")
+    if (lo.weights.reader_kp > 0) != cfg.model.keypoint_reader_teacher:
+        fail_field(src, "loss.weights.reader_kp", "must be > 0 exactly when model.keypoint_reader_teacher is "
+                   f"true (it is the loss that trains the teacher-forced reader), got {lo.weights.reader_kp}")
     if cfg.model.query_selection and lo.weights.enc_cls <= 0:
         fail_field(src, "loss.weights.enc_cls", "must be > 0 with model.query_selection (it trains the "
               "scores that select the queries)")

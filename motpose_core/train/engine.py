@@ -44,7 +44,7 @@ from motpose_core.train.config import ConfigError, TrainConfig
 ValidateFn = Callable[[nn.Module, TrainConfig, int], dict[str, float]]
 MAIN_TERMS = ("loss", "loss_ce", "loss_bbox", "loss_giou", "loss_kp", "loss_cr", "loss_t", "loss_rot",
               "loss_temporal", "loss_enc_cls", "loss_enc_bbox", "loss_enc_giou", "loss_dense_cls",
-              "loss_dense_coords", "class_error")
+              "loss_dense_coords", "loss_reader_kp", "class_error")
 DENSE_HEAD_PREFIX = "dense_head."  # the training-only dense head (model.dense_stride)
 BACKBONE_PREFIX = "backbone.body."  # the ResNet trunk; its 1x1 projection trains at the full lr
 # the pose path of optim.lr_pose
@@ -141,7 +141,7 @@ def compute_losses(model: nn.Module, criterion: SetCriterion, images: torch.Tens
                    targets: list[list[dict]], all_frames: bool, dtype: torch.dtype | None) -> dict:
     """Forward under autocast and the criterion in fp32; `targets` as `prepare_batch` returns them."""
     with autocast(images.device, dtype):
-        outputs = model(images, K, all_frames=all_frames)
+        outputs = model(images, K, all_frames=all_frames, boxes=[t["boxes"] for t in targets[-1]])
     return criterion(outputs, targets[-1], targets[:-1] if all_frames else None, targets)
 
 

@@ -57,7 +57,7 @@ from motpose_core.model.geometry import rot6d_to_matrix
 from motpose_core.model.heads import MLP, NUM_KEYPOINTS
 from motpose_core.model.matcher import box_cxcywh_to_xyxy, box_iou
 from motpose_core.model.preprocess import normalize_images
-from motpose_core.model.roi import GRID, REDUCED_CHANNELS, box_grid
+from motpose_core.model.roi import GRID, REDUCED_CHANNELS, box_grid, displaced_boxes
 from motpose_core.torchfile import read_torch_file
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -106,16 +106,6 @@ def sample_boxes(feature_map: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor
     patches = F.grid_sample(feature_map, grid, mode="bilinear", padding_mode="zeros",
                             align_corners=False)  # (1, C, N*S, S)
     return patches[0].unflatten(1, (n, GRID)).permute(1, 0, 2, 3)  # (N, C, S, S)
-
-
-def displaced_boxes(boxes: torch.Tensor, sigma: float, generator: torch.Generator) -> torch.Tensor:
-    """True boxes (M, 4) cxcywh -> boxes as a detector's (`--box-noise`): centres moved by sigma x
-    size, sides scaled by exp(sigma x N(0, 1)); sigma 0 returns them unchanged."""
-    if sigma == 0:
-        return boxes
-    noise = torch.randn(boxes.shape, generator=generator) * sigma  # (M, 4)
-    centre = boxes[:, :2] + noise[:, :2] * boxes[:, 2:]
-    return torch.cat([centre, boxes[:, 2:] * noise[:, 2:].exp()], dim=1)
 
 
 def paired_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
