@@ -29,6 +29,7 @@ from motpose_core.catalog import ObjectCatalog
 from motpose_core.data.dense_targets import cell_pixels
 from motpose_core.data.types import Frame
 from motpose_core.eval.rotation import rotation_error_deg, rotation_error_modulo_half_turns_deg
+from motpose_core.model.pnp import refined_pose
 
 MIN_CELLS = 6
 PNP_REPROJECTION_PX = 8.0  # RANSAC inlier threshold of the depth-free fit, in on-disk pixels
@@ -123,12 +124,10 @@ def pnp_rotation(points: np.ndarray, pixels: np.ndarray, K: np.ndarray) -> np.nd
         ok, rvec, tvec, inliers = cv2.solvePnPRansac(object_pts, image_pts, K, None, flags=cv2.SOLVEPNP_EPNP,
                                                      reprojectionError=PNP_REPROJECTION_PX,
                                                      iterationsCount=100)
-        if not ok or inliers is None or len(inliers) < 4:
-            return None
-        kept = inliers[:, 0]
-        rvec, tvec = cv2.solvePnPRefineLM(object_pts[kept], image_pts[kept], K, None, rvec, tvec)
     except cv2.error:
         return None
-    if not (np.all(np.isfinite(rvec)) and np.isfinite(tvec[2, 0]) and tvec[2, 0] > 0):
+    if not ok or inliers is None or len(inliers) < 4:
         return None
-    return cv2.Rodrigues(rvec)[0]
+    kept = inliers[:, 0]
+    pose = refined_pose(object_pts[kept], image_pts[kept], K, rvec, tvec)
+    return None if pose is None else pose[0]

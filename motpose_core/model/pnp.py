@@ -27,8 +27,17 @@ def solve_pnp(keypoints_px: np.ndarray, size_m: np.ndarray,
         return None
     try:
         ok, rvec, tvec = cv2.solvePnP(object_pts, image_pts, K, None, flags=cv2.SOLVEPNP_EPNP)
-        if not ok:
-            return None
+    except cv2.error:
+        return None
+    return refined_pose(object_pts, image_pts, K, rvec, tvec) if ok else None
+
+
+def refined_pose(object_pts: np.ndarray, image_pts: np.ndarray, K: np.ndarray, rvec: np.ndarray,
+                 tvec: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """A first pose (Rodrigues rvec (3, 1), tvec (3, 1)) of object points (n, 1, 3) seen at pixels
+    (n, 1, 2) through K, refined by Levenberg-Marquardt -> (R (3, 3), t (3,) m), or None when the
+    refinement fails or its pose is not finite, not a rotation or behind the camera."""
+    try:
         rvec, tvec = cv2.solvePnPRefineLM(object_pts, image_pts, K, None, rvec, tvec)
     except cv2.error:
         return None
