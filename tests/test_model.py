@@ -710,6 +710,8 @@ def test_teacher_forced_reader_reads_at_the_true_boxes_and_only_its_loss_trains_
     boxes = [torch.tensor([[0.4, 0.5, 0.3, 0.2], [0.7, 0.3, 0.2, 0.4]]), torch.tensor([[0.5, 0.5, 0.5, 0.5]])]
     with pytest.raises(ValueError, match="needs the true boxes"):
         model(images, K)
+    with pytest.raises(ValueError, match="read_keypoints needs"):
+        MOTPose(tiny_cfg()).read_keypoints(images[:, -1], boxes)
     out = model(images, K, boxes=boxes)
     kp = out["teacher_keypoints"]  # (3, 32, 2): the first window's two objects, then the second's
     assert kp.shape == (3, 32, 2)
@@ -719,6 +721,7 @@ def test_teacher_forced_reader_reads_at_the_true_boxes_and_only_its_loss_trains_
         box = boxes[window]
         read = model.keypoint_reader(fine[window:window + 1], box[None, None])[0, 0]  # (G, 32, 2)
         assert torch.allclose(kp[rows], box[:, None, :2] + box[:, None, 2:] * read, atol=1e-5)
+    assert torch.allclose(model.read_keypoints(images[:, -1], boxes), kp, atol=1e-5)  # the diagnostic's read
     # The query path's keypoint loss does not reach the reader; the teacher's does.
     weighted_sum([out["pred_keypoints"]] + [a["pred_keypoints"] for a in out["aux_outputs"]]).backward(
         retain_graph=True)

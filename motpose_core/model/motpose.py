@@ -148,17 +148,26 @@ class MOTPose(nn.Module):
         """The dense outputs plus, for the teacher-forced reader, "roi_map" (M, C, h8, w8) it reads."""
         return {**dense, "roi_map": fine} if dense_outputs and self._teacher else dense
 
-    def _teacher_keypoints(self, fine: torch.Tensor, boxes: list[torch.Tensor]) -> torch.Tensor:
-        """The reader on the supervised frame's map (B, C, h8, w8) at the true boxes of each window
-        (B tensors (G_b, 4) cxcywh), displaced by `reader_box_noise` -> keypoints (sum G_b, 32, 2)
-        normalised, in the order of the boxes."""
+    @torch.no_grad()
+    def read_keypoints(self, images: torch.Tensor, boxes: list[torch.Tensor]) -> torch.Tensor:
+        """The keypoint reader's own keypoints inside given boxes (a diagnostic of what it reads at the
+        true boxes): images (M, 3, H, W) in [0, 1], boxes per image (M tensors (G_m, 4) cxcywh) ->
+        (sum G_m, 32, 2) normalised, each box's centre + its size x the reader's offsets."""
+        if self.keypoint_reader is None:
+            raise ValueError("read_keypoints needs a model with keypoint_reader: true")
+        fine = self._backbone_maps(normalize_images(images), pixel_head=False)[1]  # (M, C, h8, w8)
+        return self._boxed_keypoints(fine, boxes, 0.0)
+
+    def _boxed_keypoints(self, fine: torch.Tensor, boxes: list[torch.Tensor], noise: float) -> torch.Tensor:
+        """The reader on maps (B, C, h8, w8) at boxes per map (B tensors (G_b, 4) cxcywh), displaced by
+        `noise` (`displaced_boxes`) -> keypoints (sum G_b, 32, 2) normalised, in the order of the boxes."""
         if len(boxes) != fine.shape[0]:
-            raise ValueError(f"keypoint_reader_teacher: {len(boxes)} box sets for {fine.shape[0]} windows")
+            raise ValueError(f"keypoint reader: {len(boxes)} box sets for {fine.shape[0]} images")
         counts = [len(b) for b in boxes]
         padded = fine.new_full((len(boxes), max([*counts, 1]), 4), 0.5, dtype=torch.float32)  # (B, G, 4)
         for b, box in enumerate(boxes):
             padded[b, :counts[b]] = box.float()
-        shown = displaced_boxes(padded, float(self.cfg.reader_box_noise))  # (B, G, 4)
+        shown = displaced_boxes(padded, noise)  # (B, G, 4)
         offsets = self.keypoint_reader(fine, shown[None])[0].float()  # (B, G, 32, 2) box units
         keypoints = shown[..., None, :2] + shown[..., None, 2:] * offsets  # (B, G, 32, 2)
         return torch.cat([keypoints[b, :n] for b, n in enumerate(counts)])
@@ -292,7 +301,8 @@ class MOTPose(nn.Module):
             out["frame_references"] = reference  # (B, T, N, 4)
         out.update({key: value.unflatten(0, (b, t)) for key, value in dense.items()})  # (B, T, h, w, ...)
         if roi_map is not None:
-            out["teacher_keypoints"] = self._teacher_keypoints(roi_map.unflatten(0, (b, t))[:, -1], boxes)
+            last = roi_map.unflatten(0, (b, t))[:, -1]  # (B, C, h8, w8)
+            out["teacher_keypoints"] = self._boxed_keypoints(last, boxes, float(self.cfg.reader_box_noise))
         return out
 
     def _frame_output(self, hs: torch.Tensor, states: FrameState | None, K: torch.Tensor, k: int,

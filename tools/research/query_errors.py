@@ -6,7 +6,10 @@ error in degrees (also modulo a box's half turns), the spread of the predicted r
 angle from their mean, next to the ground truth's) and the translation error in centimetres (medians
 over the matched queries), and the matched boxes' IoU with the true ones (a reader of the RoI map reads
 at those boxes). A spread far below 1 means the keypoints have collapsed
-towards the object's centre: the model cannot tell the object's orientation.
+towards the object's centre: the model cannot tell the object's orientation. For a model with the
+keypoint reader, `reader_at_true_boxes` holds what the reader alone reads inside every true box of the
+windows' last frames (`MOTPose.read_keypoints`; what its teacher-forced training fits): keypoint
+error, spread and the rotation of PnP on those keypoints modulo half turns (failures at 90 deg).
 
     .venv/bin/python tools/research/query_errors.py models/motpose_lite.pt \\
         --data data/synpick_lite/train_pick3 --sequences 6 --out results/query_errors_train.json
@@ -33,6 +36,25 @@ from motpose_core.eval.rotation import (
 from motpose_core.geometry import keypoint_spread
 from motpose_core.model.criterion import class_error
 from motpose_core.model.matcher import HungarianMatcher, box_cxcywh_to_xyxy, box_iou
+from motpose_core.model.pnp import solve_pnp
+
+PNP_FAILED_DEG = 90.0  # a PnP failure counts as this rotation error
+
+
+def reader_rows(model, image: torch.Tensor, target: dict, catalog, image_size: tuple[int, int]) -> np.ndarray:
+    """The keypoint reader at every true box of one frame, image (3, H, W), its target dict -> per
+    object (G, 3): keypoint error px, spread ratio, PnP rotation error modulo half turns (deg)."""
+    scale = np.array(image_size, dtype=np.float64)
+    kp = model.read_keypoints(image[None], [target["boxes"]]).double().numpy() * scale  # (G, 32, 2) px
+    kp_gt = target["keypoints"].double().numpy() * scale
+    K = target["K"].double().numpy()
+    rotation = []
+    for points, label, R_gt in zip(kp, target["labels"].tolist(), target["R"].double().numpy(), strict=True):
+        pose = solve_pnp(points, catalog[label + 1].size_m, K)
+        rotation.append(PNP_FAILED_DEG if pose is None
+                        else float(rotation_error_modulo_half_turns_deg(pose[0][None], R_gt[None])[0]))
+    return np.stack([np.linalg.norm(kp - kp_gt, axis=-1).mean(-1),
+                     keypoint_spread(kp) / keypoint_spread(kp_gt), np.asarray(rotation)], axis=-1)
 
 
 @torch.no_grad()
@@ -43,7 +65,8 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
     w, h = cfg.image_size
     data = WindowDataset(sequences, window=cfg.window, stride=stride, image_size=cfg.image_size,
                          catalog=load_catalog(), min_visib=PAPER_MIN_VISIB)
-    matcher, errors, rows, rotations, rotations_gt = HungarianMatcher(), [], [], [], []
+    catalog = load_catalog()
+    matcher, errors, rows, rotations, rotations_gt, read = HungarianMatcher(), [], [], [], [], []
     for i in range(len(data)):
         images, targets = data[i]
         K = torch.stack([t["K"] for t in targets])[None]  # (1, T, 3, 3)
@@ -65,8 +88,17 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
                               iou], axis=-1))
         rotations.append(R)
         rotations_gt.append(R_gt)
+        if model.keypoint_reader is not None and len(target["labels"]):
+            read.append(reader_rows(model, images[-1], target, catalog, cfg.image_size))
     a = np.median(np.concatenate(rows), axis=0)
-    return {"checkpoint": path, "windows": len(data), "class_error": float(np.mean(errors)),
+    reader = {}
+    if read:
+        r = np.concatenate(read)
+        reader = {"reader_at_true_boxes": {"objects": len(r), "keypoint_px": float(np.median(r[:, 0])),
+                                           "keypoint_spread_ratio": float(np.median(r[:, 1])),
+                                           "pnp_rotation_deg_modulo_half_turns": float(np.median(r[:, 2])),
+                                           "pnp_under_30deg": float(np.mean(r[:, 2] < 30.0))}}
+    return {**reader, "checkpoint": path, "windows": len(data), "class_error": float(np.mean(errors)),
             "keypoint_px": float(a[0]), "keypoint_spread_ratio": float(a[1]), "rotation_deg": float(a[2]),
             "rotation_deg_modulo_half_turns": float(a[3]), "translation_cm": float(a[4]),
             "box_iou": float(a[5]),
@@ -92,6 +124,12 @@ def main() -> None:
               f"{r['rotation_spread_deg']:.0f}, ground truth {r['rotation_spread_gt_deg']:.0f}), "
               f"translation {r['translation_cm']:.1f} cm, box IoU {r['box_iou']:.2f}, "
               f"over {r['windows']} windows")
+        if "reader_at_true_boxes" in r:
+            q = r["reader_at_true_boxes"]
+            print(f"  the reader at the true boxes ({q['objects']} objects): keypoints "
+                  f"{q['keypoint_px']:.1f} px (spread x{q['keypoint_spread_ratio']:.2f}), PnP rotation "
+                  f"{q['pnp_rotation_deg_modulo_half_turns']:.0f} deg modulo half turns, "
+                  f"{100 * q['pnp_under_30deg']:.0f} % under 30 deg")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"data": args.data, "sequences": [str(s.path) for s in sequences],
