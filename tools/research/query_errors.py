@@ -10,6 +10,8 @@ towards the object's centre: the model cannot tell the object's orientation. For
 keypoint reader, `reader_at_true_boxes` holds what the reader alone reads inside every true box of the
 windows' last frames (`MOTPose.read_keypoints`; what its teacher-forced training fits): keypoint
 error, spread and the rotation of PnP on those keypoints modulo half turns (failures at 90 deg).
+`pnp_rotation_deg_modulo_half_turns` is the same PnP on the matched queries' own keypoints (the node's
+`pose_source: pnp`).
 
     .venv/bin/python tools/research/query_errors.py models/motpose_lite.pt \\
         --data data/synpick_lite/train_pick3 --sequences 6 --out results/query_errors_train.json
@@ -47,14 +49,21 @@ def reader_rows(model, image: torch.Tensor, target: dict, catalog, image_size: t
     scale = np.array(image_size, dtype=np.float64)
     kp = model.read_keypoints(image[None], [target["boxes"]]).double().numpy() * scale  # (G, 32, 2) px
     kp_gt = target["keypoints"].double().numpy() * scale
-    K = target["K"].double().numpy()
+    rotation = pnp_errors(kp, target["labels"], target["R"].double().numpy(), target["K"].double().numpy(),
+                          catalog)
+    return np.stack([np.linalg.norm(kp - kp_gt, axis=-1).mean(-1),
+                     keypoint_spread(kp) / keypoint_spread(kp_gt), rotation], axis=-1)
+
+
+def pnp_errors(kp: np.ndarray, labels: torch.Tensor, R_gt: np.ndarray, K: np.ndarray, catalog) -> np.ndarray:
+    """Keypoints (M, 32, 2) px of objects of class indices labels (M,) with true rotations (M, 3, 3)
+    -> (M,) error modulo half turns of PnP on them (the node's pose_source pnp), failures at 90 deg."""
     rotation = []
-    for points, label, R_gt in zip(kp, target["labels"].tolist(), target["R"].double().numpy(), strict=True):
+    for points, label, R in zip(kp, labels.tolist(), R_gt, strict=True):
         pose = solve_pnp(points, catalog[label + 1].size_m, K)
         rotation.append(PNP_FAILED_DEG if pose is None
-                        else float(rotation_error_modulo_half_turns_deg(pose[0][None], R_gt[None])[0]))
-    return np.stack([np.linalg.norm(kp - kp_gt, axis=-1).mean(-1),
-                     keypoint_spread(kp) / keypoint_spread(kp_gt), np.asarray(rotation)], axis=-1)
+                        else float(rotation_error_modulo_half_turns_deg(pose[0][None], R[None])[0]))
+    return np.asarray(rotation, dtype=np.float64).reshape(len(kp))
 
 
 @torch.no_grad()
@@ -82,10 +91,11 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
         modulo = rotation_error_modulo_half_turns_deg(R, R_gt)
         boxes = [box_cxcywh_to_xyxy(b) for b in (out["pred_boxes"][0, src], target["boxes"][tgt])]
         iou = torch.diagonal(box_iou(*boxes)[0]).double().numpy()
+        pnp = pnp_errors(kp, target["labels"][tgt], R_gt, targets[-1]["K"].double().numpy(), catalog)
         rows.append(np.stack([np.linalg.norm(kp - kp_gt, axis=-1).mean(-1),
                               keypoint_spread(kp) / keypoint_spread(kp_gt),
                               rotation_error_deg(R, R_gt), modulo, np.linalg.norm(t - t_gt, axis=-1) * 100.0,
-                              iou], axis=-1))
+                              iou, pnp], axis=-1))
         rotations.append(R)
         rotations_gt.append(R_gt)
         if model.keypoint_reader is not None and len(target["labels"]):
@@ -101,7 +111,7 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
     return {**reader, "checkpoint": path, "windows": len(data), "class_error": float(np.mean(errors)),
             "keypoint_px": float(a[0]), "keypoint_spread_ratio": float(a[1]), "rotation_deg": float(a[2]),
             "rotation_deg_modulo_half_turns": float(a[3]), "translation_cm": float(a[4]),
-            "box_iou": float(a[5]),
+            "box_iou": float(a[5]), "pnp_rotation_deg_modulo_half_turns": float(a[6]),
             "rotation_spread_deg": rotation_spread_deg(np.concatenate(rotations)),
             "rotation_spread_gt_deg": rotation_spread_deg(np.concatenate(rotations_gt))}
 
@@ -122,6 +132,7 @@ def main() -> None:
               f"(spread x{r['keypoint_spread_ratio']:.2f}), rotation {r['rotation_deg']:.0f} deg "
               f"({r['rotation_deg_modulo_half_turns']:.0f} modulo half turns; spread "
               f"{r['rotation_spread_deg']:.0f}, ground truth {r['rotation_spread_gt_deg']:.0f}), "
+              f"PnP on the keypoints {r['pnp_rotation_deg_modulo_half_turns']:.0f} modulo half turns, "
               f"translation {r['translation_cm']:.1f} cm, box IoU {r['box_iou']:.2f}, "
               f"over {r['windows']} windows")
         if "reader_at_true_boxes" in r:
