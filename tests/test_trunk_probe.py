@@ -108,16 +108,18 @@ def _objects(count: int, informative: bool, seed: int) -> dict[str, torch.Tensor
             "boxes": boxes, "keypoints_gt": keypoints}
 
 
-@pytest.mark.parametrize("maps", trunk_probe.MAPS)
-def test_the_probe_reads_keypoints_the_patches_hold_and_only_those(maps):
+@pytest.mark.parametrize(("maps", "head"), [*((maps, "mlp") for maps in trunk_probe.MAPS), ("fine", "conv")])
+def test_the_probe_reads_keypoints_the_patches_hold_and_only_those(maps, head):
     collapsed = lambda o: o["boxes"][:, None, :2].expand_as(o["keypoints_gt"])  # noqa: E731
     l1 = lambda kp, o: float(trunk_probe.keypoint_probe.keypoint_l1(kp, o["keypoints_gt"]))  # noqa: E731
     held_out = _objects(100, informative=True, seed=2)
-    probe = trunk_probe.fit_probe(_objects(200, informative=True, seed=1), maps, steps=150, lr=3e-3)
+    probe = trunk_probe.fit_probe(_objects(200, informative=True, seed=1), maps, steps=150, lr=3e-3,
+                                  head=head)
     with torch.no_grad():
         assert l1(probe(held_out), held_out) < 0.3 * l1(collapsed(held_out), held_out)
     noise_held_out = _objects(100, informative=False, seed=2)
-    noise_probe = trunk_probe.fit_probe(_objects(200, informative=False, seed=1), maps, steps=150, lr=3e-3)
+    noise_probe = trunk_probe.fit_probe(_objects(200, informative=False, seed=1), maps, steps=150, lr=3e-3,
+                                        head=head)
     with torch.no_grad():
         assert l1(noise_probe(noise_held_out), noise_held_out) > 0.8 * l1(collapsed(noise_held_out),
                                                                          noise_held_out)

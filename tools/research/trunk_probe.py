@@ -25,6 +25,10 @@ a detector's are: each centre moved by SIGMA times the box size (normal, per axi
 scaled by exp(SIGMA x a standard normal), on the training and the test objects alike (the printout
 gives the boxes' mean IoU with the true ones).
 
+`--head conv` puts three 3 x 3 convolutions (the last of stride 2) between the reduction and the MLP,
+as Mask R-CNN's RoI heads have: a reader whose filters find a face's mark wherever the (displaced) box
+put it in the patch, where the MLP of the flattened patch ties every weight to one grid position.
+
 A probe far below the collapsed guess on the test objects means the trunk's map carries the
 orientation where a detector's RoI features can read it; one that fits the training objects only
 means the map tells the scenes apart but holds no orientation that generalises.
@@ -147,24 +151,39 @@ def collect(body: nn.Module, frames: Sequence[tuple[torch.Tensor, list[dict]]],
 
 
 TARGETS = ("keypoints", "rotation")
+HEADS = ("mlp", "conv")
+CONV_CHANNELS = 64
+
+
+def conv_head(channels: int) -> nn.Sequential:
+    """(M, channels, S, S) -> (M, 2 CONV_CHANNELS ceil(S / 2)^2): 3 x 3 convolutions, the last of stride 2."""
+    return nn.Sequential(nn.Conv2d(channels, CONV_CHANNELS, 3, padding=1), nn.ReLU(),
+                         nn.Conv2d(CONV_CHANNELS, CONV_CHANNELS, 3, padding=1), nn.ReLU(),
+                         nn.Conv2d(CONV_CHANNELS, 2 * CONV_CHANNELS, 3, stride=2, padding=1), nn.ReLU(),
+                         nn.Flatten(1))
 
 
 class RoIProbe(nn.Module):
     """Patches at the boxes -> (M, 32, 2) keypoints, offsets from the box centre in box units, or with
     target "rotation" (M, 3, 3) rotations."""
 
-    def __init__(self, channels: dict[str, int], hidden: int = 256, target: str = "keypoints") -> None:
-        """`channels`: the channel count of each sampled map the probe reads, by its key in the objects."""
+    def __init__(self, channels: dict[str, int], hidden: int = 256, target: str = "keypoints",
+                 head: str = "mlp") -> None:
+        """`channels`: the channel count of each sampled map the probe reads, by its key in the objects;
+        `head`: mlp (the MLP reads the flattened reduced patches) or conv (`conv_head` first)."""
         super().__init__()
         self.target = target
         self.reduce = nn.ModuleDict({name: nn.Conv2d(count, REDUCED_CHANNELS, 1)
                                      for name, count in channels.items()})
         out = NUM_KEYPOINTS * 2 if target == "keypoints" else 6
-        self.mlp = MLP(len(channels) * REDUCED_CHANNELS * GRID * GRID, hidden, out, 3)
+        reduced = len(channels) * REDUCED_CHANNELS
+        self.conv = conv_head(reduced) if head == "conv" else None
+        width = 2 * CONV_CHANNELS * ((GRID + 1) // 2) ** 2 if head == "conv" else reduced * GRID * GRID
+        self.mlp = MLP(width, hidden, out, 3)
 
     def forward(self, objects: dict[str, torch.Tensor]) -> torch.Tensor:
-        features = [reduce(objects[name]).flatten(1) for name, reduce in self.reduce.items()]  # (M, R*S*S)
-        out = self.mlp(torch.cat(features, dim=1))
+        patches = torch.cat([reduce(objects[name]) for name, reduce in self.reduce.items()], 1) # (M, R, S, S)
+        out = self.mlp(patches.flatten(1) if self.conv is None else self.conv(patches))
         if self.target == "rotation":
             return rot6d_to_matrix(out)  # (M, 3, 3)
         offsets = out.unflatten(-1, (NUM_KEYPOINTS, 2))  # (M, 32, 2)
@@ -184,14 +203,16 @@ def _rows(objects: dict[str, torch.Tensor], index: torch.Tensor) -> dict[str, to
 
 
 def fit_probe(objects: dict[str, torch.Tensor], maps: str, steps: int, lr: float, batch: int = 256,
-              seed: int = 0, target: str = "keypoints") -> RoIProbe:
+              seed: int = 0, target: str = "keypoints", head: str = "mlp") -> RoIProbe:
     """A fresh RoIProbe fitted to the keypoints (or rotations) of `objects` (minibatches of `batch`)."""
     if maps not in MAPS:
         raise ValueError(f"maps must be one of {', '.join(MAPS)}, got {maps!r}")
     if target not in TARGETS:
         raise ValueError(f"target must be one of {', '.join(TARGETS)}, got {target!r}")
+    if head not in HEADS:
+        raise ValueError(f"head must be one of {', '.join(HEADS)}, got {head!r}")
     torch.manual_seed(seed)
-    probe = RoIProbe({name: objects[name].shape[1] for name in MAPS[maps]}, target=target)
+    probe = RoIProbe({name: objects[name].shape[1] for name in MAPS[maps]}, target=target, head=head)
     optimiser = torch.optim.AdamW(probe.parameters(), lr=lr, weight_decay=1e-4)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, max(1, steps))
     count = len(objects["boxes"])
@@ -265,6 +286,8 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=256, help="objects per minibatch step")
     parser.add_argument("--target", choices=TARGETS, default="keypoints",
                         help="what the probe is fitted to: the IBB keypoints, or the rotation (module doc)")
+    parser.add_argument("--head", choices=HEADS, default="mlp",
+                        help="the probe's reader of the patch: mlp, or conv (3x3 convolutions first)")
     parser.add_argument("--box-noise", type=float, default=0.0,
                         help="read at boxes displaced as a detector's (module doc); 0: the true boxes")
     parser.add_argument("--backbone", default="resnet18")
@@ -287,7 +310,7 @@ def main() -> None:
                    args.box_noise)
     print(f"boxes: mean IoU with the true ones {train['iou'].mean():.2f} (train), "
           f"{test['iou'].mean():.2f} (test)")
-    probe = fit_probe(train, args.maps, args.steps, args.lr, args.batch, target=args.target)
+    probe = fit_probe(train, args.maps, args.steps, args.lr, args.batch, target=args.target, head=args.head)
     if args.target == "rotation":
         constant = mean_rotation(train["R_gt"].double().numpy())
         rows = {name: evaluate_rotation(probe, objects, constant)
@@ -305,7 +328,7 @@ def main() -> None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"trunk": args.trunk, "train": args.train, "test": args.test,
                                         "maps": args.maps, "steps": args.steps, "lr": args.lr,
-                                        "batch": args.batch, "target": args.target,
+                                        "batch": args.batch, "target": args.target, "head": args.head,
                                         "box_noise": args.box_noise,
                                         "box_iou": {"train": float(train["iou"].mean()),
                                                     "test": float(test["iou"].mean())}, **rows},
