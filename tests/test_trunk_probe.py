@@ -133,10 +133,10 @@ def test_an_unknown_map_choice_is_refused():
 def test_displaced_boxes_move_as_much_as_asked():
     boxes = torch.tensor([[0.5, 0.5, 0.2, 0.1]]).expand(400, 4)
     assert torch.equal(displaced_boxes(boxes, 0.0, torch.Generator()), boxes)
-    assert torch.allclose(trunk_probe.paired_iou(boxes, boxes), torch.ones(400))
+    assert torch.allclose(trunk_probe.keypoint_probe.paired_iou(boxes, boxes), torch.ones(400))
     displaced = [displaced_boxes(boxes, sigma, torch.Generator().manual_seed(0))
                  for sigma in (0.05, 0.15, 0.3)]
-    ious = [float(trunk_probe.paired_iou(b, boxes).mean()) for b in displaced]
+    ious = [float(trunk_probe.keypoint_probe.paired_iou(b, boxes).mean()) for b in displaced]
     assert 1.0 > ious[0] > ious[1] > ious[2] > 0.2
 
 

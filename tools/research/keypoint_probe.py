@@ -43,7 +43,7 @@ from motpose_core.eval.rotation import rotation_error_modulo_half_turns_deg
 from motpose_core.geometry import keypoint_spread
 from motpose_core.model import criterion
 from motpose_core.model.heads import DetectionHeads
-from motpose_core.model.matcher import HungarianMatcher
+from motpose_core.model.matcher import HungarianMatcher, box_cxcywh_to_xyxy, box_iou
 from motpose_core.model.motpose import MOTPose
 from motpose_core.model.pnp import solve_pnp
 
@@ -108,13 +108,25 @@ def fit_probe(heads: DetectionHeads, objects: dict[str, torch.Tensor], steps: in
 def pnp_rotation_errors(keypoints: np.ndarray, objects: dict[str, torch.Tensor],
                         image_size: tuple[int, int]) -> np.ndarray:
     """(M,) rotation error modulo half turns of PnP on normalised keypoints (M, 32, 2)."""
+    return pnp_errors(denormalise_points(keypoints, image_size), objects["size"].numpy(),
+                      objects["K"].numpy(), objects["R_gt"].numpy())
+
+
+def pnp_errors(keypoints_px: np.ndarray, sizes: np.ndarray, K: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
+    """Keypoints (M, 32, 2) in pixels of objects of box extents sizes (M, 3) m seen through K (M, 3, 3)
+    with true rotations R_gt (M, 3, 3) -> (M,) error modulo half turns of PnP on them, failures at
+    PNP_FAILED_DEG."""
     errors = []
-    for kp, size, K, R_gt in zip(keypoints, objects["size"].numpy(), objects["K"].numpy(),
-                                 objects["R_gt"].numpy(), strict=True):
-        pose = solve_pnp(denormalise_points(kp, image_size), size, K)
+    for kp, size, camera, R in zip(keypoints_px, sizes, K, R_gt, strict=True):
+        pose = solve_pnp(kp, size, camera)
         errors.append(PNP_FAILED_DEG if pose is None
-                      else float(rotation_error_modulo_half_turns_deg(pose[0][None], R_gt[None])[0]))
-    return np.array(errors)
+                      else float(rotation_error_modulo_half_turns_deg(pose[0][None], R[None])[0]))
+    return np.array(errors, dtype=np.float64).reshape(len(keypoints_px))
+
+
+def paired_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """IoU of paired cxcywh boxes (M, 4), (M, 4) -> (M,)."""
+    return torch.diagonal(box_iou(box_cxcywh_to_xyxy(a), box_cxcywh_to_xyxy(b))[0])
 
 
 def summary(keypoints: torch.Tensor, objects: dict[str, torch.Tensor], image_size: tuple[int, int]) -> dict:

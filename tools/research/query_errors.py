@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,7 @@ import torch
 
 from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import load_checkpoint
-from motpose_core.data.dataset import PAPER_MIN_VISIB, WindowDataset
+from motpose_core.data.dataset import PAPER_MIN_VISIB, WindowDataset, denormalise_points
 from motpose_core.data.reader import find_sequences, read_sequence
 from motpose_core.eval.rotation import (
     rotation_error_deg,
@@ -37,33 +38,32 @@ from motpose_core.eval.rotation import (
 )
 from motpose_core.geometry import keypoint_spread
 from motpose_core.model.criterion import class_error
-from motpose_core.model.matcher import HungarianMatcher, box_cxcywh_to_xyxy, box_iou
-from motpose_core.model.pnp import solve_pnp
+from motpose_core.model.matcher import HungarianMatcher
 
-PNP_FAILED_DEG = 90.0  # a PnP failure counts as this rotation error
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import keypoint_probe  # its PnP errors and paired IoU, shared
+
+
+def pnp_errors(kp: np.ndarray, labels: torch.Tensor, R_gt: np.ndarray, K: torch.Tensor, catalog,
+               image_size: tuple[int, int]) -> np.ndarray:
+    """Normalised keypoints (M, 32, 2) of objects of class indices labels (M,) with true rotations
+    (M, 3, 3), seen through K (3, 3) -> (M,) error modulo half turns of PnP on them (the node's
+    pose_source pnp; `keypoint_probe.pnp_errors`)."""
+    sizes = np.array([catalog[label + 1].size_m for label in labels.tolist()]).reshape(-1, 3)
+    cameras = np.broadcast_to(K.double().numpy(), (len(kp), 3, 3))
+    return keypoint_probe.pnp_errors(denormalise_points(kp, image_size), sizes, cameras, R_gt)
 
 
 def reader_rows(model, image: torch.Tensor, target: dict, catalog, image_size: tuple[int, int]) -> np.ndarray:
     """The keypoint reader at every true box of one frame, image (3, H, W), its target dict -> per
     object (G, 3): keypoint error px, spread ratio, PnP rotation error modulo half turns (deg)."""
     scale = np.array(image_size, dtype=np.float64)
-    kp = model.read_keypoints(image[None], [target["boxes"]]).double().numpy() * scale  # (G, 32, 2) px
-    kp_gt = target["keypoints"].double().numpy() * scale
-    rotation = pnp_errors(kp, target["labels"], target["R"].double().numpy(), target["K"].double().numpy(),
-                          catalog)
-    return np.stack([np.linalg.norm(kp - kp_gt, axis=-1).mean(-1),
-                     keypoint_spread(kp) / keypoint_spread(kp_gt), rotation], axis=-1)
-
-
-def pnp_errors(kp: np.ndarray, labels: torch.Tensor, R_gt: np.ndarray, K: np.ndarray, catalog) -> np.ndarray:
-    """Keypoints (M, 32, 2) px of objects of class indices labels (M,) with true rotations (M, 3, 3)
-    -> (M,) error modulo half turns of PnP on them (the node's pose_source pnp), failures at 90 deg."""
-    rotation = []
-    for points, label, R in zip(kp, labels.tolist(), R_gt, strict=True):
-        pose = solve_pnp(points, catalog[label + 1].size_m, K)
-        rotation.append(PNP_FAILED_DEG if pose is None
-                        else float(rotation_error_modulo_half_turns_deg(pose[0][None], R[None])[0]))
-    return np.asarray(rotation, dtype=np.float64).reshape(len(kp))
+    kp = model.read_keypoints(image[None], [target["boxes"]]).double().numpy()  # (G, 32, 2) normalised
+    kp_gt = target["keypoints"].double().numpy()
+    R_gt = target["R"].double().numpy()
+    rotation = pnp_errors(kp, target["labels"], R_gt, target["K"], catalog, image_size)
+    return np.stack([np.linalg.norm((kp - kp_gt) * scale, axis=-1).mean(-1),
+                     keypoint_spread(kp * scale) / keypoint_spread(kp_gt * scale), rotation], axis=-1)
 
 
 @torch.no_grad()
@@ -72,9 +72,9 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
     model, cfg, _ = load_checkpoint(path)
     model = model.float().eval()
     w, h = cfg.image_size
-    data = WindowDataset(sequences, window=cfg.window, stride=stride, image_size=cfg.image_size,
-                         catalog=load_catalog(), min_visib=PAPER_MIN_VISIB)
     catalog = load_catalog()
+    data = WindowDataset(sequences, window=cfg.window, stride=stride, image_size=cfg.image_size,
+                         catalog=catalog, min_visib=PAPER_MIN_VISIB)
     matcher, errors, rows, rotations, rotations_gt, read = HungarianMatcher(), [], [], [], [], []
     for i in range(len(data)):
         images, targets = data[i]
@@ -84,14 +84,14 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
         ((src, tgt),) = matcher(out, [target])
         errors.append(class_error(out["pred_logits"][0, src], target["labels"][tgt]).item())
         scale = np.array([w, h], dtype=np.float64)
-        kp = out["pred_keypoints"][0, src].double().numpy() * scale  # (M, 32, 2) pixels
+        kp_normalised = out["pred_keypoints"][0, src].double().numpy()  # (M, 32, 2)
+        kp = kp_normalised * scale  # (M, 32, 2) pixels
         kp_gt = target["keypoints"][tgt].double().numpy() * scale
         R, R_gt = out["pred_R"][0, src].double().numpy(), target["R"][tgt].double().numpy()
         t, t_gt = out["pred_t"][0, src].double().numpy(), target["t"][tgt].double().numpy()
         modulo = rotation_error_modulo_half_turns_deg(R, R_gt)
-        boxes = [box_cxcywh_to_xyxy(b) for b in (out["pred_boxes"][0, src], target["boxes"][tgt])]
-        iou = torch.diagonal(box_iou(*boxes)[0]).double().numpy()
-        pnp = pnp_errors(kp, target["labels"][tgt], R_gt, targets[-1]["K"].double().numpy(), catalog)
+        iou = keypoint_probe.paired_iou(out["pred_boxes"][0, src], target["boxes"][tgt]).double().numpy()
+        pnp = pnp_errors(kp_normalised, target["labels"][tgt], R_gt, target["K"], catalog, cfg.image_size)
         rows.append(np.stack([np.linalg.norm(kp - kp_gt, axis=-1).mean(-1),
                               keypoint_spread(kp) / keypoint_spread(kp_gt),
                               rotation_error_deg(R, R_gt), modulo, np.linalg.norm(t - t_gt, axis=-1) * 100.0,

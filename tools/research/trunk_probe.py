@@ -59,7 +59,6 @@ from motpose_core.model.backbone import ResNet, load_torchvision_weights, zero_i
 from motpose_core.model.dense_trunk import DenseTrunk
 from motpose_core.model.geometry import rot6d_to_matrix
 from motpose_core.model.heads import MLP, NUM_KEYPOINTS
-from motpose_core.model.matcher import box_cxcywh_to_xyxy, box_iou
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.roi import GRID, REDUCED_CHANNELS, box_grid, displaced_boxes
 from motpose_core.torchfile import read_torch_file
@@ -112,11 +111,6 @@ def sample_boxes(feature_map: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor
     return patches[0].unflatten(1, (n, GRID)).permute(1, 0, 2, 3)  # (N, C, S, S)
 
 
-def paired_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """IoU of paired cxcywh boxes (M, 4), (M, 4) -> (M,)."""
-    return torch.diagonal(box_iou(box_cxcywh_to_xyxy(a), box_cxcywh_to_xyxy(b))[0])
-
-
 @torch.no_grad()
 def collect(body: nn.Module, frames: Sequence[tuple[torch.Tensor, list[dict]]],
             catalog: ObjectCatalog, dense: DenseTrunk | None = None,
@@ -138,7 +132,7 @@ def collect(body: nn.Module, frames: Sequence[tuple[torch.Tensor, list[dict]]],
         boxes = displaced_boxes(target["boxes"], box_noise, generator)
         part = {"fine": sample_boxes(fine.contiguous(), boxes),
                 "last": sample_boxes(last.contiguous(), boxes),
-                "boxes": boxes, "iou": paired_iou(boxes, target["boxes"]),
+                "boxes": boxes, "iou": keypoint_probe.paired_iou(boxes, target["boxes"]),
                 "keypoints_gt": target["keypoints"],
                 "K": target["K"].expand(len(sizes), 3, 3), "R_gt": target["R"],
                 "size": torch.tensor(np.array(sizes), dtype=torch.float32).reshape(-1, 3)}
