@@ -16,6 +16,9 @@ BOX_EDGES: tuple[tuple[int, int], ...] = (
     (0, 4), (1, 5), (2, 6), (3, 7),  # along z
 )
 NUM_KEYPOINTS = 32
+# (4, 3, 3) the half turns about the model axes (with the identity): a box's rotational symmetries
+HALF_TURNS = np.stack([np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
+                       np.diag([-1.0, -1.0, 1.0])])
 
 
 def box_corners(size: np.ndarray) -> np.ndarray:

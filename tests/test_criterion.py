@@ -16,6 +16,7 @@ from motpose_core.model.criterion import (
     cell_assignment,
     cell_labels,
     cross_ratio_loss,
+    half_turn_ploss,
     ploss,
     sloss,
     temporal_consistency_loss,
@@ -239,6 +240,33 @@ def test_symmetric_class_uses_shapematch(catalog):
                "pred_R": torch.stack([R_pred, R_gt])[None], "pred_t": torch.tensor([[[0.0, 0.0, 1.0]] * 2])}
         rot = crit(out, [tgt])["loss_rot"].item()
         assert (rot < 5e-5) == symmetric, (obj_id, rot)
+
+
+def test_half_turn_ploss_is_ploss_to_the_nearest_half_turn_of_the_truth():
+    points = torch.randn(2, 60, 3) * 0.05
+    R_gt = torch.stack([_rot_x(0.5), _rot_z(1.0)])
+    for turn in geometry.HALF_TURNS:
+        turned = R_gt @ torch.as_tensor(turn, dtype=torch.float32)
+        assert torch.allclose(half_turn_ploss(turned, R_gt, points), torch.zeros(2), atol=1e-7)
+    near = R_gt @ _rot_z(0.2)  # nearest to the truth itself: the same as PLoss
+    assert torch.allclose(half_turn_ploss(near, R_gt, points), ploss(near, R_gt, points))
+    between = R_gt @ _rot_x(math.pi / 2)  # a quarter turn: as far from two of the turns
+    assert bool((half_turn_ploss(between, R_gt, points) > 1e-4).all())
+
+
+def test_rotation_half_turns_forgives_a_half_turn_of_a_non_symmetric_object(catalog):
+    can = catalog.resolve("002_master_chef_can")
+    tgt = {"labels": torch.tensor([can - 1]), "boxes": torch.tensor([[0.5, 0.5, 0.2, 0.2]]),
+           "R": torch.eye(3)[None], "t": torch.tensor([[0.0, 0.0, 1.0]])}
+    logits = torch.full((1, 1, 22), -10.0)
+    logits[0, 0, can - 1] = 10.0
+    half_turn = torch.diag(torch.tensor([-1.0, 1.0, -1.0]))
+    out = {"pred_logits": logits, "pred_boxes": tgt["boxes"][None], "pred_R": half_turn[None, None],
+           "pred_t": tgt["t"][None]}
+    losses = {flag: SetCriterion.from_catalog(catalog, HungarianMatcher(), num_points=300,
+                                              rotation_half_turns=flag)(out, [tgt])["loss_rot"].item()
+              for flag in (False, True)}
+    assert losses[False] > 1e-3 and losses[True] < 1e-7
 
 
 def test_losses_backpropagate():

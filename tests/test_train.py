@@ -27,7 +27,14 @@ from motpose_core.train.config import (
     stored_train_config,
     train_config_from_dict,
 )
-from motpose_core.train.engine import Trainer, build_optimizer, lr_factor, read_training_state, train
+from motpose_core.train.engine import (
+    Trainer,
+    build_criterion,
+    build_optimizer,
+    lr_factor,
+    read_training_state,
+    train,
+)
 
 # ---- configuration -------------------------------------------------------------------------------
 
@@ -63,6 +70,7 @@ def test_shipped_configs(repo_root):
     ("loss", {"weights": {"reader_kp": 1.0}}, "loss.weights.reader_kp"),  # needs the teacher-forced reader
     ("model", {"roi_features": True, "keypoint_reader": True, "keypoints_in_box": True,
                "keypoint_reader_teacher": True}, "loss.weights.reader_kp"),  # must be > 0
+    ("loss", {"rotation_half_turns": "yes"}, "loss.rotation_half_turns"),
     ("device", "tpu", "device"),
 ])
 def test_config_errors_name_file_and_field(tmp_path, section, values, field):
@@ -71,6 +79,13 @@ def test_config_errors_name_file_and_field(tmp_path, section, values, field):
     with pytest.raises(ConfigError) as err:
         load_train_config(path)
     assert str(path) in str(err.value) and field in str(err.value)
+
+
+def test_the_half_turn_rotation_loss_reaches_the_criterion(tmp_path):
+    catalog = load_catalog()
+    for flag in (False, True):
+        cfg = train_config_from_dict(tiny_config(tmp_path, loss={"rotation_half_turns": flag}))
+        assert build_criterion(cfg, catalog).rotation_half_turns is flag
 
 
 def test_config_base_file(tmp_path):

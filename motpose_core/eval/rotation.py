@@ -6,8 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-HALF_TURNS = np.stack([np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
-                       np.diag([-1.0, -1.0, 1.0])])  # (4, 3, 3) a box's rotational symmetries
+from motpose_core.geometry import HALF_TURNS
 
 
 def rotation_error_deg(R: np.ndarray, R_gt: np.ndarray) -> np.ndarray:

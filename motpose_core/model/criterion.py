@@ -41,7 +41,7 @@ import torch.distributed as dist
 import torch.nn.functional as F
 from torch import nn
 
-from motpose_core.geometry import ibb_edges
+from motpose_core.geometry import HALF_TURNS, ibb_edges
 from motpose_core.model.geometry import CROSS_RATIO_SQ, cell_centres, cross_ratio_sq
 from motpose_core.model.matcher import HungarianMatcher, box_cxcywh_to_xyxy, generalized_box_iou
 
@@ -146,6 +146,17 @@ def ploss(R_pred: torch.Tensor, R_gt: torch.Tensor, points: torch.Tensor) -> tor
     return 0.5 * diff.pow(2).sum(-1).mean(-1)
 
 
+def half_turn_ploss(R_pred: torch.Tensor, R_gt: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """(M,) PLoss to the nearest of R_gt's half turns about the model axes (`HALF_TURNS`, a box's
+    rotational symmetries): a rotation the looks leave a half turn off is not pulled to the mean of
+    the turns, which every ambiguous look's PLoss regression predicts (docs/EXPERIMENTS.md)."""
+    turns = torch.as_tensor(HALF_TURNS, dtype=R_gt.dtype, device=R_gt.device)  # (4, 3, 3)
+    turned = R_gt[:, None] @ turns  # (M, 4, 3, 3)
+    losses = ploss(R_pred[:, None].expand_as(turned).flatten(0, 1), turned.flatten(0, 1),
+                   points.repeat_interleave(len(turns), dim=0))  # (M*4,)
+    return losses.unflatten(0, (len(R_pred), len(turns))).min(dim=1).values
+
+
 def sloss(R_pred: torch.Tensor, R_gt: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """PoseCNN ShapeMatch-loss: (M,) 1/(2P) sum_x1 min_x2 ||R_pred x1 - R_gt x2||^2 (symmetric objects)."""
     est = points @ R_pred.transpose(-1, -2)  # (M, P, 3)
@@ -182,8 +193,10 @@ class SetCriterion(nn.Module):
 
     def __init__(self, num_classes: int, matcher: HungarianMatcher, model_points: torch.Tensor,
                  symmetric: torch.Tensor, weights: LossWeights | None = None, eos_coef: float = 0.1,
-                 cr_min_edge: float = 0.1) -> None:
-        """model_points (C, P, 3) metres per class index; symmetric (C,) bool per class index."""
+                 cr_min_edge: float = 0.1, rotation_half_turns: bool = False) -> None:
+        """model_points (C, P, 3) metres per class index; symmetric (C,) bool per class index;
+        `rotation_half_turns`: the PLoss of the non-symmetric objects is taken to the nearest of the
+        true rotation's half turns (`half_turn_ploss`)."""
         super().__init__()
         if model_points.shape[0] != num_classes or symmetric.shape != (num_classes,):
             raise ValueError(f"criterion: need model points and symmetry flags for {num_classes} classes, "
@@ -192,6 +205,7 @@ class SetCriterion(nn.Module):
         self.matcher = matcher
         self.weights = weights or LossWeights()
         self.cr_min_edge = cr_min_edge
+        self.rotation_half_turns = rotation_half_turns
         empty_weight = torch.ones(num_classes + 1)
         empty_weight[-1] = eos_coef
         self.register_buffer("empty_weight", empty_weight)
@@ -200,11 +214,13 @@ class SetCriterion(nn.Module):
 
     @classmethod
     def from_catalog(cls, catalog, matcher: HungarianMatcher, weights: LossWeights | None = None,
-                     num_points: int = 500, eos_coef: float = 0.1, cr_min_edge: float = 0.1) -> SetCriterion:
+                     num_points: int = 500, eos_coef: float = 0.1, cr_min_edge: float = 0.1,
+                     rotation_half_turns: bool = False) -> SetCriterion:
         """Build with `num_points` model points per object from an ObjectCatalog (class = obj_id - 1)."""
         points = torch.stack([torch.as_tensor(catalog.model_points(i, num_points)) for i in catalog.ids])
         symmetric = torch.tensor([catalog[i].symmetric for i in catalog.ids], dtype=torch.bool)
-        return cls(catalog.num_classes, matcher, points, symmetric, weights, eos_coef, cr_min_edge)
+        return cls(catalog.num_classes, matcher, points, symmetric, weights, eos_coef, cr_min_edge,
+                   rotation_half_turns)
 
     def forward(self, outputs: dict, targets: list[dict[str, torch.Tensor]],
                 frame_targets: list[list[dict[str, torch.Tensor]]] | None = None,
@@ -390,7 +406,8 @@ class SetCriterion(nn.Module):
         sym = self.symmetric[labels]  # (K,)
         loss_rot = torch.zeros(len(labels), device=R.device)
         if (~sym).any():
-            loss_rot[~sym] = ploss(R[~sym], tgt_R[~sym], points[~sym])
+            rotation_loss = half_turn_ploss if self.rotation_half_turns else ploss
+            loss_rot[~sym] = rotation_loss(R[~sym], tgt_R[~sym], points[~sym])
         if sym.any():
             loss_rot[sym] = sloss(R[sym], tgt_R[sym], points[sym])
         return {"loss_t": loss_t.sum() / num_boxes, "loss_rot": loss_rot.sum() / num_boxes}

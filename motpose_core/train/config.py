@@ -102,6 +102,10 @@ class LossConfig:
     # Supervise every frame of a window (frame k fused with its k earlier frames), not only the last.
     # Off in the paper's recipe; a convergence aid that gives T times the supervision per image encoded.
     all_frames: bool = False
+    # Not in the paper: the rotation PLoss of the non-symmetric objects is taken to the nearest of the
+    # true rotation's half turns about the model axes, so that a look which leaves a half turn open is
+    # not regressed to the mean of the turns (criterion.half_turn_ploss; docs/TRAINING.md)
+    rotation_half_turns: bool = False
 
 
 @dataclass
