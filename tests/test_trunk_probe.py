@@ -173,3 +173,97 @@ def test_the_rotation_probe_reads_rotations_the_patches_hold_modulo_half_turns()
             > 0.8 * noise_row["constant"]["rotation_deg_modulo_half_turns"])  # nothing to read: no better
     with pytest.raises(ValueError, match="target must be one of keypoints, rotation"):
         trunk_probe.fit_probe(train, "fine", steps=1, lr=1e-3, target="pose")
+
+
+def test_objects_are_sampled_again_at_given_boxes_frame_by_frame():
+    from fitting import ToyWindows
+
+    frames = ToyWindows(3, window=1, seed=4)
+    maps = trunk_probe.frame_maps(trunk_probe.load_trunk("random", "resnet18", 3), frames)
+    catalog = load_catalog()
+    objects = trunk_probe.sample_objects(maps, catalog)
+    assert torch.equal(objects["labels"], torch.cat([t["labels"] for _, t in maps]).float())
+    moved = [target["boxes"] + torch.tensor([0.02, -0.01, 0.0, 0.0]) for _, target in maps]
+    again = trunk_probe.sample_objects(maps, catalog, boxes=moved)
+    assert torch.equal(again["boxes"], torch.cat(moved)) and torch.equal(again["boxes_gt"], objects["boxes"])
+    first = len(maps[0][1]["boxes"])
+    assert torch.allclose(again["fine"][:first], trunk_probe.sample_boxes(maps[0][0]["fine"], moved[0]))
+    assert bool((again["iou"] < 1.0).all())
+    assert torch.allclose(objects["iou"], torch.ones(len(objects["iou"])))
+
+
+def _box_objects(count: int, informative: bool, seed: int) -> dict[str, torch.Tensor]:
+    """Objects sampled at boxes displaced from the true ones by an amount the fine patches hold (or not)."""
+    objects = _objects(count, informative, seed)
+    g = torch.Generator().manual_seed(seed + 10)
+    delta = 0.15 * torch.randn(count, 4, generator=g)  # centre shift in box units, log side scales
+    truth = objects["boxes"]
+    objects["boxes"] = torch.cat([truth[:, :2] + truth[:, 2:] * delta[:, :2],
+                                  truth[:, 2:] * delta[:, 2:].exp()], 1)
+    objects["boxes_gt"] = truth
+    objects["iou"] = trunk_probe.keypoint_probe.paired_iou(objects["boxes"], truth)
+    seen = delta if informative else torch.randn(count, 4, generator=g)
+    objects["fine"][:, :4] = seen[:, :, None, None]
+    return objects
+
+
+def test_the_box_probe_refines_the_boxes_the_patches_tell_it_how():
+    probe = trunk_probe.fit_probe(_box_objects(300, True, 1), "fine", steps=300, lr=3e-3, batch=64,
+                                  target="box")
+    row = trunk_probe.evaluate_box(probe, _box_objects(100, True, 2))
+    assert row["objects"] == 100 and row["probe"]["iou"] > row["sampled"]["iou"] + 0.15
+    noise_probe = trunk_probe.fit_probe(_box_objects(300, False, 1), "fine", steps=300, lr=3e-3, batch=64,
+                                        target="box")
+    noise_row = trunk_probe.evaluate_box(noise_probe, _box_objects(100, False, 2))
+    assert noise_row["probe"]["iou"] < noise_row["sampled"]["iou"] + 0.05  # nothing to read: no better
+    maps = [({}, {"boxes": torch.zeros(2, 4)}), ({}, {"boxes": torch.zeros(1, 4)})]
+    split = trunk_probe.refined_boxes(maps, _box_objects(3, True, 3), probe)
+    assert [len(b) for b in split] == [2, 1]
+
+
+def test_the_detector_rotation_loss_forgives_half_turns_only_for_symmetric_objects():
+    catalog = load_catalog()
+    loss = trunk_probe.detector_rotation_loss(catalog, num_points=200)
+    R = _rotation_objects(2, informative=True, seed=0)["R_gt"]
+    turned = R @ torch.diag(torch.tensor([1.0, -1.0, -1.0]))
+    box, block = (catalog.ids.index(catalog.resolve(name)) for name in ("003_cracker_box", "036_wood_block"))
+    assert catalog[catalog.ids[block]].symmetric and not catalog[catalog.ids[box]].symmetric
+    for label in (box, block):
+        objects = {"labels": torch.full((2,), float(label)), "R_gt": R}
+        assert float(loss(R, objects)) < 1e-6
+    at_box = float(loss(turned, {"labels": torch.full((2,), float(box)), "R_gt": R}))
+    at_block = float(loss(turned, {"labels": torch.full((2,), float(block)), "R_gt": R}))
+    assert at_box > 1e-4 and at_block < 0.1 * at_box
+
+
+def _turned_objects(count: int, informative: bool, seed: int) -> dict[str, torch.Tensor]:
+    """`_rotation_objects` turned by a random half turn that the fine patches show (or not) in one cell."""
+    objects = _rotation_objects(count, informative=True, seed=seed)
+    g = torch.Generator().manual_seed(seed + 20)
+    turn = torch.randint(len(trunk_probe.HALF_TURNS), (count,), generator=g)
+    objects["R_gt"] = objects["R_gt"] @ torch.as_tensor(trunk_probe.HALF_TURNS, dtype=torch.float32)[turn]
+    shown = turn if informative else torch.randint(len(trunk_probe.HALF_TURNS), (count,), generator=g)
+    objects["fine"][:, :, 1, 1] = 0.0
+    objects["fine"][torch.arange(count), shown, 1, 1] = 3.0
+    return objects
+
+
+def test_the_half_turn_class_reads_the_turn_the_patches_show():
+    R = _turned_objects(4, True, 0)["R_gt"]
+    logits = torch.zeros(4, len(trunk_probe.HALF_TURNS))
+    logits[:, 2] = 20.0
+    at_truth = trunk_probe.half_turn_class_loss(R @ torch.as_tensor(trunk_probe.HALF_TURNS[2]).float(),
+                                                logits, R)
+    assert float(at_truth) < 1e-6  # the third turn of the truth, and the logits name it
+    rows = {}
+    for informative in (True, False):
+        probe = trunk_probe.fit_probe(_turned_objects(400, informative, 1), "fine", steps=400, lr=3e-3,
+                                      batch=64, target="rotation", half_turn_class=True)
+        held_out = _turned_objects(100, informative, 2)
+        rows[informative] = trunk_probe.evaluate_rotation(
+            probe, held_out, trunk_probe.mean_rotation(held_out["R_gt"].double().numpy()))["probe"]
+    assert rows[True]["rotation_deg"] < 0.5 * rows[False]["rotation_deg"]  # the turn read where shown
+    assert rows[False]["rotation_deg_modulo_half_turns"] < 30.0  # and the rest of it either way
+    with pytest.raises(ValueError, match="half_turn_class needs"):
+        trunk_probe.fit_probe(_turned_objects(4, True, 0), "fine", steps=1, lr=1e-3, target="keypoints",
+                              half_turn_class=True)
