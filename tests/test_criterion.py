@@ -17,6 +17,7 @@ from motpose_core.model.criterion import (
     cell_labels,
     cross_ratio_loss,
     half_turn_ploss,
+    nearest_half_turn,
     ploss,
     sloss,
     temporal_consistency_loss,
@@ -267,6 +268,76 @@ def test_rotation_half_turns_forgives_a_half_turn_of_a_non_symmetric_object(cata
                                               rotation_half_turns=flag)(out, [tgt])["loss_rot"].item()
               for flag in (False, True)}
     assert losses[False] > 1e-3 and losses[True] < 1e-7
+
+
+def test_the_half_turn_loss_trains_the_logits_to_the_turn_that_takes_the_rotation_to_the_truth(catalog):
+    R_gt = torch.stack([_rot_x(0.5), _rot_z(1.0), _rot_x(-0.3)])
+    turns = torch.as_tensor(geometry.HALF_TURNS, dtype=torch.float32)
+    R = R_gt @ turns[[1, 3, 0]] @ _rot_z(0.1)  # near a turn of the truth, a little off
+    assert nearest_half_turn(R, R_gt).tolist() == [1, 3, 0]
+    box, can = catalog.resolve("003_cracker_box"), catalog.resolve("024_bowl")
+    assert catalog[can].symmetric and not catalog[box].symmetric
+    tgt = {"labels": torch.tensor([box - 1, box - 1, can - 1]), "R": R_gt,
+           "t": torch.tensor([[0.0, 0.0, 1.0]] * 3),
+           "boxes": torch.tensor([[0.2, 0.5, 0.1, 0.1], [0.5, 0.5, 0.1, 0.1], [0.8, 0.5, 0.1, 0.1]])}
+    logits = torch.full((1, 3, 22), -10.0)
+    logits[0, torch.arange(3), tgt["labels"]] = 10.0
+    out = {"pred_logits": logits, "pred_boxes": tgt["boxes"][None], "pred_R": R[None],
+           "pred_t": tgt["t"][None]}
+    crit = SetCriterion.from_catalog(catalog, HungarianMatcher(), LossWeights(half_turn=1.0),
+                                     num_points=100, rotation_half_turns=True)
+    assert "loss_half_turn" not in crit(out, [tgt])
+
+    def loss(classes: list[int]) -> float:
+        half_turn = torch.full((1, 3, 4), -8.0)
+        half_turn[0, torch.arange(3), torch.tensor(classes)] = 8.0
+        return crit({**out, "pred_half_turn": half_turn}, [tgt])["loss_half_turn"].item()
+
+    assert loss([1, 3, 0]) < 1e-3  # the bowl is symmetric: its class is the identity
+    assert loss([1, 3, 2]) > 5.0 and loss([0, 3, 0]) > 5.0
+    half_turn = torch.zeros(1, 3, 4, requires_grad=True)
+    R_leaf = R[None].clone().requires_grad_()
+    losses = crit({**out, "pred_R": R_leaf, "pred_half_turn": half_turn}, [tgt])
+    losses["loss_half_turn"].backward()
+    assert half_turn.grad.abs().sum() > 0 and R_leaf.grad is None  # the turn is a class of the rotation read
+
+
+def test_the_roi_head_losses_compare_its_read_at_the_true_boxes_with_those_objects(catalog):
+    box, bowl = catalog.resolve("003_cracker_box"), catalog.resolve("024_bowl")
+    R_gt = torch.stack([_rot_x(0.5), _rot_z(1.0)])
+    boxes = torch.tensor([[0.3, 0.5, 0.2, 0.1], [0.6, 0.4, 0.1, 0.3]])
+    targets = [{"labels": torch.tensor([box - 1]), "boxes": boxes[:1], "R": R_gt[:1]},
+               {"labels": torch.tensor([bowl - 1]), "boxes": boxes[1:], "R": R_gt[1:]}]
+    crit = SetCriterion.from_catalog(catalog, HungarianMatcher(), num_points=200)
+    turn = torch.as_tensor(geometry.HALF_TURNS[2], dtype=torch.float32)
+    half_turn = torch.full((2, 4), -9.0)
+    half_turn[0, 2], half_turn[1, 0] = 9.0, 9.0  # the box turned by the third turn; the bowl unturned
+    read = {"boxes": boxes.clone(), "R": torch.stack([R_gt[0] @ turn, R_gt[1] @ _rot_z(0.7)]),
+            "half_turn": half_turn}
+    losses = crit.roi_losses(read, targets)
+    assert set(losses) == {"loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn"}
+    for key in ("loss_roi_bbox", "loss_roi_giou", "loss_roi_half_turn"):
+        assert losses[key].item() < 1e-3, key
+    bowl_points = crit.model_points[bowl - 1][None]
+    expected = sloss(read["R"][1:], R_gt[1:], bowl_points).item() / 2  # the bowl by the ShapeMatch-loss
+    assert losses["loss_roi_rot"].item() == pytest.approx(expected, rel=1e-4)
+    off = crit.roi_losses({**read, "boxes": boxes + torch.tensor([0.05, 0.0, 0.0, 0.0]),
+                           "half_turn": half_turn.roll(1, dims=1)}, targets)
+    assert off["loss_roi_bbox"].item() == pytest.approx(0.05, rel=1e-4) and off["loss_roi_giou"] > 0.1
+    assert off["loss_roi_half_turn"] > 5.0
+    with pytest.raises(ValueError, match="teacher_roi boxes"):
+        crit.roi_losses({**read, "boxes": boxes[:1]}, targets)
+    total = SetCriterion.from_catalog(catalog, HungarianMatcher(), LossWeights(roi_rot=3.0), num_points=200)
+    outputs = {"pred_logits": torch.zeros(2, 1, 22), "pred_boxes": torch.full((2, 1, 4), 0.5),
+               "teacher_roi": read}
+    assert total(outputs, targets_per_image(targets))["loss_roi_rot"].item() == pytest.approx(
+        losses["loss_roi_rot"].item(), rel=1e-4)
+
+
+def targets_per_image(targets: list[dict]) -> list[dict]:
+    """Targets with the keys every criterion term reads (keypoints and translations filled in)."""
+    return [{**t, "keypoints": torch.full((len(t["labels"]), 32, 2), 0.5),
+             "t": torch.zeros(len(t["labels"]), 3)} for t in targets]
 
 
 def test_losses_backpropagate():

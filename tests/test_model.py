@@ -370,8 +370,8 @@ def test_query_selection_model_outputs_and_every_parameter_trains():
     assert out["enc_boxes"].shape == (2, T, 3, 4, 4) and out["pred_boxes"].shape == (2, N, 4)
     assert out["frame_references"].shape == (2, T, N, 4) and not out["frame_references"].requires_grad
     assert ((out["enc_boxes"] > 0) & (out["enc_boxes"] < 1)).all()
-    hs, reference, read = model.encode_frames(torch.rand(3, 3, H, W))
-    assert hs.shape == (cfg.dec_layers, 3, N, D) and reference.shape == (3, N, 4) and read is None
+    hs, reference, read, roi = model.encode_frames(torch.rand(3, 3, H, W))
+    assert hs.shape == (cfg.dec_layers, 3, N, D) and reference.shape == (3, N, 4) and read is roi is None
     tensors = list(output_tensors({k: v for k, v in out.items() if k != "frame_outputs"}))
     for frame in out["frame_outputs"]:
         tensors += list(output_tensors(frame))
@@ -736,5 +736,102 @@ def test_teacher_forced_reader_reads_at_the_true_boxes_and_only_its_loss_trains_
     for bad, field in (({"keypoint_reader_teacher": True}, "keypoint_reader_teacher"),
                        ({**TEACHER, "reader_box_noise": 2.0}, "reader_box_noise"),
                        ({**TEACHER, "reader_box_noise": "x"}, "reader_box_noise")):
+        with pytest.raises(ValueError, match=f"'{field}'"):
+            ModelConfig.from_dict(bad)
+
+
+def test_half_turn_head_classifies_the_turn_of_the_regressed_rotation():
+    from motpose_core.model.postprocess import postprocess, turned_rotations
+
+    model = MOTPose(tiny_cfg(half_turn_class=True)).eval()
+    images, K = torch.rand(1, T, 3, H, W), camera(1)
+    with torch.no_grad():
+        out = model(images, K)
+    assert out["pred_half_turn"].shape == out["aux_outputs"][0]["pred_half_turn"].shape == (1, N, 4)
+    assert torch.equal(out["pred_half_turn"], torch.zeros(1, N, 4))  # ties: the identity first
+    assert np.array_equal(turned_rotations(out), out["pred_R"].double().numpy())
+    logits = torch.zeros(1, N, 4)
+    logits[0, :, 2] = 1.0
+    logits[0, 1, 3] = 2.0
+    R = turned_rotations({**out, "pred_half_turn": logits})
+    expected = out["pred_R"].double().numpy() @ npg.HALF_TURNS[2]
+    expected[0, 1] = out["pred_R"][0, 1].double().numpy() @ npg.HALF_TURNS[3]
+    assert np.allclose(R, expected)
+    out["pred_logits"] = torch.full((1, N, 22), -5.0)
+    out["pred_logits"][..., 0] = 5.0
+    detections = postprocess({**out, "pred_half_turn": logits}, (W, H), score_threshold=0.5,
+                             duplicate_iou=None)
+    assert np.allclose(np.stack([d.R for d in detections[0]]), R[0, [d.query for d in detections[0]]])
+    model.train()
+    perturb_zero_init(model)
+    weighted_sum(output_tensors(model(torch.rand(2, T, 3, H, W), camera()))).backward()
+    assert_all_grads(model)
+    assert MOTPose(tiny_cfg()).state_dict().keys() == {
+        key for key in model.state_dict() if not key.startswith("half_turn_head.")}
+    with pytest.raises(ValueError, match="'half_turn_class'"):
+        ModelConfig.from_dict({"half_turn_class": "yes"})
+
+
+def test_roi_head_refines_boxes_and_reads_rotations_that_only_its_losses_train():
+    from motpose_core.model.roi_head import PACKED, refine_boxes, unpack
+
+    boxes = torch.tensor([[0.5, 0.5, 0.2, 0.1]])
+    deltas = torch.tensor([[0.5, -0.5, math.log(2.0), 9.0]])
+    assert torch.allclose(refine_boxes(boxes, deltas), torch.tensor([[0.6, 0.45, 0.4, 0.1 * math.exp(2.0)]]))
+    cfg = tiny_cfg(roi_features=True, roi_head=True, reader_box_noise=0.0)
+    model = MOTPose(cfg).eval()
+    images, K = torch.rand(2, T, 3, H, W), camera()
+    with torch.no_grad():
+        out, roi_map = model(images, K), model.encode_frames(images[:, -1])[3]
+    fine = model.backbone.forward_with_stride8(normalize_images(images[:, -1]))[1]  # (2, C2, h8, w8)
+    assert torch.equal(roi_map, fine) and model.roi_head(fine, out["pred_boxes"]).shape == (2, N, PACKED)
+    plain = MOTPose(tiny_cfg(roi_features=True)).eval()
+
+    def without_head() -> dict:
+        plain.load_state_dict({k: v for k, v in model.state_dict().items() if not k.startswith("roi_head.")})
+        with torch.no_grad():
+            return plain(images, K)
+
+    without = without_head()
+    # Zero last layers: the query's own box, the identity rotation, no turn preferred.
+    assert torch.allclose(out["pred_boxes"], without["pred_boxes"], atol=1e-6)
+    assert torch.allclose(out["pred_R"], torch.eye(3).expand(2, N, 3, 3), atol=1e-6)
+    assert torch.equal(out["pred_half_turn"], torch.zeros(2, N, 4))
+    assert "pred_half_turn" not in out["aux_outputs"][0]  # the aux layers keep their own heads' outputs
+    perturb_zero_init(model)
+    without = without_head()
+    with torch.no_grad():
+        out = model(images, K)
+        fine = model.backbone.forward_with_stride8(normalize_images(images[:, -1]))[1]
+        hs, _, _, first_map = model.encode_frames(images[:, 0])
+        streamed = model.predict(hs[-1], None, K[:, 0], roi_map=first_map)  # as the streaming predictor
+        single = model(images[:, :1], K[:, :1])
+        read = unpack(model.roi_head(fine, without["pred_boxes"]))
+    for key, name in (("boxes", "pred_boxes"), ("R", "pred_R"), ("half_turn", "pred_half_turn")):
+        assert torch.allclose(out[name], read[key], atol=1e-5), key
+    assert not torch.allclose(out["pred_boxes"], without["pred_boxes"])
+    for name in ("pred_boxes", "pred_R", "pred_half_turn"):
+        assert torch.allclose(streamed[name], single[name], atol=1e-5), name
+    # Training: the query path is the model's without the head; the head reads at the true boxes.
+    model.train()
+    true_boxes = [torch.tensor([[0.4, 0.5, 0.3, 0.2], [0.7, 0.3, 0.2, 0.4]]),
+                  torch.tensor([[0.5, 0.5, 0.5, 0.5]])]
+    with pytest.raises(ValueError, match="needs the true boxes"):
+        model(images, K)
+    out = model(images, K, boxes=true_boxes)
+    teacher = out["teacher_roi"]
+    assert teacher["boxes"].shape == teacher["shown"].shape == teacher["half_turn"].shape == (3, 4)
+    assert teacher["R"].shape == (3, 3, 3)
+    assert torch.allclose(teacher["shown"], torch.cat(true_boxes))  # no displacement asked
+    first = unpack(model.roi_head(fine[:1], true_boxes[0][None]))["R"][0]
+    assert torch.allclose(teacher["R"][:2], first, atol=1e-5)
+    query = [out["pred_logits"], out["pred_boxes"], out["pred_keypoints"], out["pred_R"], out["pred_t"]]
+    weighted_sum(query).backward(retain_graph=True)
+    assert all(p.grad is None for p in model.roi_head.parameters())  # not the query path's losses
+    weighted_sum([teacher["boxes"], teacher["rot6d"], teacher["half_turn"]]).backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.roi_head.parameters())
+    for bad, field in (({"roi_head": True}, "roi_head"),
+                       ({"roi_features": True, "roi_head": True, "half_turn_class": True}, "half_turn_class"),
+                       ({"roi_features": True, "roi_head": 1}, "roi_head")):
         with pytest.raises(ValueError, match=f"'{field}'"):
             ModelConfig.from_dict(bad)

@@ -57,3 +57,22 @@ def test_a_reader_that_reads_the_truth_scores_zero_and_the_fresh_one_a_collapse(
     assert perfect[:, 0] == pytest.approx([0.0, 0.0], abs=1e-3)
     assert perfect[:, 1] == pytest.approx([1.0, 1.0], abs=1e-4)
     assert np.all(perfect[:, 2] < 1.0)
+
+
+def test_the_roi_head_rows_score_its_read_at_the_true_boxes_with_its_half_turn():
+    catalog = load_catalog()
+    model = MOTPose(tiny_cfg(roi_features=True, roi_head=True)).eval()
+    size = model.cfg.image_size
+    target = _target(catalog, size)
+    image = torch.rand(3, size[1], size[0])
+    fresh = query_errors.roi_rows(model, image, target)  # zero last layers: the true box, the identity
+    assert fresh.shape == (2, 3) and np.allclose(fresh[:, 2], 1.0, atol=1e-5)
+    identity_error = np.degrees(np.arccos((np.trace(target["R"].double().numpy(), axis1=1, axis2=2) - 1) / 2))
+    assert np.allclose(fresh[:, 0], identity_error, atol=1e-3)
+    turn = torch.as_tensor(geometry.HALF_TURNS[1]).float()
+    logits = torch.tensor([[0.0, 5.0, 0.0, 0.0], [5.0, 0.0, 0.0, 0.0]])
+    read = {"R": target["R"] @ turn, "half_turn": logits, "boxes": target["boxes"]}  # the first turned back
+    model.read_roi = lambda images, boxes: read
+    rows = query_errors.roi_rows(model, image, target)
+    assert rows[0, :2] == pytest.approx([0.0, 0.0], abs=0.05)  # its half turn read right (float32)
+    assert rows[1, 0] == pytest.approx(180.0, abs=0.05) and rows[1, 1] == pytest.approx(0.0, abs=0.05)

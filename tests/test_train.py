@@ -71,6 +71,10 @@ def test_shipped_configs(repo_root):
     ("model", {"roi_features": True, "keypoint_reader": True, "keypoints_in_box": True,
                "keypoint_reader_teacher": True}, "loss.weights.reader_kp"),  # must be > 0
     ("loss", {"rotation_half_turns": "yes"}, "loss.rotation_half_turns"),
+    ("model", {"half_turn_class": True}, "model.half_turn_class"),  # needs loss.rotation_half_turns
+    ("loss", {"weights": {"roi_rot": 1.0}}, "loss.weights.roi_rot"),  # needs model.roi_head
+    ("model", {"roi_features": True, "roi_head": True}, "loss.weights.roi_bbox"),  # its losses must be > 0
+    ("loss", {"rotation_half_turns": True, "weights": {"half_turn": 1.0}}, "loss.weights.half_turn"),
     ("device", "tpu", "device"),
 ])
 def test_config_errors_name_file_and_field(tmp_path, section, values, field):
@@ -86,6 +90,13 @@ def test_the_half_turn_rotation_loss_reaches_the_criterion(tmp_path):
     for flag in (False, True):
         cfg = train_config_from_dict(tiny_config(tmp_path, loss={"rotation_half_turns": flag}))
         assert build_criterion(cfg, catalog).rotation_half_turns is flag
+    loss = {"rotation_half_turns": True, "weights": {"half_turn": 0.5}}
+    cfg = train_config_from_dict(tiny_config(tmp_path, model={"half_turn_class": True}, loss=loss))
+    assert cfg.model.half_turn_class
+    assert build_criterion(cfg, catalog).weights.per_term()["loss_half_turn"] == 0.5
+    with pytest.raises(ConfigError, match=r"loss\.weights\.half_turn"):  # the class without its loss
+        train_config_from_dict(tiny_config(tmp_path, model={"half_turn_class": True},
+                                           loss={"rotation_half_turns": True}))
 
 
 def test_config_base_file(tmp_path):
@@ -216,6 +227,27 @@ def test_the_teacher_forced_reader_trains_on_its_own_loss(tmp_path):
     assert sum(reader[-2:]) < sum(reader[:2])  # the same 4 windows in the first and the last epoch
     moved = _params(trainer.model)
     assert any(not torch.equal(start[k], moved[k]) for k in start if k.startswith("keypoint_reader.mlp"))
+
+
+def test_the_roi_head_trains_on_its_own_losses(tmp_path):
+    weights = {"roi_bbox": 5.0, "roi_giou": 2.0, "roi_rot": 100.0, "roi_half_turn": 1.0}
+    model = {"roi_features": True, "roi_head": True, "reader_box_noise": 0.0}
+    cfg = train_config_from_dict(tiny_config(tmp_path, model=model, log_every=1,
+                                             optim={"epochs": 8, "lr_pose": 1e-3}, loss={"weights": weights}))
+    trainer = Trainer(cfg, (ToyWindows(4, 2, seed=1), ToyWindows(2, 2, seed=2)), progress=False,
+                      collate_fn=collate_toy)
+    assert {id(p) for p in trainer.model.roi_head.parameters()} <= {
+        id(p) for g in trainer.optimizer.param_groups if g["lr"] == 1e-3 for p in g["params"]}
+    trainer.fit()
+    records = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    steps = [r for r in records if r["type"] == "step"]
+    for key in ("loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn"):
+        values = [r[key] for r in steps]
+        assert len(values) == 16 and all(math.isfinite(v) for v in values), key
+    rotation = [r["loss_roi_rot"] for r in steps]
+    assert sum(rotation[-2:]) < 0.7 * sum(rotation[:2])  # the same 4 windows in the first and the last epoch
+    epochs = [r for r in records if r["type"] == "epoch"]  # validated in eval mode: the RoI head's boxes
+    assert len(epochs) == 8 and all(math.isfinite(r["val"]["loss_bbox"]) for r in epochs)
 
 
 # ---- checkpoints and resume ----------------------------------------------------------------------

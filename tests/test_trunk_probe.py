@@ -263,6 +263,7 @@ def test_the_half_turn_class_reads_the_turn_the_patches_show():
         rows[informative] = trunk_probe.evaluate_rotation(
             probe, held_out, trunk_probe.mean_rotation(held_out["R_gt"].double().numpy()))["probe"]
     assert rows[True]["rotation_deg"] < 0.5 * rows[False]["rotation_deg"]  # the turn read where shown
+    assert rows[True]["half_turn_right"] > 0.8 and rows[False]["half_turn_right"] < 0.5
     assert rows[False]["rotation_deg_modulo_half_turns"] < 30.0  # and the rest of it either way
     with pytest.raises(ValueError, match="half_turn_class needs"):
         trunk_probe.fit_probe(_turned_objects(4, True, 0), "fine", steps=1, lr=1e-3, target="keypoints",

@@ -87,9 +87,20 @@ class ModelConfig:
     # its own loss (criterion reader_kp), and not by the query path's keypoint loss; at inference it
     # reads at the predicted boxes as before
     keypoint_reader_teacher: bool = False
-    # the true boxes the teacher-forced reader reads at are displaced as a detector's would be:
+    # the true boxes the teacher-forced reader and the RoI head read at are displaced as a detector's:
     # centres moved by this times the box size, sides scaled by exp(this x N(0, 1)); 0 = the true boxes
     reader_box_noise: float = 0.1
+    # not in the paper; with loss.rotation_half_turns, whose rotation is right only up to a half turn
+    # about a model axis: a head (model.half_turn_head) of 4 logits per query on the fused embedding,
+    # which of the regressed rotation's half turns (the identity first) is the object's; the
+    # detections' rotation is the regressed one turned by the most likely (postprocess)
+    half_turn_class: bool = False
+    # convergence aid (not in the paper; needs roi_features): the RoI pose head (model.roi_head), two
+    # convolutional readers of the map roi_map names: one refines each query's box, the other reads
+    # the rotation and its half turn at the refined box. Trained on the supervised frame's true boxes
+    # displaced by reader_box_noise, by its own losses (criterion roi_*); at inference its box,
+    # rotation and half turn are the queries'
+    roi_head: bool = False
     # convergence aid (not in the paper): a dense head (model.dense_head) on the backbone map of this
     # stride, trained per pixel to the class and normalised object coordinates (criterion dense_cls /
     # dense_coords); 0 = none. 8 = layer2's map; the backbone's output stride (16 with
@@ -155,7 +166,8 @@ class ModelConfig:
             _fail(where, "dropout", f"must be in [0, 1), got {self.dropout!r}")
         for name in ("freeze_stem", "temporal_fusion", "tefm", "tofm_keypoints", "tofm_pose",
                      "encoder_class_head", "query_selection", "keypoints_in_box",
-                     "rotation_from_embedding", "roi_features", "keypoint_reader", "keypoint_reader_teacher"):
+                     "rotation_from_embedding", "roi_features", "keypoint_reader", "keypoint_reader_teacher",
+                     "half_turn_class", "roi_head"):
             if not isinstance(getattr(self, name), bool):
                 _fail(where, name, f"must be true or false, got {getattr(self, name)!r}")
         if self.query_selection and not self.encoder_class_head:
@@ -174,6 +186,10 @@ class ModelConfig:
         if self.keypoint_reader and not (self.roi_features and self.keypoints_in_box):
             _fail(where, "keypoint_reader", "needs roi_features: true (it reads the RoI map) and "
                   "keypoints_in_box: true (its offsets are in units of the box)")
+        if self.roi_head and not self.roi_features:
+            _fail(where, "roi_head", "needs roi_features: true (it reads the RoI map)")
+        if self.roi_head and self.half_turn_class:
+            _fail(where, "half_turn_class", "must be false with roi_head (the RoI head reads the half turn)")
         if self.keypoint_reader_teacher and not self.keypoint_reader:
             _fail(where, "keypoint_reader_teacher", "needs keypoint_reader: true (the reader it trains)")
         if (isinstance(self.reader_box_noise, bool) or not isinstance(self.reader_box_noise, int | float)

@@ -25,6 +25,12 @@ Not in the paper, off by default: `reader_kp`, the keypoint L1 of the teacher-fo
 (`model.keypoint_reader_teacher`): its keypoints at the true boxes of the supervised frame
 (`teacher_keypoints`, no matching needed) against those objects' keypoints.
 
+Not in the paper, off by default: `rotation_half_turns` takes the PLoss of non-symmetric objects to
+the nearest of the true rotation's half turns about the model axes (`half_turn_ploss`), and
+`half_turn` trains the model's half-turn logits (`pred_half_turn`, `model.half_turn_class`) by
+cross-entropy to the half turn that takes the regressed rotation nearest the truth (the identity for
+symmetric objects, whose rotation the ShapeMatch-loss trains in full).
+
 Normalisation (DETR): sums over matched objects are divided by the number of ground-truth objects,
 averaged over the data-parallel group. Our choices where the paper is silent: keypoint L1 is summed over
 (x, y) and averaged over the 32 points of an object; translation L2 is the squared distance in metres;
@@ -71,6 +77,11 @@ class LossWeights:
     dense_cls: float = 0.0  # not in the paper: per-pixel class NLL of the dense head
     dense_coords: float = 0.0  # not in the paper: per-pixel object-coordinate L1 of the dense head
     reader_kp: float = 0.0  # not in the paper: keypoint L1 of the teacher-forced keypoint reader
+    half_turn: float = 0.0  # not in the paper: cross-entropy of the half-turn logits
+    roi_bbox: float = 0.0  # not in the paper: the RoI head's refined box L1 (at true boxes)
+    roi_giou: float = 0.0  # not in the paper: the RoI head's refined box 1 - GIoU
+    roi_rot: float = 0.0  # not in the paper: the RoI head's rotation PLoss to the nearest half turn / SLoss
+    roi_half_turn: float = 0.0  # not in the paper: cross-entropy of the RoI head's half-turn logits
 
     def per_term(self) -> dict[str, float]:
         """Weight of each loss key the criterion returns (both pose parts share the pose weight)."""
@@ -79,7 +90,9 @@ class LossWeights:
                 "loss_rot": self.pose, "loss_temporal": self.temporal, "loss_enc_cls": self.enc_cls,
                 "loss_enc_bbox": self.enc_bbox, "loss_enc_giou": self.enc_giou,
                 "loss_dense_cls": self.dense_cls, "loss_dense_coords": self.dense_coords,
-                "loss_reader_kp": self.reader_kp}
+                "loss_reader_kp": self.reader_kp, "loss_half_turn": self.half_turn,
+                "loss_roi_bbox": self.roi_bbox, "loss_roi_giou": self.roi_giou, "loss_roi_rot": self.roi_rot,
+                "loss_roi_half_turn": self.roi_half_turn}
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -155,6 +168,13 @@ def half_turn_ploss(R_pred: torch.Tensor, R_gt: torch.Tensor, points: torch.Tens
     losses = ploss(R_pred[:, None].expand_as(turned).flatten(0, 1), turned.flatten(0, 1),
                    points.repeat_interleave(len(turns), dim=0))  # (M*4,)
     return losses.unflatten(0, (len(R_pred), len(turns))).min(dim=1).values
+
+
+def nearest_half_turn(R: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
+    """(M,) index into `HALF_TURNS` of the half turn H that takes R (M, 3, 3) nearest R_gt (M, 3, 3):
+    the least squared Frobenius distance of R H to R_gt."""
+    turns = torch.as_tensor(HALF_TURNS, dtype=R.dtype, device=R.device)  # (4, 3, 3)
+    return ((R[:, None] @ turns - R_gt[:, None]) ** 2).sum((-1, -2)).argmin(dim=1)
 
 
 def sloss(R_pred: torch.Tensor, R_gt: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
@@ -257,6 +277,8 @@ class SetCriterion(nn.Module):
             losses.update(self.dense_loss(outputs["dense_logits"], outputs["dense_coords"], pixel_frames))
         if "teacher_keypoints" in outputs:
             losses["loss_reader_kp"] = self.reader_loss(outputs["teacher_keypoints"], targets)
+        if "teacher_roi" in outputs:
+            losses.update(self.roi_losses(outputs["teacher_roi"], targets))
         losses["loss"] = self.weighted_total(losses)
         return losses
 
@@ -267,6 +289,31 @@ class SetCriterion(nn.Module):
         if goal.shape != keypoints.shape:
             raise ValueError(f"teacher_keypoints {tuple(keypoints.shape)} for targets of {tuple(goal.shape)}")
         return keypoint_l1(keypoints.float(), goal).sum() / num_targets_global(targets, keypoints.device)
+
+    def roi_losses(self, roi: dict[str, torch.Tensor], targets: list[dict[str, torch.Tensor]]
+                   ) -> dict[str, torch.Tensor]:
+        """The RoI head's read at every true box of the supervised frame (`MOTPose._boxed_roi`, the
+        targets' order) against those objects: refined box L1 and 1 - GIoU, rotation PLoss to the
+        nearest half turn (ShapeMatch-loss for symmetric objects) and the half-turn cross-entropy
+        (`half_turn_loss`), each summed over objects / number of objects."""
+        device = roi["boxes"].device
+        cat = lambda key: torch.cat([t[key] for t in targets]).to(device)  # noqa: E731
+        labels, boxes, R_gt = cat("labels"), cat("boxes").float(), cat("R").float()
+        if roi["boxes"].shape != boxes.shape:
+            raise ValueError(f"teacher_roi boxes {tuple(roi['boxes'].shape)} for targets of "
+                             f"{tuple(boxes.shape)}")
+        num = num_targets_global(targets, device)
+        refined, R = roi["boxes"].float(), roi["R"].float()
+        giou = torch.diag(generalized_box_iou(box_cxcywh_to_xyxy(refined), box_cxcywh_to_xyxy(boxes)))
+        points, sym = self.model_points[labels], self.symmetric[labels]
+        loss_rot = torch.zeros(len(labels), device=device)
+        if (~sym).any():
+            loss_rot[~sym] = half_turn_ploss(R[~sym], R_gt[~sym], points[~sym])
+        if sym.any():
+            loss_rot[sym] = sloss(R[sym], R_gt[sym], points[sym])
+        return {"loss_roi_bbox": (refined - boxes).abs().sum() / num, "loss_roi_giou": (1 - giou).sum() / num,
+                "loss_roi_rot": loss_rot.sum() / num,
+                "loss_roi_half_turn": self.half_turn_loss(roi["half_turn"], R, labels, R_gt, num)}
 
     def layer_losses(self, outputs: dict, targets: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
         """The terms of one frame's outputs: the last decoder layer (with `class_error`) and each
@@ -310,7 +357,20 @@ class SetCriterion(nn.Module):
         if "pred_R" in outputs and "pred_t" in outputs:
             losses.update(self.pose_losses(outputs["pred_R"][src], outputs["pred_t"][src], labels,
                                            matched_target("R"), matched_target("t"), num_boxes))
+        if "pred_half_turn" in outputs:
+            losses["loss_half_turn"] = self.half_turn_loss(outputs["pred_half_turn"][src],
+                                                           outputs["pred_R"][src], labels,
+                                                           matched_target("R"), num_boxes)
         return losses
+
+    def half_turn_loss(self, logits: torch.Tensor, R: torch.Tensor, labels: torch.Tensor, tgt_R: torch.Tensor,
+                       num_boxes: float) -> torch.Tensor:
+        """Matched half-turn logits (K, 4) against the half turn that takes the regressed rotation
+        (K, 3, 3) nearest the truth (`nearest_half_turn`, no gradient to R), the identity for
+        symmetric classes: cross-entropy summed over objects / num_boxes."""
+        R, tgt_R = R.detach().float(), tgt_R.to(R.device).float()
+        target = nearest_half_turn(R, tgt_R).masked_fill(self.symmetric[labels], 0)  # (K,)
+        return F.cross_entropy(logits.float(), target, reduction="sum") / num_boxes
 
     def class_loss(self, logits: torch.Tensor, src: tuple[torch.Tensor, torch.Tensor],
                    labels: torch.Tensor) -> torch.Tensor:

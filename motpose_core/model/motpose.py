@@ -39,6 +39,10 @@ A disabled module is the identity; with no past frame the result is the single-f
     supervised frame and outputs teacher_keypoints (K, 32, 2), the reader's keypoints at those boxes
     (displaced by `reader_box_noise`) in the targets' order, for the criterion's reader loss; the
     query path then uses the reader's offsets without gradient, so only that loss trains the reader.
+With `half_turn_class` (for a rotation trained up to a half turn, `loss.rotation_half_turns`)
+pred_half_turn (B, N, 4) holds the logits of which half turn of pred_R about the model axes
+(`HALF_TURNS`, the identity first) is the object's, read from the fused embeddings; pred_R stays
+the regressed rotation and `postprocess.turned_rotations` turns it.
 """
 
 from __future__ import annotations
@@ -46,15 +50,17 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from motpose_core.geometry import HALF_TURNS
 from motpose_core.model.backbone import Backbone
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.dense_head import GEOMETRY_CHANNELS, DenseFPN, DenseHead, geometry_map
-from motpose_core.model.heads import POSE_DIM, DetectionHeads, PoseHeads, decode_pose
+from motpose_core.model.heads import MLP, POSE_DIM, DetectionHeads, PoseHeads, decode_pose
 from motpose_core.model.keypoint_reader import KeypointReader
 from motpose_core.model.position_encoding import PositionEmbeddingSine, relative_frame_encoding
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.query_selection import QuerySelection
 from motpose_core.model.roi import RoIFeatures, displaced_boxes
+from motpose_core.model.roi_head import RoIHead, unpack
 from motpose_core.model.temporal import TEFM, TOFM
 from motpose_core.model.transformer import Transformer
 from motpose_core.torchfile import read_torch_file
@@ -102,15 +108,21 @@ class MOTPose(nn.Module):
             channels = self.backbone.body.stride8_channels if cfg.dense_stride == 8 else d
             self.dense_head = DenseHead(channels, cfg.num_classes)
         self.keypoint_reader = KeypointReader(roi_channels) if cfg.keypoint_reader else None
+        self.half_turn_head = None
+        if cfg.half_turn_class:
+            self.half_turn_head = MLP(d, d, len(HALF_TURNS), 3)
+            self.half_turn_head.zero_last()  # ties: the identity, the regressed rotation unturned
+        self.roi_head = RoIHead(roi_channels) if cfg.roi_head else None
 
     # ---- single-frame path -------------------------------------------------------------------
     def encode_frames(self, images: torch.Tensor
-                      ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+                      ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
         """(M, 3, H, W) images in [0, 1] -> decoder outputs of every layer (L, M, N, d), with query
         selection the queries' reference boxes (M, N, 4) cxcywh, with the keypoint reader its
-        offsets (L, M, N, 32, 2) (each None without)."""
-        hs, _, reference, read = self._encode(images, dense_outputs=False)
-        return hs, reference, read
+        offsets (L, M, N, 32, 2), with the RoI head out of training mode the map it reads
+        (M, C, h8, w8), for `predict` (each None without)."""
+        hs, dense, reference, read = self._encode(images, dense_outputs=False)
+        return hs, reference, read, dense.get("roi_map")
 
     def _encode(self, images: torch.Tensor, dense_outputs: bool
                 ) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor | None, torch.Tensor | None]:
@@ -118,7 +130,9 @@ class MOTPose(nn.Module):
         (M, h, w, C+1), with query selection "enc_boxes" (M, h, w, 4); empty without the encoder
         class head, and without `dense_outputs` unless query selection needs them), the reference
         boxes (M, N, 4) or None and the keypoint reader's offsets (L, M, N, 32, 2) or None. With
-        `dense_outputs` in training mode the dense head's outputs join them (`_pixel_outputs`)."""
+        `dense_outputs` in training mode the dense head's outputs join them (`_pixel_outputs`), and
+        "roi_map" (M, C, h8, w8) where a reader trained on true boxes or the RoI head at inference
+        reads it (`_with_roi_map`)."""
         pixel_head = dense_outputs and self.training and self.dense_head is not None
         features, fine, pixel = self._backbone_maps(normalize_images(images), pixel_head)
         pos = self.position(features)
@@ -128,7 +142,7 @@ class MOTPose(nn.Module):
             if dense_outputs and self.encoder_class_head is not None:
                 dense["enc_logits"] = self.encoder_class_head(memory.unflatten(1, features.shape[-2:]))
             hs, read = self._read_queries(hs, fine, None)
-            return hs, self._with_teacher_map(dense, fine, dense_outputs), None, read
+            return hs, self._with_roi_map(dense, fine, dense_outputs), None, read
         memory, pos = self.transformer.encode(features, pos)  # (M, hw, d) each
         memory_grid = memory.unflatten(1, features.shape[-2:])  # (M, h, w, d)
         dense = {"enc_logits": self.encoder_class_head(memory_grid),
@@ -136,17 +150,29 @@ class MOTPose(nn.Module):
         tgt, query_pos, reference = self.query_selection(memory_grid, dense["enc_logits"], dense["enc_boxes"])
         hs = self.transformer.decode(tgt, memory, pos, query_pos)
         hs, read = self._read_queries(hs, fine, reference)
-        return hs, self._with_teacher_map(dense, fine, dense_outputs), reference, read
+        return hs, self._with_roi_map(dense, fine, dense_outputs), reference, read
 
     @property
     def _teacher(self) -> bool:
         """The keypoint reader is trained on true boxes (training mode only)."""
         return self.training and self.keypoint_reader is not None and self.cfg.keypoint_reader_teacher
 
-    def _with_teacher_map(self, dense: dict[str, torch.Tensor], fine: torch.Tensor | None,
-                          dense_outputs: bool) -> dict[str, torch.Tensor]:
-        """The dense outputs plus, for the teacher-forced reader, "roi_map" (M, C, h8, w8) it reads."""
-        return {**dense, "roi_map": fine} if dense_outputs and self._teacher else dense
+    @property
+    def _roi_teacher(self) -> bool:
+        """The RoI head is trained on true boxes (training mode only)."""
+        return self.training and self.roi_head is not None
+
+    def _with_roi_map(self, dense: dict[str, torch.Tensor], fine: torch.Tensor | None,
+                      dense_outputs: bool) -> dict[str, torch.Tensor]:
+        """The dense outputs plus "roi_map" (M, C, h8, w8) where something reads it after the queries:
+        a reader trained on true boxes (training, with `dense_outputs`), the RoI head at inference."""
+        teachers = dense_outputs and (self._teacher or self._roi_teacher)
+        return {**dense, "roi_map": fine} if teachers or self._roi_inference else dense
+
+    @property
+    def _roi_inference(self) -> bool:
+        """The RoI head reads inside the predicted boxes (out of training mode)."""
+        return not self.training and self.roi_head is not None
 
     @torch.no_grad()
     def read_keypoints(self, images: torch.Tensor, boxes: list[torch.Tensor]) -> torch.Tensor:
@@ -158,19 +184,33 @@ class MOTPose(nn.Module):
         fine = self._backbone_maps(normalize_images(images), pixel_head=False)[1]  # (M, C, h8, w8)
         return self._boxed_keypoints(fine, boxes, 0.0)
 
+    @torch.no_grad()
+    def read_roi(self, images: torch.Tensor, boxes: list[torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The RoI head's read inside given boxes (a diagnostic of what it reads at the true boxes, what
+        its training fits): images (M, 3, H, W) in [0, 1], boxes per image (M tensors (G_m, 4)
+        cxcywh) -> `roi_head.unpack` of its read, (sum G_m, ...) in the order of the boxes."""
+        if self.roi_head is None:
+            raise ValueError("read_roi needs a model with roi_head: true")
+        fine = self._backbone_maps(normalize_images(images), pixel_head=False)[1]  # (M, C, h8, w8)
+        return self._boxed_roi(fine, boxes, 0.0)
+
     def _boxed_keypoints(self, fine: torch.Tensor, boxes: list[torch.Tensor], noise: float) -> torch.Tensor:
         """The reader on maps (B, C, h8, w8) at boxes per map (B tensors (G_b, 4) cxcywh), displaced by
         `noise` (`displaced_boxes`) -> keypoints (sum G_b, 32, 2) normalised, in the order of the boxes."""
-        if len(boxes) != fine.shape[0]:
-            raise ValueError(f"keypoint reader: {len(boxes)} box sets for {fine.shape[0]} images")
-        counts = [len(b) for b in boxes]
-        padded = fine.new_full((len(boxes), max([*counts, 1]), 4), 0.5, dtype=torch.float32)  # (B, G, 4)
-        for b, box in enumerate(boxes):
-            padded[b, :counts[b]] = box.float()
-        shown = displaced_boxes(padded, noise)  # (B, G, 4)
+        shown, counts = _padded_boxes(fine, boxes, noise)  # (B, G, 4)
         offsets = self.keypoint_reader(fine, shown[None])[0].float()  # (B, G, 32, 2) box units
         keypoints = shown[..., None, :2] + shown[..., None, 2:] * offsets  # (B, G, 32, 2)
         return torch.cat([keypoints[b, :n] for b, n in enumerate(counts)])
+
+    def _boxed_roi(self, fine: torch.Tensor, boxes: list[torch.Tensor], noise: float
+                   ) -> dict[str, torch.Tensor]:
+        """The RoI head on maps (B, C, h8, w8) at boxes per map (B tensors (G_b, 4) cxcywh), displaced
+        by `noise` -> `roi_head.unpack` of its read (sum G_b, ...) in the order of the boxes, with
+        "shown" (sum G_b, 4), the displaced boxes it read at."""
+        shown, counts = _padded_boxes(fine, boxes, noise)  # (B, G, 4)
+        packed = self.roi_head(fine, shown)  # (B, G, PACKED)
+        flat = torch.cat([packed[b, :n] for b, n in enumerate(counts)])
+        return {**unpack(flat), "shown": torch.cat([shown[b, :n] for b, n in enumerate(counts)])}
 
     def _backbone_maps(self, normalized: torch.Tensor, pixel_head: bool
                        ) -> tuple[torch.Tensor, torch.Tensor | None, dict[str, torch.Tensor]]:
@@ -229,10 +269,12 @@ class MOTPose(nn.Module):
     # ---- fusion and outputs for the current frame ----------------------------------------------
     def predict(self, emb: torch.Tensor, past: FrameState | None, K: torch.Tensor,
                 reference: torch.Tensor | None = None, read: torch.Tensor | None = None,
-                with_state: bool = False) -> dict[str, torch.Tensor]:
+                with_state: bool = False, roi_map: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Current embeddings (B, N, d), past states (B, P, ...) or None, K (B, 3, 3), with query
         selection the current reference boxes (B, N, 4), with the keypoint reader the current
-        frame's offsets (B, N, 32, 2) -> outputs.
+        frame's offsets (B, N, 32, 2) -> outputs. With `roi_map` (B, C, h8, w8), the current frame's
+        map the RoI head reads (`encode_frames`), its read inside the predicted boxes gives the
+        outputs' boxes, rotations and half-turn logits.
 
         `with_state` also returns "frame_state", the current frame's own `frame_state(emb)` for a
         streaming cache, computed in the same head passes as the fused outputs (one batched call
@@ -260,6 +302,12 @@ class MOTPose(nn.Module):
         out["pred_keypoints"] = keypoints
         out.update(decode_pose(pose, K, self.cfg.image_size, self.cfg.f_train))
         out["embeddings"] = fused
+        if self.half_turn_head is not None:
+            out["pred_half_turn"] = self.half_turn_head(fused).float()  # (B, N, 4)
+        if roi_map is not None:
+            read_out = unpack(self.roi_head(roi_map, out["pred_boxes"]))
+            out.update(pred_boxes=read_out["boxes"], pred_rot6d=read_out["rot6d"], pred_R=read_out["R"],
+                       pred_half_turn=read_out["half_turn"])
         if with_state:
             own_state = (("embeddings", emb), ("keypoints", own_kp), ("pose", own_pose))
             out["frame_state"] = {key: value for key, value in own_state if value is not None}
@@ -275,10 +323,13 @@ class MOTPose(nn.Module):
         keypoint reader in training mode (and needed there).
         """
         b, t = self._check_inputs(images, K)
-        if self._teacher and boxes is None:
-            raise ValueError("keypoint_reader_teacher: training needs the true boxes, forward(..., boxes=)")
+        if (self._teacher or self._roi_teacher) and boxes is None:
+            raise ValueError("keypoint_reader_teacher / roi_head: training needs the true boxes, "
+                             "forward(..., boxes=)")
         hs, dense, reference, read = self._encode(images.flatten(0, 1), dense_outputs=True)  # (L, B*T, N, d)
         roi_map = dense.pop("roi_map", None)
+        if roi_map is not None:
+            roi_map = roi_map.unflatten(0, (b, t))  # (B, T, C, h8, w8)
         hs = hs.unflatten(1, (b, t))  # (L, B, T, N, d)
         if reference is not None:
             reference = reference.unflatten(0, (b, t))  # (B, T, N, 4)
@@ -292,7 +343,8 @@ class MOTPose(nn.Module):
             past_read = None if read is None else read[-1, :, :-1]  # (B, T-1, N, 32, 2)
             states = self.frame_state(frame_embeddings[:, :-1], past_reference, past_read)
         frames = range(t) if all_frames else [t - 1]
-        outputs = [self._frame_output(hs, states, K[:, k], k, aux, reference, read) for k in frames]
+        roi = roi_map if self._roi_inference else None
+        outputs = [self._frame_output(hs, states, K[:, k], k, aux, reference, read, roi) for k in frames]
         out = outputs[-1]
         if all_frames:
             out["frame_outputs"] = outputs[:-1]
@@ -300,20 +352,27 @@ class MOTPose(nn.Module):
         if reference is not None:
             out["frame_references"] = reference  # (B, T, N, 4)
         out.update({key: value.unflatten(0, (b, t)) for key, value in dense.items()})  # (B, T, h, w, ...)
-        if roi_map is not None:
-            last = roi_map.unflatten(0, (b, t))[:, -1]  # (B, C, h8, w8)
-            out["teacher_keypoints"] = self._boxed_keypoints(last, boxes, float(self.cfg.reader_box_noise))
+        if roi_map is not None and self.training:
+            last = roi_map[:, -1]  # (B, C, h8, w8)
+            noise = float(self.cfg.reader_box_noise)
+            if self._teacher:
+                out["teacher_keypoints"] = self._boxed_keypoints(last, boxes, noise)
+            if self._roi_teacher:
+                out["teacher_roi"] = self._boxed_roi(last, boxes, noise)
         return out
 
     def _frame_output(self, hs: torch.Tensor, states: FrameState | None, K: torch.Tensor, k: int,
-                      aux: bool, reference: torch.Tensor | None, read: torch.Tensor | None) -> dict:
+                      aux: bool, reference: torch.Tensor | None, read: torch.Tensor | None,
+                      roi: torch.Tensor | None = None) -> dict:
         """Outputs of window frame k from decoder outputs hs (L, B, T, N, d) (and reference boxes
-        (B, T, N, 4), the keypoint reader's offsets (L, B, T, N, 32, 2)), fused with frames < k."""
+        (B, T, N, 4), the keypoint reader's offsets (L, B, T, N, 32, 2), the map the RoI head reads at
+        the last layer's boxes (B, T, C, h8, w8)), fused with frames < k."""
         past = None if states is None or k == 0 else {key: v[:, :k] for key, v in states.items()}
         ref = None if reference is None else reference[:, k]
 
         def layer(i: int) -> dict:
-            return self.predict(hs[i, :, k], past, K, ref, None if read is None else read[i, :, k])
+            return self.predict(hs[i, :, k], past, K, ref, None if read is None else read[i, :, k],
+                                roi_map=None if roi is None or i != -1 else roi[:, k])
 
         out = layer(-1)
         if aux:
@@ -331,6 +390,20 @@ class MOTPose(nn.Module):
         if tuple(K.shape) != (b, t, 3, 3):
             raise ValueError(f"K must be (B, T, 3, 3) = ({b}, {t}, 3, 3), got {tuple(K.shape)}")
         return b, t
+
+
+def _padded_boxes(fine: torch.Tensor, boxes: list[torch.Tensor], noise: float
+                  ) -> tuple[torch.Tensor, list[int]]:
+    """Boxes per map of fine (B, C, h8, w8) (B tensors (G_b, 4) cxcywh) -> (B, G, 4) float, displaced
+    by `noise` (`displaced_boxes`), padded to the most boxes of a map (at least one slot, so a map
+    without objects still samples), and the counts G_b."""
+    if len(boxes) != fine.shape[0]:
+        raise ValueError(f"RoI readers: {len(boxes)} box sets for {fine.shape[0]} images")
+    counts = [len(b) for b in boxes]
+    padded = fine.new_full((len(boxes), max([*counts, 1]), 4), 0.5, dtype=torch.float32)  # (B, G, 4)
+    for b, box in enumerate(boxes):
+        padded[b, :counts[b]] = box.float()
+    return displaced_boxes(padded, noise), counts
 
 
 def _load_dense_map(head: DenseFPN, path: str) -> None:

@@ -11,6 +11,9 @@ object): among detections of the same class whose 2-D boxes overlap with IoU abo
 suppression; ties go to the lower query index, so the result is deterministic). Distinct objects of
 one class rarely overlap that much: their visible boxes differ. `postprocess` applies it after the
 score threshold and before the known-object limits, so a duplicate never takes an instance slot.
+
+`turned_rotations` is the detections' rotation: the regressed one, turned by the most likely half
+turn where the model classifies it (`model.half_turn_class`).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from motpose_core.geometry import HALF_TURNS
 from motpose_core.model.matcher import box_cxcywh_to_xyxy, box_iou
 
 DUPLICATE_IOU = 0.7  # same-class boxes overlapping more than this are one object
@@ -91,6 +95,15 @@ def suppress_duplicates(boxes: torch.Tensor, labels: torch.Tensor, scores: torch
     return order[keep]
 
 
+def turned_rotations(outputs: dict) -> np.ndarray:
+    """Batched outputs -> (B, N, 3, 3) float64 rotations: pred_R, turned by the half turn of the largest
+    of its pred_half_turn logits (B, N, 4) where the outputs hold them."""
+    R = outputs["pred_R"].detach().double().cpu().numpy()  # (B, N, 3, 3)
+    if "pred_half_turn" not in outputs:
+        return R
+    return R @ HALF_TURNS[outputs["pred_half_turn"].detach().argmax(-1).cpu().numpy()]
+
+
 def postprocess(outputs: dict, image_size: tuple[int, int], score_threshold: float = 0.5,
                 known: Counter | None = None, duplicate_iou: float | None = DUPLICATE_IOU
                 ) -> list[list[Detection]]:
@@ -105,7 +118,7 @@ def postprocess(outputs: dict, image_size: tuple[int, int], score_threshold: flo
     probs = outputs["pred_logits"].detach().float().softmax(-1).cpu()  # (B, N, C+1)
     boxes = box_cxcywh_to_xyxy(outputs["pred_boxes"].detach().float().cpu()) * scale.repeat(2)  # (B, N, 4)
     keypoints = outputs["pred_keypoints"].detach().float().cpu() * scale - 0.5  # (B, N, 32, 2) pixel centres
-    R = outputs["pred_R"].detach().double().cpu().numpy()  # (B, N, 3, 3)
+    R = turned_rotations(outputs)  # (B, N, 3, 3)
     t = outputs["pred_t"].detach().double().cpu().numpy()  # (B, N, 3)
     results = []
     for b in range(probs.shape[0]):

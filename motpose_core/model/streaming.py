@@ -99,12 +99,14 @@ class StreamingPredictor:
         image = image[None].to(self.device)  # (1, 3, H, W)
         K_t = torch.as_tensor(K_model, dtype=torch.float32, device=self.device)[None]  # (1, 3, 3)
         with autocast(self.device, self.dtype):
-            hs, reference, read = self.model.encode_frames(image)  # (L, 1, N, d), (1, N, 4), (L, 1, N, 32, 2)
+            # (L, 1, N, d), (1, N, 4), (L, 1, N, 32, 2), (1, C, h8, w8)
+            hs, reference, read, roi_map = self.model.encode_frames(image)
             past = None
             if self._cache:
                 past = {k: torch.stack([s[k] for s in self._cache], dim=1) for k in self._cache[0]}
             read = None if read is None else read[-1]
-            out = self.model.predict(hs[-1], past, K_t, reference, read, with_state=bool(self._cache.maxlen))
+            out = self.model.predict(hs[-1], past, K_t, reference, read, with_state=bool(self._cache.maxlen),
+                                     roi_map=roi_map)
         self._frames_in_window = len(self._cache) + 1
         if self._cache.maxlen:
             self._cache.append(out.pop("frame_state"))

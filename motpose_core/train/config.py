@@ -308,6 +308,17 @@ def _validate(cfg: TrainConfig) -> None:
     if (lo.weights.reader_kp > 0) != cfg.model.keypoint_reader_teacher:
         fail_field(src, "loss.weights.reader_kp", "must be > 0 exactly when model.keypoint_reader_teacher is "
                    f"true (it is the loss that trains the teacher-forced reader), got {lo.weights.reader_kp}")
+    roi_terms = ("roi_bbox", "roi_giou", "roi_rot", "roi_half_turn")
+    for key in roi_terms:
+        if (getattr(lo.weights, key) > 0) != cfg.model.roi_head:
+            fail_field(src, f"loss.weights.{key}", "must be > 0 exactly when model.roi_head is true (the "
+                       f"RoI head's losses train it and only it), got {getattr(lo.weights, key)}")
+    if cfg.model.half_turn_class and not lo.rotation_half_turns:
+        fail_field(src, "model.half_turn_class", "needs loss.rotation_half_turns: true (the rotation the "
+                   "half turns complete is trained up to a half turn)")
+    if (lo.weights.half_turn > 0) != cfg.model.half_turn_class:
+        fail_field(src, "loss.weights.half_turn", "must be > 0 exactly when model.half_turn_class is true "
+                   f"(it is the loss that trains the half-turn logits), got {lo.weights.half_turn}")
     if cfg.model.query_selection and lo.weights.enc_cls <= 0:
         fail_field(src, "loss.weights.enc_cls", "must be > 0 with model.query_selection (it trains the "
               "scores that select the queries)")

@@ -11,7 +11,10 @@ keypoint reader, `reader_at_true_boxes` holds what the reader alone reads inside
 windows' last frames (`MOTPose.read_keypoints`; what its teacher-forced training fits): keypoint
 error, spread and the rotation of PnP on those keypoints modulo half turns (failures at 90 deg).
 `pnp_rotation_deg_modulo_half_turns` is the same PnP on the matched queries' own keypoints (the node's
-`pose_source: pnp`).
+`pose_source: pnp`). The rotation is the detections' (`postprocess.turned_rotations`: turned by the
+half turn a model with half-turn logits reads). For a model with the RoI head, `roi_head_at_true_boxes`
+holds what the head reads inside every true box (`MOTPose.read_roi`; what its training fits):
+rotation error in full and modulo half turns, how often its half turn is right, its refined box's IoU.
 
     .venv/bin/python tools/research/query_errors.py models/motpose_lite.pt \\
         --data data/synpick_lite/train_pick3 --sequences 6 --out results/query_errors_train.json
@@ -36,9 +39,10 @@ from motpose_core.eval.rotation import (
     rotation_error_modulo_half_turns_deg,
     rotation_spread_deg,
 )
-from motpose_core.geometry import keypoint_spread
+from motpose_core.geometry import HALF_TURNS, keypoint_spread
 from motpose_core.model.criterion import class_error
 from motpose_core.model.matcher import HungarianMatcher
+from motpose_core.model.postprocess import turned_rotations
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import keypoint_probe  # its PnP errors and paired IoU, shared
@@ -52,6 +56,18 @@ def pnp_errors(kp: np.ndarray, labels: torch.Tensor, R_gt: np.ndarray, K: torch.
     sizes = np.array([catalog[label + 1].size_m for label in labels.tolist()]).reshape(-1, 3)
     cameras = np.broadcast_to(K.double().numpy(), (len(kp), 3, 3))
     return keypoint_probe.pnp_errors(denormalise_points(kp, image_size), sizes, cameras, R_gt)
+
+
+def roi_rows(model, image: torch.Tensor, target: dict) -> np.ndarray:
+    """The RoI head at every true box of one frame, image (3, H, W), its target dict -> per object (G, 3):
+    rotation error (deg), the same modulo half turns (its rotation turned by its most likely half turn),
+    IoU of its refined box with the true one."""
+    read = model.read_roi(image[None], [target["boxes"]])
+    turns = HALF_TURNS[read["half_turn"].argmax(-1).numpy()]  # (G, 3, 3)
+    R, R_gt = read["R"].double().numpy() @ turns, target["R"].double().numpy()
+    iou = keypoint_probe.paired_iou(read["boxes"], target["boxes"]).double().numpy()
+    modulo = rotation_error_modulo_half_turns_deg(R, R_gt)
+    return np.stack([rotation_error_deg(R, R_gt), modulo, iou], axis=-1)
 
 
 def reader_rows(model, image: torch.Tensor, target: dict, catalog, image_size: tuple[int, int]) -> np.ndarray:
@@ -75,7 +91,8 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
     catalog = load_catalog()
     data = WindowDataset(sequences, window=cfg.window, stride=stride, image_size=cfg.image_size,
                          catalog=catalog, min_visib=PAPER_MIN_VISIB)
-    matcher, errors, rows, rotations, rotations_gt, read = HungarianMatcher(), [], [], [], [], []
+    matcher, errors, rows, rotations, rotations_gt = HungarianMatcher(), [], [], [], []
+    read, roi_read = [], []
     for i in range(len(data)):
         images, targets = data[i]
         K = torch.stack([t["K"] for t in targets])[None]  # (1, T, 3, 3)
@@ -87,7 +104,7 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
         kp_normalised = out["pred_keypoints"][0, src].double().numpy()  # (M, 32, 2)
         kp = kp_normalised * scale  # (M, 32, 2) pixels
         kp_gt = target["keypoints"][tgt].double().numpy() * scale
-        R, R_gt = out["pred_R"][0, src].double().numpy(), target["R"][tgt].double().numpy()
+        R, R_gt = turned_rotations(out)[0, src.numpy()], target["R"][tgt].double().numpy()
         t, t_gt = out["pred_t"][0, src].double().numpy(), target["t"][tgt].double().numpy()
         modulo = rotation_error_modulo_half_turns_deg(R, R_gt)
         iou = keypoint_probe.paired_iou(out["pred_boxes"][0, src], target["boxes"][tgt]).double().numpy()
@@ -100,6 +117,8 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
         rotations_gt.append(R_gt)
         if model.keypoint_reader is not None and len(target["labels"]):
             read.append(reader_rows(model, images[-1], target, catalog, cfg.image_size))
+        if model.roi_head is not None and len(target["labels"]):
+            roi_read.append(roi_rows(model, images[-1], target))
     a = np.median(np.concatenate(rows), axis=0)
     reader = {}
     if read:
@@ -108,6 +127,14 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
                                            "keypoint_spread_ratio": float(np.median(r[:, 1])),
                                            "pnp_rotation_deg_modulo_half_turns": float(np.median(r[:, 2])),
                                            "pnp_under_30deg": float(np.mean(r[:, 2] < 30.0))}}
+    if roi_read:
+        r = np.concatenate(roi_read)
+        reader["roi_head_at_true_boxes"] = {
+            "objects": len(r), "rotation_deg": float(np.median(r[:, 0])),
+            "rotation_deg_modulo_half_turns": float(np.median(r[:, 1])),
+            "under_30deg_modulo_half_turns": float(np.mean(r[:, 1] < 30.0)),
+            "half_turn_right": float(np.mean(r[:, 0] - r[:, 1] < 1e-6)),
+            "refined_box_iou": float(np.median(r[:, 2]))}
     return {**reader, "checkpoint": path, "windows": len(data), "class_error": float(np.mean(errors)),
             "keypoint_px": float(a[0]), "keypoint_spread_ratio": float(a[1]), "rotation_deg": float(a[2]),
             "rotation_deg_modulo_half_turns": float(a[3]), "translation_cm": float(a[4]),
@@ -141,6 +168,13 @@ def main() -> None:
                   f"{q['keypoint_px']:.1f} px (spread x{q['keypoint_spread_ratio']:.2f}), PnP rotation "
                   f"{q['pnp_rotation_deg_modulo_half_turns']:.0f} deg modulo half turns, "
                   f"{100 * q['pnp_under_30deg']:.0f} % under 30 deg")
+        if "roi_head_at_true_boxes" in r:
+            q = r["roi_head_at_true_boxes"]
+            print(f"  the RoI head at the true boxes ({q['objects']} objects): rotation "
+                  f"{q['rotation_deg']:.0f} deg "
+                  f"({q['rotation_deg_modulo_half_turns']:.0f} modulo half turns, "
+                  f"{100 * q['under_30deg_modulo_half_turns']:.0f} % under 30; half turn right "
+                  f"{100 * q['half_turn_right']:.0f} %), refined box IoU {q['refined_box_iou']:.2f}")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"data": args.data, "sequences": [str(s.path) for s in sequences],

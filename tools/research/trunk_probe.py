@@ -73,6 +73,7 @@ from motpose_core.model.geometry import rot6d_to_matrix
 from motpose_core.model.heads import MLP, NUM_KEYPOINTS
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.roi import GRID, REDUCED_CHANNELS, box_grid, displaced_boxes
+from motpose_core.model.roi_head import CONV_CHANNELS, conv_reader, refine_boxes
 from motpose_core.torchfile import read_torch_file
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -176,17 +177,6 @@ def collect(body: nn.Module, frames: Sequence[tuple[torch.Tensor, list[dict]]],
 
 TARGETS = ("keypoints", "rotation", "box")
 HEADS = ("mlp", "conv")
-CONV_CHANNELS = 64
-
-
-def conv_head(channels: int) -> nn.Sequential:
-    """(M, channels, S, S) -> (M, 2 CONV_CHANNELS ceil(S / 2)^2): 3 x 3 convolutions, the last of stride 2."""
-    return nn.Sequential(nn.Conv2d(channels, CONV_CHANNELS, 3, padding=1), nn.ReLU(),
-                         nn.Conv2d(CONV_CHANNELS, CONV_CHANNELS, 3, padding=1), nn.ReLU(),
-                         nn.Conv2d(CONV_CHANNELS, 2 * CONV_CHANNELS, 3, stride=2, padding=1), nn.ReLU(),
-                         nn.Flatten(1))
-
-
 class RoIProbe(nn.Module):
     """Patches at the boxes -> (M, 32, 2) keypoints, offsets from the box centre in box units; with
     target "rotation" (M, 3, 3) rotations; with target "box" (M, 4) refined cxcywh boxes (the
@@ -195,7 +185,7 @@ class RoIProbe(nn.Module):
     def __init__(self, channels: dict[str, int], hidden: int = 256, target: str = "keypoints",
                  head: str = "mlp", half_turn_class: bool = False) -> None:
         """`channels`: the channel count of each sampled map the probe reads, by its key in the objects;
-        `head`: mlp (the MLP reads the flattened reduced patches) or conv (`conv_head` first);
+        `head`: mlp (the MLP reads the flattened reduced patches) or conv (`conv_reader` first);
         `half_turn_class` (target rotation): also 4 logits of which half turn of the rotation is meant."""
         super().__init__()
         self.target = target
@@ -205,7 +195,7 @@ class RoIProbe(nn.Module):
         out = {"keypoints": NUM_KEYPOINTS * 2, "rotation": 6, "box": 4}[target]
         out += len(HALF_TURNS) if half_turn_class else 0
         reduced = len(channels) * REDUCED_CHANNELS
-        self.conv = conv_head(reduced) if head == "conv" else None
+        self.conv = conv_reader(reduced) if head == "conv" else None
         width = 2 * CONV_CHANNELS * ((GRID + 1) // 2) ** 2 if head == "conv" else reduced * GRID * GRID
         self.mlp = MLP(width, hidden, out, 3)
 
@@ -228,7 +218,7 @@ class RoIProbe(nn.Module):
         if self.target == "rotation":
             return rot6d_to_matrix(out)  # (M, 3, 3)
         if self.target == "box":
-            return torch.cat([boxes[:, :2] + boxes[:, 2:] * out[:, :2], boxes[:, 2:] * out[:, 2:].exp()], 1)
+            return refine_boxes(boxes, out)
         offsets = out.unflatten(-1, (NUM_KEYPOINTS, 2))  # (M, 32, 2)
         return boxes[:, None, :2] + boxes[:, None, 2:] * offsets
 
@@ -330,16 +320,18 @@ def evaluate(probe: RoIProbe, objects: dict[str, torch.Tensor], image_size: tupl
 
 def evaluate_rotation(probe: RoIProbe, objects: dict[str, torch.Tensor], constant: np.ndarray) -> dict:
     """The probe's rotations and the `constant` guess (3, 3) on `objects`: median error modulo half
-    turns (degrees) and the fraction under 30 degrees."""
+    turns (degrees), the fraction under 30 degrees, the median full error and the fraction whose
+    half turn is right (the full error is the error modulo half turns)."""
     with torch.no_grad():
         R = probe(objects).double().numpy()
     R_gt = objects["R_gt"].double().numpy()
 
     def summary(pred: np.ndarray) -> dict:
-        errors = rotation_error_modulo_half_turns_deg(pred, R_gt)
+        errors, full = rotation_error_modulo_half_turns_deg(pred, R_gt), rotation_error_deg(pred, R_gt)
         return {"rotation_deg_modulo_half_turns": float(np.median(errors)),
                 "rotation_under_30_deg": float(np.mean(errors < 30.0)),
-                "rotation_deg": float(np.median(rotation_error_deg(pred, R_gt)))}
+                "rotation_deg": float(np.median(full)),
+                "half_turn_right": float(np.mean(full - errors < 1e-6))}
 
     return {"objects": len(R), "probe": summary(R),
             "constant": summary(np.broadcast_to(constant, R_gt.shape).copy())}
@@ -453,7 +445,8 @@ def main() -> None:
             for guess in ("constant", "probe"):
                 deg, under = row[guess]["rotation_deg_modulo_half_turns"], row[guess]["rotation_under_30_deg"]
                 print(f"{name:5s} {guess:8s} rotation {deg:.0f} deg modulo half turns "
-                      f"({100 * under:.0f} % under 30), {row[guess]['rotation_deg']:.0f} deg in full, "
+                      f"({100 * under:.0f} % under 30), {row[guess]['rotation_deg']:.0f} deg in full "
+                      f"(half turn right: {100 * row[guess]['half_turn_right']:.0f} %), "
                       f"{row['objects']} objects")
     elif args.target == "box":
         rows = {name: evaluate_box(probe, objects) for name, objects in (("train", train), ("test", test))}

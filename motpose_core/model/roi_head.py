@@ -1,0 +1,91 @@
+"""The RoI pose head: each object's box refined and its rotation read off the RoI map inside it (a
+convergence aid).
+
+Not in the paper. In the detector the rotation MLP reads the keypoints and the object embedding, and
+its rotation stayed a constant guess in every A/B. A reader of the stride-8 patch inside an object's
+box, fitted on its own, read unseen objects' rotations to 20-30 deg modulo half turns at the true
+boxes, failed at boxes as far off as the detector's (IoU 0.6), and recovered much of it at boxes
+refined from the same patch (IoU 0.8) (docs/EXPERIMENTS.md, 2026-12-24: tools/research/trunk_probe.py).
+`RoIHead` is that two-stage read inside the detector, as a two-stage detector's RoI heads: a box
+reader turns the patch inside a box into R-CNN deltas (centre offsets in box units, log side
+scales), and a rotation reader, at the refined box (no gradient through it), turns the patch there
+into a 6-D rotation and 4 half-turn logits (which of the rotation's half turns about the model axes,
+`HALF_TURNS`, is the object's; the rotation loss forgives them). Each reader: a 1 x 1 reduction of
+the map, the S x S grid of `motpose_core.model.roi` inside the box, three 3 x 3 convolutions (the
+last of stride 2) and an MLP. Their last layers start at zero: the given box, the identity rotation.
+
+The model trains it on the true boxes of the supervised frame displaced as a detector's would be
+(`reader_box_noise`), by its own losses (criterion roi_bbox, roi_giou, roi_rot, roi_half_turn); at
+inference it reads inside each query's predicted box, and its box, rotation and half turn are the
+query's.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from motpose_core.geometry import HALF_TURNS
+from motpose_core.model import geometry
+from motpose_core.model.heads import MLP
+from motpose_core.model.roi import GRID, REDUCED_CHANNELS, sample_patches
+
+CONV_CHANNELS = 64  # the first two convolutions' width; the last doubles it
+HIDDEN = 256  # the MLPs' width
+MAX_LOG_SCALE = 2.0  # a refined side is at most e^2 times the given one (or 1 / e^2)
+# the packed output per box: refined box (4), 6-D rotation (6), half-turn logits (4)
+PACKED = 4 + 6 + len(HALF_TURNS)
+
+
+def conv_reader(channels: int) -> nn.Sequential:
+    """(M, channels, S, S) -> (M, 2 CONV_CHANNELS ceil(S / 2)^2): 3 x 3 convolutions, the last of stride 2."""
+    return nn.Sequential(nn.Conv2d(channels, CONV_CHANNELS, 3, padding=1), nn.ReLU(),
+                         nn.Conv2d(CONV_CHANNELS, CONV_CHANNELS, 3, padding=1), nn.ReLU(),
+                         nn.Conv2d(CONV_CHANNELS, 2 * CONV_CHANNELS, 3, stride=2, padding=1), nn.ReLU(),
+                         nn.Flatten(1))
+
+
+class PatchReader(nn.Module):
+    """RoI map (M, C, h8, w8) + boxes (M, G, 4) cxcywh normalised -> (M, G, out) read off each patch."""
+
+    def __init__(self, in_channels: int, out: int) -> None:
+        super().__init__()
+        self.reduce = nn.Conv2d(in_channels, REDUCED_CHANNELS, kernel_size=1)
+        self.conv = conv_reader(REDUCED_CHANNELS)
+        self.mlp = MLP(2 * CONV_CHANNELS * ((GRID + 1) // 2) ** 2, HIDDEN, out, 3)
+        self.mlp.zero_last()
+
+    def forward(self, fine: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        patches = sample_patches(self.reduce(fine), boxes[None])[0]  # (M, G, R, S, S)
+        return self.mlp(self.conv(patches.flatten(0, 1))).unflatten(0, patches.shape[:2])
+
+
+def refine_boxes(boxes: torch.Tensor, deltas: torch.Tensor) -> torch.Tensor:
+    """Boxes (..., 4) cxcywh and deltas (..., 4) -> the centres moved by deltas[:2] x the sides, the
+    sides scaled by exp(deltas[2:]) (clamped to +-MAX_LOG_SCALE)."""
+    scale = deltas[..., 2:].clamp(-MAX_LOG_SCALE, MAX_LOG_SCALE).exp()
+    return torch.cat([boxes[..., :2] + boxes[..., 2:] * deltas[..., :2], boxes[..., 2:] * scale], dim=-1)
+
+
+class RoIHead(nn.Module):
+    """RoI map (M, C, h8, w8) + boxes (M, G, 4) -> packed (M, G, PACKED) (`unpack`): the refined box,
+    the 6-D rotation read at it and the half-turn logits."""
+
+    def __init__(self, in_channels: int) -> None:
+        super().__init__()
+        self.box_reader = PatchReader(in_channels, 4)
+        self.rotation_reader = PatchReader(in_channels, 6 + len(HALF_TURNS))
+        self.register_buffer("rot6d_offset", torch.tensor(geometry.IDENTITY_6D), persistent=False)
+
+    def forward(self, fine: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        boxes = boxes.detach().float()
+        refined = refine_boxes(boxes, self.box_reader(fine, boxes).float())  # (M, G, 4)
+        read = self.rotation_reader(fine, refined.detach()).float()  # (M, G, 10)
+        return torch.cat([refined, read[..., :6] + self.rot6d_offset, read[..., 6:]], dim=-1)
+
+
+def unpack(packed: torch.Tensor) -> dict[str, torch.Tensor]:
+    """(..., PACKED) -> "boxes" (..., 4), "rot6d" (..., 6), "R" (..., 3, 3), "half_turn" (..., 4)."""
+    rot6d = packed[..., 4:10]
+    return {"boxes": packed[..., :4], "rot6d": rot6d, "R": geometry.rot6d_to_matrix(rot6d),
+            "half_turn": packed[..., 10:]}
