@@ -327,6 +327,11 @@ def test_the_roi_head_losses_compare_its_read_at_the_true_boxes_with_those_objec
     assert off["loss_roi_half_turn"] > 5.0
     with pytest.raises(ValueError, match="teacher_roi boxes"):
         crit.roi_losses({**read, "boxes": boxes[:1]}, targets)
+    # Each image's boxes read twice (the model's roi_head_copies): the same mean per read.
+    twice = {key: torch.cat([v[:1], v[:1], v[1:], v[1:]]) for key, v in read.items()}
+    again = crit.roi_losses({**twice, "copies": 2}, targets)
+    for key, value in losses.items():
+        assert again[key].item() == pytest.approx(value.item(), rel=1e-4, abs=1e-7), key
     total = SetCriterion.from_catalog(catalog, HungarianMatcher(), LossWeights(roi_rot=3.0), num_points=200)
     outputs = {"pred_logits": torch.zeros(2, 1, 22), "pred_boxes": torch.full((2, 1, 4), 0.5),
                "teacher_roi": read}

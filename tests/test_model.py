@@ -830,7 +830,15 @@ def test_roi_head_refines_boxes_and_reads_rotations_that_only_its_losses_train()
     assert all(p.grad is None for p in model.roi_head.parameters())  # not the query path's losses
     weighted_sum([teacher["boxes"], teacher["rot6d"], teacher["half_turn"]]).backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.roi_head.parameters())
+    copied = MOTPose(dataclasses.replace(cfg, roi_head_copies=3)).train()
+    copied.load_state_dict(model.state_dict())
+    read = copied(images, K, boxes=true_boxes)["teacher_roi"]
+    assert read["copies"] == 3 and read["boxes"].shape == (9, 4)
+    expected = torch.cat([true_boxes[0].repeat(3, 1), true_boxes[1].repeat(3, 1)])
+    assert torch.allclose(read["shown"], expected)  # each image's boxes three times over
+    assert torch.allclose(read["R"][:2], read["R"][2:4], atol=1e-6)
     for bad, field in (({"roi_head": True}, "roi_head"),
+                       ({"roi_features": True, "roi_head": True, "roi_head_copies": 0}, "roi_head_copies"),
                        ({"roi_features": True, "roi_head": True, "half_turn_class": True}, "half_turn_class"),
                        ({"roi_features": True, "roi_head": 1}, "roi_head")):
         with pytest.raises(ValueError, match=f"'{field}'"):

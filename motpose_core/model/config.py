@@ -101,6 +101,9 @@ class ModelConfig:
     # displaced by reader_box_noise, by its own losses (criterion roi_*); at inference its box,
     # rotation and half turn are the queries'
     roi_head: bool = False
+    # with roi_head (training only): each true box is read this many times, each displaced anew, so the
+    # RoI head sees as many samples per step (as R-CNN samples many proposals per object)
+    roi_head_copies: int = 1
     # convergence aid (not in the paper): a dense head (model.dense_head) on the backbone map of this
     # stride, trained per pixel to the class and normalised object coordinates (criterion dense_cls /
     # dense_coords); 0 = none. 8 = layer2's map; the backbone's output stride (16 with
@@ -188,6 +191,9 @@ class ModelConfig:
                   "keypoints_in_box: true (its offsets are in units of the box)")
         if self.roi_head and not self.roi_features:
             _fail(where, "roi_head", "needs roi_features: true (it reads the RoI map)")
+        if isinstance(self.roi_head_copies, bool) or not isinstance(self.roi_head_copies, int) \
+                or self.roi_head_copies < 1:
+            _fail(where, "roi_head_copies", f"must be a whole number >= 1, got {self.roi_head_copies!r}")
         if self.roi_head and self.half_turn_class:
             _fail(where, "half_turn_class", "must be false with roi_head (the RoI head reads the half turn)")
         if self.keypoint_reader_teacher and not self.keypoint_reader:

@@ -293,16 +293,20 @@ class SetCriterion(nn.Module):
     def roi_losses(self, roi: dict[str, torch.Tensor], targets: list[dict[str, torch.Tensor]]
                    ) -> dict[str, torch.Tensor]:
         """The RoI head's read at every true box of the supervised frame (`MOTPose._boxed_roi`, the
-        targets' order) against those objects: refined box L1 and 1 - GIoU, rotation PLoss to the
-        nearest half turn (ShapeMatch-loss for symmetric objects) and the half-turn cross-entropy
-        (`half_turn_loss`), each summed over objects / number of objects."""
-        device = roi["boxes"].device
-        cat = lambda key: torch.cat([t[key] for t in targets]).to(device)  # noqa: E731
+        targets' order; with "copies" c, each image's boxes c times over) against those objects:
+        refined box L1 and 1 - GIoU, rotation PLoss to the nearest half turn (ShapeMatch-loss for
+        symmetric objects) and the half-turn cross-entropy (`half_turn_loss`), each summed over the
+        reads / (number of objects x c)."""
+        device, copies = roi["boxes"].device, int(roi.get("copies", 1))
+
+        def cat(key: str) -> torch.Tensor:
+            return torch.cat([t[key].repeat(copies, *([1] * (t[key].dim() - 1))) for t in targets]).to(device)
+
         labels, boxes, R_gt = cat("labels"), cat("boxes").float(), cat("R").float()
         if roi["boxes"].shape != boxes.shape:
             raise ValueError(f"teacher_roi boxes {tuple(roi['boxes'].shape)} for targets of "
                              f"{tuple(boxes.shape)}")
-        num = num_targets_global(targets, device)
+        num = num_targets_global(targets, device) * copies
         refined, R = roi["boxes"].float(), roi["R"].float()
         giou = torch.diag(generalized_box_iou(box_cxcywh_to_xyxy(refined), box_cxcywh_to_xyxy(boxes)))
         points, sym = self.model_points[labels], self.symmetric[labels]

@@ -358,7 +358,9 @@ class MOTPose(nn.Module):
             if self._teacher:
                 out["teacher_keypoints"] = self._boxed_keypoints(last, boxes, noise)
             if self._roi_teacher:
-                out["teacher_roi"] = self._boxed_roi(last, boxes, noise)
+                copies = self.cfg.roi_head_copies  # each true box read this many times, displaced anew
+                read = self._boxed_roi(last, [box.repeat(copies, 1) for box in boxes], noise)
+                out["teacher_roi"] = {**read, "copies": copies}
         return out
 
     def _frame_output(self, hs: torch.Tensor, states: FrameState | None, K: torch.Tensor, k: int,

@@ -383,6 +383,8 @@ def main() -> None:
                         help="fine: layer2 alone, as model.roi; both: and the last stage; coords: the dense "
                              "head's coordinates and foreground")
     parser.add_argument("--steps", type=int, default=3000, help="minibatch steps fitting the probe")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="the probes' initialisation and minibatch order (the features stay the same)")
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--batch", type=int, default=256, help="objects per minibatch step")
     parser.add_argument("--target", choices=TARGETS, default="keypoints",
@@ -428,15 +430,16 @@ def main() -> None:
           f"{test['iou'].mean():.2f} (test)")
     refinement = None
     if args.refine:
-        box_probe = fit_probe(train, args.maps, args.steps, args.lr, args.batch, target="box", head=args.head)
+        box_probe = fit_probe(train, args.maps, args.steps, args.lr, args.batch, args.seed, target="box",
+                              head=args.head)
         refinement = {name: evaluate_box(box_probe, objects)
                       for name, objects in (("train", train), ("test", test))}
         train = sample_objects(train_maps, catalog, boxes=refined_boxes(train_maps, train, box_probe))
         test = sample_objects(test_maps, catalog, boxes=refined_boxes(test_maps, test, box_probe))
         print(f"refined boxes: mean IoU {train['iou'].mean():.2f} (train), {test['iou'].mean():.2f} (test)")
     rotation_loss = detector_rotation_loss(catalog) if args.rotation_loss == "detector" else None
-    probe = fit_probe(train, args.maps, args.steps, args.lr, args.batch, target=args.target, head=args.head,
-                      rotation_loss=rotation_loss, half_turn_class=args.half_turn_class)
+    probe = fit_probe(train, args.maps, args.steps, args.lr, args.batch, args.seed, target=args.target,
+                      head=args.head, rotation_loss=rotation_loss, half_turn_class=args.half_turn_class)
     if args.target == "rotation":
         constant = mean_rotation(train["R_gt"].double().numpy())
         rows = {name: evaluate_rotation(probe, objects, constant)
@@ -465,7 +468,7 @@ def main() -> None:
                                         "batch": args.batch, "target": args.target, "head": args.head,
                                         "box_noise": args.box_noise, "refinement": refinement,
                                         "rotation_loss": args.rotation_loss,
-                                        "half_turn_class": args.half_turn_class,
+                                        "half_turn_class": args.half_turn_class, "seed": args.seed,
                                         "box_iou": {"train": float(train["iou"].mean()),
                                                     "test": float(test["iou"].mean())}, **rows},
                                        indent=2) + "\n")
