@@ -307,16 +307,10 @@ class SetCriterion(nn.Module):
             raise ValueError(f"teacher_roi boxes {tuple(roi['boxes'].shape)} for targets of "
                              f"{tuple(boxes.shape)}")
         num = num_targets_global(targets, device) * copies
-        refined, R = roi["boxes"].float(), roi["R"].float()
-        giou = torch.diag(generalized_box_iou(box_cxcywh_to_xyxy(refined), box_cxcywh_to_xyxy(boxes)))
-        points, sym = self.model_points[labels], self.symmetric[labels]
-        loss_rot = torch.zeros(len(labels), device=device)
-        if (~sym).any():
-            loss_rot[~sym] = half_turn_ploss(R[~sym], R_gt[~sym], points[~sym])
-        if sym.any():
-            loss_rot[sym] = sloss(R[sym], R_gt[sym], points[sym])
-        return {"loss_roi_bbox": (refined - boxes).abs().sum() / num, "loss_roi_giou": (1 - giou).sum() / num,
-                "loss_roi_rot": loss_rot.sum() / num,
+        R = roi["R"].float()
+        box = self.box_losses(roi["boxes"], boxes, num)
+        return {"loss_roi_bbox": box["loss_bbox"], "loss_roi_giou": box["loss_giou"],
+                "loss_roi_rot": self.rotation_loss(R, R_gt, labels, half_turns=True).sum() / num,
                 "loss_roi_half_turn": self.half_turn_loss(roi["half_turn"], R, labels, R_gt, num)}
 
     def layer_losses(self, outputs: dict, targets: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
@@ -466,15 +460,23 @@ class SetCriterion(nn.Module):
         R, t = R.float(), t.float()
         tgt_R, tgt_t = tgt_R.to(R.device).float(), tgt_t.to(R.device).float()
         loss_t = (t - tgt_t).pow(2).sum(-1)  # (K,)
+        loss_rot = self.rotation_loss(R, tgt_R, labels, self.rotation_half_turns)  # (K,)
+        return {"loss_t": loss_t.sum() / num_boxes, "loss_rot": loss_rot.sum() / num_boxes}
+
+    def rotation_loss(self, R: torch.Tensor, tgt_R: torch.Tensor, labels: torch.Tensor,
+                      half_turns: bool) -> torch.Tensor:
+        """(K,) rotation loss of rotations (K, 3, 3) against the truth by each class's symmetry: PLoss
+        (with `half_turns`, to the nearest half turn of the truth: `half_turn_ploss`) for non-symmetric
+        objects, the ShapeMatch-loss for symmetric ones, on their model points."""
         points = self.model_points[labels]  # (K, P, 3)
         sym = self.symmetric[labels]  # (K,)
         loss_rot = torch.zeros(len(labels), device=R.device)
         if (~sym).any():
-            rotation_loss = half_turn_ploss if self.rotation_half_turns else ploss
-            loss_rot[~sym] = rotation_loss(R[~sym], tgt_R[~sym], points[~sym])
+            pose_loss = half_turn_ploss if half_turns else ploss
+            loss_rot[~sym] = pose_loss(R[~sym], tgt_R[~sym], points[~sym])
         if sym.any():
             loss_rot[sym] = sloss(R[sym], tgt_R[sym], points[sym])
-        return {"loss_t": loss_t.sum() / num_boxes, "loss_rot": loss_rot.sum() / num_boxes}
+        return loss_rot
 
 
 def temporal_consistency_loss(embeddings: torch.Tensor,

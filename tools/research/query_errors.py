@@ -39,7 +39,7 @@ from motpose_core.eval.rotation import (
     rotation_error_modulo_half_turns_deg,
     rotation_spread_deg,
 )
-from motpose_core.geometry import HALF_TURNS, keypoint_spread
+from motpose_core.geometry import keypoint_spread
 from motpose_core.model.criterion import class_error
 from motpose_core.model.matcher import HungarianMatcher
 from motpose_core.model.postprocess import turned_rotations
@@ -63,8 +63,8 @@ def roi_rows(model, image: torch.Tensor, target: dict) -> np.ndarray:
     rotation error (deg), the same modulo half turns (its rotation turned by its most likely half turn),
     IoU of its refined box with the true one."""
     read = model.read_roi(image[None], [target["boxes"]])
-    turns = HALF_TURNS[read["half_turn"].argmax(-1).numpy()]  # (G, 3, 3)
-    R, R_gt = read["R"].double().numpy() @ turns, target["R"].double().numpy()
+    R = turned_rotations({"pred_R": read["R"], "pred_half_turn": read["half_turn"]})  # (G, 3, 3)
+    R_gt = target["R"].double().numpy()
     iou = keypoint_probe.paired_iou(read["boxes"], target["boxes"]).double().numpy()
     modulo = rotation_error_modulo_half_turns_deg(R, R_gt)
     return np.stack([rotation_error_deg(R, R_gt), modulo, iou], axis=-1)

@@ -67,10 +67,11 @@ from motpose_core.catalog import ObjectCatalog, load_catalog
 from motpose_core.eval.rotation import rotation_error_deg, rotation_error_modulo_half_turns_deg
 from motpose_core.geometry import HALF_TURNS
 from motpose_core.model.backbone import ResNet, load_torchvision_weights, zero_init_residuals
-from motpose_core.model.criterion import ploss, sloss
+from motpose_core.model.criterion import SetCriterion
 from motpose_core.model.dense_trunk import DenseTrunk
 from motpose_core.model.geometry import rot6d_to_matrix
 from motpose_core.model.heads import MLP, NUM_KEYPOINTS
+from motpose_core.model.matcher import HungarianMatcher
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.roi import GRID, REDUCED_CHANNELS, box_grid, displaced_boxes
 from motpose_core.model.roi_head import CONV_CHANNELS, conv_reader, refine_boxes
@@ -244,18 +245,13 @@ def half_turn_class_loss(R: torch.Tensor, logits: torch.Tensor, R_gt: torch.Tens
 def detector_rotation_loss(catalog: ObjectCatalog, num_points: int = 500
                            ) -> Callable[[torch.Tensor, dict[str, torch.Tensor]], torch.Tensor]:
     """The detector's rotation loss as a probe loss (R (M, 3, 3), objects) -> scalar: the mean of
-    PLoss, or ShapeMatch-loss for the catalogue's symmetric objects, on their model points."""
-    points = torch.stack([torch.as_tensor(catalog.model_points(i, num_points)) for i in catalog.ids]).float()
-    symmetric = torch.tensor([catalog[i].symmetric for i in catalog.ids])
+    PLoss, or ShapeMatch-loss for the catalogue's symmetric objects, on their model points
+    (`SetCriterion.rotation_loss`)."""
+    criterion = SetCriterion.from_catalog(catalog, HungarianMatcher(), num_points=num_points)
 
     def loss(R: torch.Tensor, objects: dict[str, torch.Tensor]) -> torch.Tensor:
         labels = objects["labels"].long()
-        sym, R_gt, model = symmetric[labels], objects["R_gt"], points[labels]
-        per_object = torch.zeros(len(labels))
-        per_object[~sym] = ploss(R[~sym], R_gt[~sym], model[~sym])
-        if sym.any():
-            per_object[sym] = sloss(R[sym], R_gt[sym], model[sym])
-        return per_object.mean()
+        return criterion.rotation_loss(R, objects["R_gt"].float(), labels, half_turns=False).mean()
 
     return loss
 
