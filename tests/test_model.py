@@ -840,6 +840,21 @@ def test_roi_head_refines_boxes_and_reads_rotations_that_only_its_losses_train()
     for bad, field in (({"roi_head": True}, "roi_head"),
                        ({"roi_features": True, "roi_head": True, "roi_head_copies": 0}, "roi_head_copies"),
                        ({"roi_features": True, "roi_head": True, "half_turn_class": True}, "half_turn_class"),
-                       ({"roi_features": True, "roi_head": 1}, "roi_head")):
+                       ({"roi_features": True, "roi_head": 1}, "roi_head"),
+                       ({"roi_features": True, "roi_head_detach": True}, "roi_head_detach")):
         with pytest.raises(ValueError, match=f"'{field}'"):
             ModelConfig.from_dict(bad)
+
+
+@pytest.mark.parametrize("detach", [False, True])
+def test_the_roi_head_losses_train_the_trunk_unless_it_reads_a_detached_map(detach):
+    cfg = tiny_cfg(roi_features=True, roi_head=True, roi_head_detach=detach)
+    model = MOTPose(cfg).train()
+    perturb_zero_init(model)
+    true_boxes = [torch.tensor([[0.4, 0.5, 0.3, 0.2]]), torch.tensor([[0.5, 0.5, 0.5, 0.5]])]
+    teacher = model(torch.rand(2, T, 3, H, W), camera(), boxes=true_boxes)["teacher_roi"]
+    weighted_sum([teacher["boxes"], teacher["rot6d"], teacher["half_turn"]]).backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.roi_head.parameters())
+    trunk = [p.grad for p in model.backbone.body.parameters() if p.requires_grad]
+    assert trunk and all(g is None for g in trunk) == detach
+    assert detach or any(g is not None and g.abs().sum() > 0 for g in trunk)

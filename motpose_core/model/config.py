@@ -104,6 +104,9 @@ class ModelConfig:
     # with roi_head (training only): each true box is read this many times, each displaced anew, so the
     # RoI head sees as many samples per step (as R-CNN samples many proposals per object)
     roi_head_copies: int = 1
+    # with roi_head (training only): the RoI head reads a detached map, so its losses train the head
+    # but not the trunk (as a probe reads a frozen trunk); the trunk learns from the other losses
+    roi_head_detach: bool = False
     # convergence aid (not in the paper): a dense head (model.dense_head) on the backbone map of this
     # stride, trained per pixel to the class and normalised object coordinates (criterion dense_cls /
     # dense_coords); 0 = none. 8 = layer2's map; the backbone's output stride (16 with
@@ -170,7 +173,7 @@ class ModelConfig:
         for name in ("freeze_stem", "temporal_fusion", "tefm", "tofm_keypoints", "tofm_pose",
                      "encoder_class_head", "query_selection", "keypoints_in_box",
                      "rotation_from_embedding", "roi_features", "keypoint_reader", "keypoint_reader_teacher",
-                     "half_turn_class", "roi_head"):
+                     "half_turn_class", "roi_head", "roi_head_detach"):
             if not isinstance(getattr(self, name), bool):
                 _fail(where, name, f"must be true or false, got {getattr(self, name)!r}")
         if self.query_selection and not self.encoder_class_head:
@@ -194,6 +197,8 @@ class ModelConfig:
         if isinstance(self.roi_head_copies, bool) or not isinstance(self.roi_head_copies, int) \
                 or self.roi_head_copies < 1:
             _fail(where, "roi_head_copies", f"must be a whole number >= 1, got {self.roi_head_copies!r}")
+        if self.roi_head_detach and not self.roi_head:
+            _fail(where, "roi_head_detach", "needs roi_head: true (the head that reads the detached map)")
         if self.roi_head and self.half_turn_class:
             _fail(where, "half_turn_class", "must be false with roi_head (the RoI head reads the half turn)")
         if self.keypoint_reader_teacher and not self.keypoint_reader:

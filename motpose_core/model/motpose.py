@@ -359,7 +359,8 @@ class MOTPose(nn.Module):
                 out["teacher_keypoints"] = self._boxed_keypoints(last, boxes, noise)
             if self._roi_teacher:
                 copies = self.cfg.roi_head_copies  # each true box read this many times, displaced anew
-                read = self._boxed_roi(last, [box.repeat(copies, 1) for box in boxes], noise)
+                seen = last.detach() if self.cfg.roi_head_detach else last  # its losses train the trunk?
+                read = self._boxed_roi(seen, [box.repeat(copies, 1) for box in boxes], noise)
                 out["teacher_roi"] = {**read, "copies": copies}
         return out
 
