@@ -15,6 +15,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "generate": ("motpose_core.synth.command", "generate SynPick-style bin-picking sequences"),
     "train": ("motpose_core.train.command", "train a MOTPose model from a YAML config"),
     "pretrain": ("motpose_core.train.pretrain", "train a backbone trunk on dense targets (model.pretrained)"),
+    "fit-roi-head": ("motpose_core.train.roi_stage",
+                     "fit the RoI pose head (model.roi_head) on a trained detector held fixed"),
     "export": ("motpose_core.export", "make a shippable fp16 checkpoint from a training checkpoint"),
     "plot-training": ("motpose_core.train.curves", "draw training curves from metrics.jsonl logs"),
     "evaluate": ("motpose_core.eval.command", "evaluate a checkpoint or a BOP results CSV"),

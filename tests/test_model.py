@@ -837,8 +837,12 @@ def test_roi_head_refines_boxes_and_reads_rotations_that_only_its_losses_train()
     expected = torch.cat([true_boxes[0].repeat(3, 1), true_boxes[1].repeat(3, 1)])
     assert torch.allclose(read["shown"], expected)  # each image's boxes three times over
     assert torch.allclose(read["R"][:2], read["R"][2:4], atol=1e-6)
-    for bad, field in (({"roi_head": True}, "roi_head"),
-                       ({"roi_features": True, "roi_head": True, "roi_head_copies": 0}, "roi_head_copies"),
+    bare = MOTPose(tiny_cfg(roi_head=True)).eval()  # without roi_features it reads layer2 all the same
+    assert torch.equal(bare.roi_map(images[:, -1]),
+                       bare.backbone.forward_with_stride8(normalize_images(images[:, -1]))[1])
+    with pytest.raises(ValueError, match="roi_map needs"):
+        MOTPose(tiny_cfg()).roi_map(images[:, -1])
+    for bad, field in (({"roi_features": True, "roi_head": True, "roi_head_copies": 0}, "roi_head_copies"),
                        ({"roi_features": True, "roi_head": True, "half_turn_class": True}, "half_turn_class"),
                        ({"roi_features": True, "roi_head": 1}, "roi_head"),
                        ({"roi_features": True, "roi_head_detach": True}, "roi_head_detach")):

@@ -95,7 +95,7 @@ class ModelConfig:
     # which of the regressed rotation's half turns (the identity first) is the object's; the
     # detections' rotation is the regressed one turned by the most likely (postprocess)
     half_turn_class: bool = False
-    # convergence aid (not in the paper; needs roi_features): the RoI pose head (model.roi_head), two
+    # convergence aid (not in the paper): the RoI pose head (model.roi_head), two
     # convolutional readers of the map roi_map names: one refines each query's box, the other reads
     # the rotation and its half turn at the refined box. Trained on the supervised frame's true boxes
     # displaced by reader_box_noise, by its own losses (criterion roi_*); at inference its box,
@@ -192,8 +192,6 @@ class ModelConfig:
         if self.keypoint_reader and not (self.roi_features and self.keypoints_in_box):
             _fail(where, "keypoint_reader", "needs roi_features: true (it reads the RoI map) and "
                   "keypoints_in_box: true (its offsets are in units of the box)")
-        if self.roi_head and not self.roi_features:
-            _fail(where, "roi_head", "needs roi_features: true (it reads the RoI map)")
         if isinstance(self.roi_head_copies, bool) or not isinstance(self.roi_head_copies, int) \
                 or self.roi_head_copies < 1:
             _fail(where, "roi_head_copies", f"must be a whole number >= 1, got {self.roi_head_copies!r}")

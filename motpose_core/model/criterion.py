@@ -292,7 +292,7 @@ class SetCriterion(nn.Module):
 
     def roi_losses(self, roi: dict[str, torch.Tensor], targets: list[dict[str, torch.Tensor]]
                    ) -> dict[str, torch.Tensor]:
-        """The RoI head's read at every true box of the supervised frame (`MOTPose._boxed_roi`, the
+        """The RoI head's read at every true box of the supervised frame (`MOTPose.boxed_roi`, the
         targets' order; with "copies" c, each image's boxes c times over) against those objects:
         refined box L1 and 1 - GIoU, rotation PLoss to the nearest half turn (ShapeMatch-loss for
         symmetric objects) and the half-turn cross-entropy (`half_turn_loss`), each summed over the

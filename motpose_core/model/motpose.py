@@ -191,8 +191,14 @@ class MOTPose(nn.Module):
         cxcywh) -> `roi_head.unpack` of its read, (sum G_m, ...) in the order of the boxes."""
         if self.roi_head is None:
             raise ValueError("read_roi needs a model with roi_head: true")
-        fine = self._backbone_maps(normalize_images(images), pixel_head=False)[1]  # (M, C, h8, w8)
-        return self._boxed_roi(fine, boxes, 0.0)
+        return self.boxed_roi(self.roi_map(images), boxes, 0.0)
+
+    def roi_map(self, images: torch.Tensor) -> torch.Tensor:
+        """Images (M, 3, H, W) in [0, 1] -> the map the RoI readers sample (M, C, h8, w8)."""
+        fine = self._backbone_maps(normalize_images(images), pixel_head=False)[1]
+        if fine is None:
+            raise ValueError("roi_map needs a model with roi_features, keypoint_reader or roi_head")
+        return fine
 
     def _boxed_keypoints(self, fine: torch.Tensor, boxes: list[torch.Tensor], noise: float) -> torch.Tensor:
         """The reader on maps (B, C, h8, w8) at boxes per map (B tensors (G_b, 4) cxcywh), displaced by
@@ -202,7 +208,7 @@ class MOTPose(nn.Module):
         keypoints = shown[..., None, :2] + shown[..., None, 2:] * offsets  # (B, G, 32, 2)
         return torch.cat([keypoints[b, :n] for b, n in enumerate(counts)])
 
-    def _boxed_roi(self, fine: torch.Tensor, boxes: list[torch.Tensor], noise: float
+    def boxed_roi(self, fine: torch.Tensor, boxes: list[torch.Tensor], noise: float
                    ) -> dict[str, torch.Tensor]:
         """The RoI head on maps (B, C, h8, w8) at boxes per map (B tensors (G_b, 4) cxcywh), displaced
         by `noise` -> `roi_head.unpack` of its read (sum G_b, ...) in the order of the boxes, with
@@ -218,7 +224,7 @@ class MOTPose(nn.Module):
         samples (layer2's (M, C2, h8, w8); with roi_map dense the geometry (M, 4, h8, w8), with both
         (M, C2 + 4, h8, w8); None when nothing needs it) and, with `pixel_head`, the dense outputs."""
         if not self.cfg.geometry_head:
-            if self.roi is None and not (pixel_head and self.cfg.dense_stride == 8):
+            if self.roi is None and self.roi_head is None and not (pixel_head and self.cfg.dense_stride == 8):
                 features, fine = self.backbone(normalized), None
             else:
                 features, fine = self.backbone.forward_with_stride8(normalized)  # ..., (M, C2, h8, w8)
@@ -360,7 +366,7 @@ class MOTPose(nn.Module):
             if self._roi_teacher:
                 copies = self.cfg.roi_head_copies  # each true box read this many times, displaced anew
                 seen = last.detach() if self.cfg.roi_head_detach else last  # its losses train the trunk?
-                read = self._boxed_roi(seen, [box.repeat(copies, 1) for box in boxes], noise)
+                read = self.boxed_roi(seen, [box.repeat(copies, 1) for box in boxes], noise)
                 out["teacher_roi"] = {**read, "copies": copies}
         return out
 

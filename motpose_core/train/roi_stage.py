@@ -1,0 +1,281 @@
+"""`motpose fit-roi-head`: fit the RoI pose head (`model.roi_head`) on a trained detector held fixed.
+
+Trained inside the detector, the RoI head reads the rotation slowly: each detector step gives it
+the few objects of a few supervised frames, at the price of the whole backbone, transformer and
+matcher, and the map it reads changes under it. A reader of the same patches fitted on a frozen
+trunk learns in minutes (tools/research/trunk_probe.py; docs/EXPERIMENTS.md, 2026-12-24). This
+command is that read as a second training stage, as two-stage detectors train their RoI heads on a
+fixed backbone:
+
+1. the detector's RoI map (`MOTPose.roi_map`, layer2) of every frame of the given split folders is
+   computed once with the detector frozen, and kept (float16) with the frame's targets;
+2. the RoI head alone is fitted on them: each step reads the true boxes of `--frames-per-step`
+   random frames, each box displaced anew as a detector's (`--box-noise`), with the training
+   criterion's RoI losses (`SetCriterion.roi_losses`: refined box L1 and GIoU, rotation PLoss to the
+   nearest half turn, half-turn cross-entropy), AdamW with cosine decay;
+3. the detector with the fitted head is written as a new checkpoint: everything but `roi_head.*` is
+   the input checkpoint's, and the config gains `roi_head: true`. A checkpoint without the head gets
+   a fresh one; one with it continues from its head.
+
+With `--val` split folders, the head's read at their true boxes is scored before and after
+(rotation error modulo half turns and in full, the half turn right, the refined boxes' IoU at boxes
+displaced as in training), printed and written to the JSON beside the checkpoint.
+
+    motpose fit-roi-head --checkpoint runs/synpick_lite/best.pt --data data/synpick_lite_faces/train_pick3 \\
+        --val data/synpick_lite_faces_test/test_pick3 --out runs/synpick_lite/best_roi.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from motpose_core.catalog import CatalogError, ObjectCatalog, load_catalog
+from motpose_core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from motpose_core.data.dataset import PAPER_MIN_VISIB, WindowDataset
+from motpose_core.data.reader import DataError, find_sequences, read_sequence
+from motpose_core.device import resolve_device
+from motpose_core.eval.rotation import rotation_error_deg, rotation_error_modulo_half_turns_deg
+from motpose_core.model.criterion import SetCriterion
+from motpose_core.model.matcher import HungarianMatcher, box_cxcywh_to_xyxy, box_iou
+from motpose_core.model.motpose import MOTPose
+from motpose_core.model.postprocess import turned_rotations
+from motpose_core.model.roi import displaced_boxes
+from motpose_core.train.config import ConfigError
+
+# the RoI losses' weights of the A/B that trained the head inside the detector (docs/EXPERIMENTS.md)
+LOSS_KEYS = ("loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn")
+DEFAULT_WEIGHTS = (5.0, 2.0, 100.0, 1.0)
+
+
+@dataclass(frozen=True)
+class StageConfig:
+    """The fitting's settings (each checked by `validate`, which names the bad option)."""
+
+    steps: int = 2400
+    frames_per_step: int = 8
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    box_noise: float = 0.15
+    weights: tuple[float, float, float, float] = DEFAULT_WEIGHTS
+    stride: int = 1
+    min_visib: float = PAPER_MIN_VISIB
+    seed: int = 0
+
+    def validate(self) -> None:
+        for name in ("steps", "frames_per_step", "stride"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"--{name.replace('_', '-')} must be a whole number >= 1, got {value!r}")
+        if not self.lr > 0:
+            raise ConfigError(f"--lr must be positive, got {self.lr}")
+        if self.weight_decay < 0:
+            raise ConfigError(f"--weight-decay must be >= 0, got {self.weight_decay}")
+        if not 0 <= self.box_noise < 1:
+            raise ConfigError(f"--box-noise must be in [0, 1), got {self.box_noise}")
+        if len(self.weights) != len(LOSS_KEYS) or min(self.weights) <= 0:
+            raise ConfigError(f"--weights must be {len(LOSS_KEYS)} positive numbers (box L1, GIoU, rotation, "
+                              f"half turn), got {list(self.weights)}")
+        if not 0 <= self.min_visib <= 1:
+            raise ConfigError(f"--min-visib must be in [0, 1], got {self.min_visib}")
+
+
+@dataclass
+class FrameMaps:
+    """The frozen RoI maps of frames that show objects: maps (F, C, h8, w8) float16 and per frame
+    its targets ("labels" (G,), "boxes" (G, 4) cxcywh, "R" (G, 3, 3))."""
+
+    maps: torch.Tensor
+    targets: list[dict[str, torch.Tensor]]
+
+
+def with_roi_head(model: MOTPose) -> MOTPose:
+    """`model` if it has the RoI head, else the same detector with a fresh one (every other weight
+    copied, in the same mode; the new head's last layers are zero: the query's box, no rotation)."""
+    if model.roi_head is not None:
+        return model
+    cfg = dataclasses.replace(model.cfg, roi_head=True)
+    grown = MOTPose(cfg, load_pretrained=False)  # its weights are the model's
+    missing, unexpected = grown.load_state_dict(model.state_dict(), strict=False)
+    if unexpected or any(not key.startswith("roi_head.") for key in missing):
+        raise CheckpointError(f"adding the RoI head: unexpected {unexpected}, missing {missing}")
+    return grown.to(next(model.parameters()).device).train(model.training)
+
+
+@torch.no_grad()
+def collect_maps(model: MOTPose, dataset: WindowDataset, device: torch.device,
+                 progress: bool = True) -> FrameMaps:
+    """The frozen model's RoI map of each single-frame item of `dataset` that shows an object."""
+    model.eval()
+    maps, targets = [], []
+    for i in tqdm(range(len(dataset)), desc="RoI maps", unit="frame", disable=not progress, leave=False):
+        images, frame_targets = dataset[i]  # (1, 3, H, W), [dict]
+        target = frame_targets[0]
+        if len(target["labels"]) == 0:
+            continue
+        maps.append(model.roi_map(images.to(device)).half().cpu())  # (1, C, h8, w8)
+        targets.append({key: target[key] for key in ("labels", "boxes", "R")})
+    if not maps:
+        raise DataError("fit-roi-head: no frame shows an object of at least --min-visib visibility")
+    return FrameMaps(torch.cat(maps), targets)
+
+
+def lr_factor(step: int, steps: int) -> float:
+    """Cosine decay from 1 to 0 over `steps`."""
+    return 0.5 * (1.0 + math.cos(math.pi * min(step, steps) / steps))
+
+
+def fit_roi_head(model: MOTPose, frames: FrameMaps, criterion: SetCriterion, cfg: StageConfig,
+                 device: torch.device, progress: bool = True) -> list[dict[str, float]]:
+    """Fit `model.roi_head` (the rest frozen) on `frames`; the mean losses of every 100 steps."""
+    model.eval().requires_grad_(False)
+    head = model.roi_head.train().requires_grad_(True)
+    optimizer = torch.optim.AdamW(head.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    generator = torch.Generator().manual_seed(cfg.seed)
+    count = len(frames.targets)
+    log, window = [], []
+    for step in tqdm(range(cfg.steps), desc="fit RoI head", unit="step", disable=not progress):
+        for group in optimizer.param_groups:
+            group["lr"] = cfg.lr * lr_factor(step, cfg.steps)
+        pick = torch.randint(count, (min(cfg.frames_per_step, count),), generator=generator).tolist()
+        maps = frames.maps[pick].to(device).float()  # (B, C, h8, w8)
+        targets = [{k: v.to(device) for k, v in frames.targets[i].items()} for i in pick]
+        read = model.boxed_roi(maps, [t["boxes"] for t in targets], cfg.box_noise)
+        losses = criterion.roi_losses(read, targets)
+        total = sum(w * losses[key] for key, w in zip(LOSS_KEYS, cfg.weights, strict=True))
+        if not torch.isfinite(total):
+            raise FloatingPointError(f"fit-roi-head: the loss is not finite at step {step + 1} (lower --lr?)")
+        optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        optimizer.step()
+        window.append({key: float(losses[key].detach()) for key in LOSS_KEYS})
+        if len(window) == 100 or step == cfg.steps - 1:
+            log.append({"step": step + 1, **{k: float(np.mean([w[k] for w in window])) for k in LOSS_KEYS}})
+            window = []
+    model.eval()
+    return log
+
+
+@torch.no_grad()
+def score_roi_head(model: MOTPose, frames: FrameMaps, box_noise: float, device: torch.device,
+                   seed: int = 0) -> dict[str, float | int]:
+    """The head's read at every true box of `frames`: median rotation error modulo half turns and in
+    full (turned by its most likely half turn), the fraction under 30 deg modulo half turns, the half
+    turn right, and the mean IoU of boxes displaced by `box_noise` before and after its refinement."""
+    model.eval()
+    generator = torch.Generator().manual_seed(seed)
+    rows = []
+    for i, target in enumerate(frames.targets):
+        maps = frames.maps[i:i + 1].to(device).float()
+        read = model.boxed_roi(maps, [target["boxes"].to(device)], 0.0)
+        R = turned_rotations({"pred_R": read["R"], "pred_half_turn": read["half_turn"]})  # (G, 3, 3)
+        R_gt = target["R"].double().numpy()
+        shown = displaced_boxes(target["boxes"], box_noise, generator)
+        refined = model.boxed_roi(maps, [shown.to(device)], 0.0)["boxes"].cpu()
+        ious = [_paired_iou(boxes, target["boxes"]) for boxes in (shown, refined)]
+        rows.append(np.stack([rotation_error_modulo_half_turns_deg(R, R_gt), rotation_error_deg(R, R_gt),
+                              *ious], -1))
+    table = np.concatenate(rows)  # (objects, 4)
+    modulo, full = table[:, 0], table[:, 1]
+    return {"objects": len(table), "rotation_deg_modulo_half_turns": float(np.median(modulo)),
+            "rotation_under_30_deg": float((modulo < 30).mean()), "rotation_deg": float(np.median(full)),
+            "half_turn_right": float((np.abs(full - modulo) < 1e-3).mean()),
+            "box_iou_displaced": float(table[:, 2].mean()), "box_iou_refined": float(table[:, 3].mean())}
+
+
+def describe(row: dict[str, float | int]) -> str:
+    """One line of a `score_roi_head` row."""
+    return (f"rotation {row['rotation_deg_modulo_half_turns']:.1f} deg modulo half turns "
+            f"({100 * row['rotation_under_30_deg']:.0f} % under 30), {row['rotation_deg']:.1f} in full "
+            f"(half turn right {100 * row['half_turn_right']:.0f} %), box IoU {row['box_iou_displaced']:.2f} "
+            f"-> {row['box_iou_refined']:.2f}, {row['objects']} objects")
+
+
+def _paired_iou(a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
+    """(G, 4) x (G, 4) cxcywh -> (G,) IoU of each pair."""
+    iou, _ = box_iou(box_cxcywh_to_xyxy(a.float()), box_cxcywh_to_xyxy(b.float()))
+    return iou.diagonal().double().numpy()
+
+
+def split_dataset(folders: list[str], model: MOTPose, catalog: ObjectCatalog, stride: int,
+                  min_visib: float) -> WindowDataset:
+    """Single frames (every `stride`-th) of every sequence under the split (or sequence) folders."""
+    sequences = [read_sequence(path, catalog=catalog)
+                 for folder in folders for path in find_sequences(folder)]
+    return WindowDataset(sequences, window=1, stride=stride, image_size=model.cfg.image_size, catalog=catalog,
+                         min_visib=min_visib)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    defaults = StageConfig()
+    parser.add_argument("--checkpoint", required=True, help="the trained detector (a training checkpoint)")
+    parser.add_argument("--data", nargs="+", required=True, help="split folders whose frames fit the head")
+    parser.add_argument("--val", nargs="*", default=[], help="split folders whose frames score the head")
+    parser.add_argument("--out", required=True, help="the checkpoint to write (its JSON summary beside it)")
+    parser.add_argument("--steps", type=int, default=defaults.steps)
+    parser.add_argument("--frames-per-step", type=int, default=defaults.frames_per_step,
+                        help="frames whose true boxes each step reads")
+    parser.add_argument("--lr", type=float, default=defaults.lr)
+    parser.add_argument("--weight-decay", type=float, default=defaults.weight_decay)
+    parser.add_argument("--box-noise", type=float, default=defaults.box_noise,
+                        help="true boxes displaced as a detector's: centres by this x the size, sides by "
+                             "exp(this x N(0, 1))")
+    parser.add_argument("--weights", type=float, nargs=4, default=list(defaults.weights),
+                        metavar=("BOX", "GIOU", "ROT", "TURN"), help="the RoI losses' weights")
+    parser.add_argument("--stride", type=int, default=defaults.stride, help="every N-th frame of --data")
+    parser.add_argument("--min-visib", type=float, default=defaults.min_visib,
+                        help="objects less visible than this are left out")
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        cfg = StageConfig(args.steps, args.frames_per_step, args.lr, args.weight_decay, args.box_noise,
+                          tuple(args.weights), args.stride, args.min_visib, args.seed)
+        cfg.validate()
+        summary = fit_stage(args.checkpoint, args.data, args.val, args.out, cfg, args.device,
+                            progress=not args.no_progress)
+    except (ConfigError, CheckpointError, CatalogError, DataError, ValueError) as exc:
+        print(f"motpose fit-roi-head: {exc}", file=sys.stderr)
+        return 2
+    for name in ("before", "after"):
+        for folder, row in summary["val"].get(name, {}).items():
+            print(f"{name:6s} {folder}: {describe(row)}")
+    print(f"wrote {args.out} ({summary['frames']} frames, {cfg.steps} steps, {summary['time_s']:.0f} s)")
+    return 0
+
+
+def fit_stage(checkpoint: str, data: list[str], val: list[str], out: str, cfg: StageConfig,
+              device_name: str = "cpu", progress: bool = True) -> dict:
+    """The whole stage (module docstring): returns the summary it writes beside `out`."""
+    started = time.monotonic()
+    device = resolve_device(device_name)
+    model, _, extra = load_checkpoint(checkpoint, device)
+    model = with_roi_head(model.float())
+    catalog = load_catalog()
+    criterion = SetCriterion.from_catalog(catalog, HungarianMatcher(), rotation_half_turns=True).to(device)
+    frames = collect_maps(model, split_dataset(data, model, catalog, cfg.stride, cfg.min_visib), device,
+                          progress)
+    held_out = {folder: collect_maps(model, split_dataset([folder], model, catalog, 1, cfg.min_visib),
+                                     device, progress) for folder in val}
+    before = {f: score_roi_head(model, m, cfg.box_noise, device) for f, m in held_out.items()}
+    log = fit_roi_head(model, frames, criterion, cfg, device, progress)
+    after = {f: score_roi_head(model, m, cfg.box_noise, device) for f, m in held_out.items()}
+    summary = {"checkpoint": str(checkpoint), "data": data, "frames": len(frames.targets),
+               "settings": dataclasses.asdict(cfg), "losses": log, "val": {"before": before, "after": after},
+               "time_s": round(time.monotonic() - started, 1)}
+    save_checkpoint(out, model, model.cfg, extra={**extra, "roi_stage": summary})
+    Path(out).with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
