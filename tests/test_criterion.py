@@ -332,6 +332,13 @@ def test_the_roi_head_losses_compare_its_read_at_the_true_boxes_with_those_objec
     again = crit.roi_losses({**twice, "copies": 2}, targets)
     for key, value in losses.items():
         assert again[key].item() == pytest.approx(value.item(), rel=1e-4, abs=1e-7), key
+    # The Frobenius loss: the box's read is a half turn of the truth (0); the bowl's is 0.7 rad off about
+    # z, whose nearest half turn is the identity: 2 (3 - trace) = 4 (1 - cos 0.7), over 2 objects.
+    frobenius = SetCriterion.from_catalog(catalog, HungarianMatcher(), num_points=9, roi_rotation="frobenius")
+    expected = 4.0 * (1.0 - math.cos(0.7)) / 2
+    assert frobenius.roi_losses(read, targets)["loss_roi_rot"].item() == pytest.approx(expected, rel=1e-4)
+    with pytest.raises(ValueError, match="roi_rotation must be one of"):
+        SetCriterion.from_catalog(catalog, HungarianMatcher(), num_points=20, roi_rotation="l1")
     total = SetCriterion.from_catalog(catalog, HungarianMatcher(), LossWeights(roi_rot=3.0), num_points=200)
     outputs = {"pred_logits": torch.zeros(2, 1, 22), "pred_boxes": torch.full((2, 1, 4), 0.5),
                "teacher_roi": read}

@@ -61,7 +61,8 @@ def test_a_detector_fitted_with_the_head_keeps_its_weights_and_reads_its_trainin
     assert set(after) - set(before) and all(k.startswith("roi_head.") for k in set(after) - set(before))
     assert all(torch.equal(before[k], after[k]) for k in before)  # the detector itself is unchanged
     summary = json.loads(out.with_suffix(".json").read_text())
-    assert summary == extra["roi_stage"] and summary["frames"] == 6 and summary["settings"]["steps"] == 200
+    assert summary == extra["roi_stage"] and summary["frames"] == 6
+    assert summary["settings"]["steps"] == 200 and summary["settings"]["rotation_loss"] == "frobenius"
     first, last = summary["losses"][0], summary["losses"][-1]
     assert [first["step"], last["step"]] == [100, 200]
     assert last["loss_roi_rot"] < first["loss_roi_rot"] and last["loss_roi_bbox"] < first["loss_roi_bbox"]
@@ -74,7 +75,7 @@ def test_a_detector_fitted_with_the_head_keeps_its_weights_and_reads_its_trainin
     # A detector that has the head continues from it: the same head, fitted further.
     again = tmp_path / "again.pt"
     assert cli_main(["fit-roi-head", "--checkpoint", str(out), "--data", train, "--out", str(again),
-                     "--steps", "1", "--lr", "1e-12", "--no-progress"]) == 0
+                     "--steps", "1", "--lr", "1e-12", "--rotation-loss", "ploss", "--no-progress"]) == 0
     continued = load_checkpoint(again)[0].state_dict()
     assert all(torch.allclose(after[k], continued[k], atol=1e-6) for k in after)
 
@@ -114,3 +115,5 @@ def test_missing_data_and_checkpoints_fail_with_their_names(generated, detector,
         assert name in capsys.readouterr().err
     with pytest.raises(ConfigError, match="--frames-per-step"):
         StageConfig(frames_per_step=0).validate()
+    with pytest.raises(ConfigError, match="--rotation-loss must be one of"):
+        StageConfig(rotation_loss="l1").validate()

@@ -74,6 +74,8 @@ def test_shipped_configs(repo_root):
     ("model", {"half_turn_class": True}, "model.half_turn_class"),  # needs loss.rotation_half_turns
     ("loss", {"weights": {"roi_rot": 1.0}}, "loss.weights.roi_rot"),  # needs model.roi_head
     ("model", {"roi_features": True, "roi_head": True}, "loss.weights.roi_bbox"),  # its losses must be > 0
+    ("loss", {"roi_rotation": "l2"}, "loss.roi_rotation"),
+    ("loss", {"roi_rotation": "frobenius"}, "loss.roi_rotation"),  # needs model.roi_head
     ("loss", {"rotation_half_turns": True, "weights": {"half_turn": 1.0}}, "loss.weights.half_turn"),
     ("device", "tpu", "device"),
 ])

@@ -54,6 +54,9 @@ from motpose_core.model.matcher import HungarianMatcher, box_cxcywh_to_xyxy, gen
 LOGGED_METRICS = ("class_error",)  # returned with the loss terms, not part of the total
 
 
+ROI_ROTATION_LOSSES = ("ploss", "frobenius")  # the RoI head's rotation loss (SetCriterion.roi_rotation)
+
+
 def base_term(key: str, terms: Collection[str]) -> str:
     """The weighted term a loss key belongs to: the key itself, or the term that an auxiliary
     decoder layer's copy (`loss_kp_0`, `loss_kp_1`, ...) repeats."""
@@ -170,11 +173,22 @@ def half_turn_ploss(R_pred: torch.Tensor, R_gt: torch.Tensor, points: torch.Tens
     return losses.unflatten(0, (len(R_pred), len(turns))).min(dim=1).values
 
 
-def nearest_half_turn(R: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
-    """(M,) index into `HALF_TURNS` of the half turn H that takes R (M, 3, 3) nearest R_gt (M, 3, 3):
-    the least squared Frobenius distance of R H to R_gt."""
+def half_turn_distances(R: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
+    """(M, 4) squared Frobenius distances of R H to R_gt for R, R_gt (M, 3, 3) and each H of `HALF_TURNS`
+    (the same as of R to R_gt H: a half turn is its own inverse)."""
     turns = torch.as_tensor(HALF_TURNS, dtype=R.dtype, device=R.device)  # (4, 3, 3)
-    return ((R[:, None] @ turns - R_gt[:, None]) ** 2).sum((-1, -2)).argmin(dim=1)
+    return ((R[:, None] @ turns - R_gt[:, None]) ** 2).sum((-1, -2))
+
+
+def nearest_half_turn(R: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
+    """(M,) index into `HALF_TURNS` of the half turn H that takes R (M, 3, 3) nearest R_gt (M, 3, 3)."""
+    return half_turn_distances(R, R_gt).argmin(dim=1)
+
+
+def half_turn_frobenius(R: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
+    """(M,) squared Frobenius distance of R (M, 3, 3) to the nearest half turn of R_gt: free of the
+    object's size, which scales PLoss (the RoI head's `roi_rotation: frobenius`)."""
+    return half_turn_distances(R, R_gt).min(dim=1).values
 
 
 def sloss(R_pred: torch.Tensor, R_gt: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
@@ -213,11 +227,17 @@ class SetCriterion(nn.Module):
 
     def __init__(self, num_classes: int, matcher: HungarianMatcher, model_points: torch.Tensor,
                  symmetric: torch.Tensor, weights: LossWeights | None = None, eos_coef: float = 0.1,
-                 cr_min_edge: float = 0.1, rotation_half_turns: bool = False) -> None:
+                 cr_min_edge: float = 0.1, rotation_half_turns: bool = False,
+                 roi_rotation: str = "ploss") -> None:
         """model_points (C, P, 3) metres per class index; symmetric (C,) bool per class index;
         `rotation_half_turns`: the PLoss of the non-symmetric objects is taken to the nearest of the
-        true rotation's half turns (`half_turn_ploss`)."""
+        true rotation's half turns (`half_turn_ploss`); `roi_rotation`: the RoI head's rotation loss,
+        "ploss" (as the pose loss with half turns) or "frobenius" (`half_turn_frobenius`, every object)."""
         super().__init__()
+        if roi_rotation not in ROI_ROTATION_LOSSES:
+            raise ValueError(f"criterion: roi_rotation must be one of {', '.join(ROI_ROTATION_LOSSES)}, "
+                             f"got {roi_rotation!r}")
+        self.roi_rotation = roi_rotation
         if model_points.shape[0] != num_classes or symmetric.shape != (num_classes,):
             raise ValueError(f"criterion: need model points and symmetry flags for {num_classes} classes, "
                              f"got {tuple(model_points.shape)} and {tuple(symmetric.shape)}")
@@ -235,12 +255,12 @@ class SetCriterion(nn.Module):
     @classmethod
     def from_catalog(cls, catalog, matcher: HungarianMatcher, weights: LossWeights | None = None,
                      num_points: int = 500, eos_coef: float = 0.1, cr_min_edge: float = 0.1,
-                     rotation_half_turns: bool = False) -> SetCriterion:
+                     rotation_half_turns: bool = False, roi_rotation: str = "ploss") -> SetCriterion:
         """Build with `num_points` model points per object from an ObjectCatalog (class = obj_id - 1)."""
         points = torch.stack([torch.as_tensor(catalog.model_points(i, num_points)) for i in catalog.ids])
         symmetric = torch.tensor([catalog[i].symmetric for i in catalog.ids], dtype=torch.bool)
         return cls(catalog.num_classes, matcher, points, symmetric, weights, eos_coef, cr_min_edge,
-                   rotation_half_turns)
+                   rotation_half_turns, roi_rotation)
 
     def forward(self, outputs: dict, targets: list[dict[str, torch.Tensor]],
                 frame_targets: list[list[dict[str, torch.Tensor]]] | None = None,
@@ -295,8 +315,8 @@ class SetCriterion(nn.Module):
         """The RoI head's read at every true box of the supervised frame (`MOTPose.boxed_roi`, the
         targets' order; with "copies" c, each image's boxes c times over) against those objects:
         refined box L1 and 1 - GIoU, rotation PLoss to the nearest half turn (ShapeMatch-loss for
-        symmetric objects) and the half-turn cross-entropy (`half_turn_loss`), each summed over the
-        reads / (number of objects x c)."""
+        symmetric objects; with roi_rotation "frobenius" `half_turn_frobenius`) and the half-turn
+        cross-entropy (`half_turn_loss`), each summed over the reads / (number of objects x c)."""
         device, copies = roi["boxes"].device, int(roi.get("copies", 1))
 
         def cat(key: str) -> torch.Tensor:
@@ -309,8 +329,12 @@ class SetCriterion(nn.Module):
         num = num_targets_global(targets, device) * copies
         R = roi["R"].float()
         box = self.box_losses(roi["boxes"], boxes, num)
+        if self.roi_rotation == "frobenius":
+            rotation = half_turn_frobenius(R, R_gt)  # (K,)
+        else:
+            rotation = self.rotation_loss(R, R_gt, labels, half_turns=True)  # (K,)
         return {"loss_roi_bbox": box["loss_bbox"], "loss_roi_giou": box["loss_giou"],
-                "loss_roi_rot": self.rotation_loss(R, R_gt, labels, half_turns=True).sum() / num,
+                "loss_roi_rot": rotation.sum() / num,
                 "loss_roi_half_turn": self.half_turn_loss(roi["half_turn"], R, labels, R_gt, num)}
 
     def layer_losses(self, outputs: dict, targets: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from motpose_core.model.config import ModelConfig
-from motpose_core.model.criterion import LossWeights
+from motpose_core.model.criterion import ROI_ROTATION_LOSSES, LossWeights
 from motpose_core.precision import PRECISIONS
 from motpose_core.yamlfile import read_config_yaml
 
@@ -106,6 +106,10 @@ class LossConfig:
     # true rotation's half turns about the model axes, so that a look which leaves a half turn open is
     # not regressed to the mean of the turns (criterion.half_turn_ploss; docs/TRAINING.md)
     rotation_half_turns: bool = False
+    # Not in the paper; with model.roi_head: its rotation loss, "ploss" (PLoss to the nearest half turn,
+    # ShapeMatch-loss for symmetric objects) or "frobenius" (the squared Frobenius distance to the
+    # nearest half turn, every object alike; criterion.half_turn_frobenius; docs/TRAINING.md)
+    roi_rotation: str = "ploss"
 
 
 @dataclass
@@ -313,6 +317,12 @@ def _validate(cfg: TrainConfig) -> None:
         if (getattr(lo.weights, key) > 0) != cfg.model.roi_head:
             fail_field(src, f"loss.weights.{key}", "must be > 0 exactly when model.roi_head is true (the "
                        f"RoI head's losses train it and only it), got {getattr(lo.weights, key)}")
+    if lo.roi_rotation not in ROI_ROTATION_LOSSES:
+        fail_field(src, "loss.roi_rotation", f"must be one of {', '.join(ROI_ROTATION_LOSSES)}, "
+                   f"got {lo.roi_rotation!r}")
+    if lo.roi_rotation != "ploss" and not cfg.model.roi_head:
+        fail_field(src, "loss.roi_rotation", f"{lo.roi_rotation} needs model.roi_head: true (the head it "
+                   "trains)")
     if cfg.model.half_turn_class and not lo.rotation_half_turns:
         fail_field(src, "model.half_turn_class", "needs loss.rotation_half_turns: true (the rotation the "
                    "half turns complete is trained up to a half turn)")

@@ -81,7 +81,7 @@ def build_criterion(cfg: TrainConfig, catalog) -> SetCriterion:
                           f"{catalog.num_classes} objects of the catalogue {catalog.source}")
     matcher = HungarianMatcher(lo.match_class, lo.match_bbox, lo.match_giou)
     return SetCriterion.from_catalog(catalog, matcher, lo.weights, lo.model_points, lo.eos_coef,
-                                     lo.cr_min_edge, lo.rotation_half_turns)
+                                     lo.cr_min_edge, lo.rotation_half_turns, lo.roi_rotation)
 
 
 def build_optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:

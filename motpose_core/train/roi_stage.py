@@ -11,8 +11,9 @@ fixed backbone:
    computed once with the detector frozen, and kept (float16) with the frame's targets;
 2. the RoI head alone is fitted on them: each step reads the true boxes of `--frames-per-step`
    random frames, each box displaced anew as a detector's (`--box-noise`), with the training
-   criterion's RoI losses (`SetCriterion.roi_losses`: refined box L1 and GIoU, rotation PLoss to the
-   nearest half turn, half-turn cross-entropy), AdamW with cosine decay;
+   criterion's RoI losses (`SetCriterion.roi_losses`: refined box L1 and GIoU, the rotation's
+   distance to the nearest half turn of the truth (`--rotation-loss`), half-turn cross-entropy),
+   AdamW with cosine decay;
 3. the detector with the fitted head is written as a new checkpoint: everything but `roi_head.*` is
    the input checkpoint's, and the config gains `roi_head: true`. A checkpoint without the head gets
    a fresh one; one with it continues from its head.
@@ -46,16 +47,17 @@ from motpose_core.data.dataset import PAPER_MIN_VISIB, WindowDataset
 from motpose_core.data.reader import DataError, find_sequences, read_sequence
 from motpose_core.device import resolve_device
 from motpose_core.eval.rotation import rotation_error_deg, rotation_error_modulo_half_turns_deg
-from motpose_core.model.criterion import SetCriterion
+from motpose_core.model.criterion import ROI_ROTATION_LOSSES, SetCriterion
 from motpose_core.model.matcher import HungarianMatcher, box_cxcywh_to_xyxy, box_iou
 from motpose_core.model.motpose import MOTPose
 from motpose_core.model.postprocess import turned_rotations
 from motpose_core.model.roi import displaced_boxes
 from motpose_core.train.config import ConfigError
 
-# the RoI losses' weights of the A/B that trained the head inside the detector (docs/EXPERIMENTS.md)
 LOSS_KEYS = ("loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn")
-DEFAULT_WEIGHTS = (5.0, 2.0, 100.0, 1.0)
+# the RoI losses' weights with the Frobenius rotation loss, the stage's best in its sweep
+# (docs/EXPERIMENTS.md, 2026-12-24, second entry); with ploss the detector A/B's were 5, 2, 100, 1
+DEFAULT_WEIGHTS = (5.0, 2.0, 1.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -67,6 +69,7 @@ class StageConfig:
     lr: float = 1e-3
     weight_decay: float = 1e-4
     box_noise: float = 0.15
+    rotation_loss: str = "frobenius"
     weights: tuple[float, float, float, float] = DEFAULT_WEIGHTS
     stride: int = 1
     min_visib: float = PAPER_MIN_VISIB
@@ -83,6 +86,9 @@ class StageConfig:
             raise ConfigError(f"--weight-decay must be >= 0, got {self.weight_decay}")
         if not 0 <= self.box_noise < 1:
             raise ConfigError(f"--box-noise must be in [0, 1), got {self.box_noise}")
+        if self.rotation_loss not in ROI_ROTATION_LOSSES:
+            raise ConfigError(f"--rotation-loss must be one of {', '.join(ROI_ROTATION_LOSSES)}, "
+                              f"got {self.rotation_loss!r}")
         if len(self.weights) != len(LOSS_KEYS) or min(self.weights) <= 0:
             raise ConfigError(f"--weights must be {len(LOSS_KEYS)} positive numbers (box L1, GIoU, rotation, "
                               f"half turn), got {list(self.weights)}")
@@ -230,6 +236,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--box-noise", type=float, default=defaults.box_noise,
                         help="true boxes displaced as a detector's: centres by this x the size, sides by "
                              "exp(this x N(0, 1))")
+    parser.add_argument("--rotation-loss", choices=ROI_ROTATION_LOSSES, default=defaults.rotation_loss,
+                        help="frobenius: the squared Frobenius distance to the nearest half turn of the "
+                             "truth, every object alike; ploss: PLoss to the nearest half turn (ShapeMatch-"
+                             "loss for symmetric objects), as model.roi_head trains by default")
     parser.add_argument("--weights", type=float, nargs=4, default=list(defaults.weights),
                         metavar=("BOX", "GIOU", "ROT", "TURN"), help="the RoI losses' weights")
     parser.add_argument("--stride", type=int, default=defaults.stride, help="every N-th frame of --data")
@@ -243,7 +253,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         cfg = StageConfig(args.steps, args.frames_per_step, args.lr, args.weight_decay, args.box_noise,
-                          tuple(args.weights), args.stride, args.min_visib, args.seed)
+                          args.rotation_loss, tuple(args.weights), args.stride, args.min_visib, args.seed)
         cfg.validate()
         summary = fit_stage(args.checkpoint, args.data, args.val, args.out, cfg, args.device,
                             progress=not args.no_progress)
@@ -265,7 +275,8 @@ def fit_stage(checkpoint: str, data: list[str], val: list[str], out: str, cfg: S
     model, _, extra = load_checkpoint(checkpoint, device)
     model = with_roi_head(model.float())
     catalog = load_catalog()
-    criterion = SetCriterion.from_catalog(catalog, HungarianMatcher(), rotation_half_turns=True).to(device)
+    criterion = SetCriterion.from_catalog(catalog, HungarianMatcher(), rotation_half_turns=True,
+                                          roi_rotation=cfg.rotation_loss).to(device)
     frames = collect_maps(model, split_dataset(data, model, catalog, cfg.stride, cfg.min_visib), device,
                           progress)
     held_out = {folder: collect_maps(model, split_dataset([folder], model, catalog, 1, cfg.min_visib),

@@ -4,7 +4,8 @@ held-out splits (`roi_stage.score_roi_head`). Prints one line per variant and sp
 the rows as JSON.
 
     tools/research/roi_stage_sweep.py runs/ab_roihead_x4/step1200.pt --data data/ab_faces/train_pick3 \\
-        --val data/ab_faces_test/test_pick3 --variant fresh: --variant "rot1000:weights=5,2,1000,1;steps=1200"
+        --val data/ab_faces_test/test_pick3 --variant frobenius: \\
+        --variant "ploss:rotation_loss=ploss;weights=5,2,100,1"
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ import torch
 
 from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import load_checkpoint
-from motpose_core.geometry import HALF_TURNS
 from motpose_core.model.criterion import SetCriterion
 from motpose_core.model.matcher import HungarianMatcher
 from motpose_core.model.roi_head import RoIHead
@@ -35,33 +35,21 @@ from motpose_core.train.roi_stage import (
 FIELDS = {field.name: field.type for field in dataclasses.fields(StageConfig)}
 
 
-def frobenius_half_turn_loss(R: torch.Tensor, tgt_R: torch.Tensor, labels: torch.Tensor,
-                             half_turns: bool) -> torch.Tensor:
-    """`SetCriterion.rotation_loss` replaced by trunk_probe's loss (variant `loss=frobenius`): (K,)
-    squared Frobenius distance to the nearest half turn of the truth, every object alike, free of
-    the object's size that scales PLoss."""
-    turns = torch.as_tensor(HALF_TURNS, dtype=R.dtype, device=R.device)  # (4, 3, 3)
-    return ((R[:, None] - tgt_R[:, None] @ turns) ** 2).sum((-1, -2)).min(dim=1).values
-
-
-def variant(text: str) -> tuple[str, bool, bool, dict]:
-    """'name:key=value;...' -> (name, fresh head?, Frobenius loss?, StageConfig overrides);
-    `head` = fresh | checkpoint, `loss` = ploss | frobenius."""
+def variant(text: str) -> tuple[str, bool, dict]:
+    """'name:key=value;...' -> (name, fresh head?, StageConfig overrides); `head` = fresh | checkpoint."""
     name, _, rest = text.partition(":")
-    fresh, frobenius, overrides = True, False, {}
+    fresh, overrides = True, {}
     for item in filter(None, rest.split(";")):
         key, _, value = item.partition("=")
         if key == "head":
             fresh = value == "fresh"
-        elif key == "loss":
-            frobenius = value == "frobenius"
         elif key == "weights":
             overrides[key] = tuple(float(v) for v in value.split(","))
         elif key in FIELDS:
             overrides[key] = type(getattr(StageConfig(), key))(value)
         else:
             raise SystemExit(f"roi_stage_sweep: unknown setting {key!r} in {text!r}")
-    return name, fresh, frobenius, overrides
+    return name, fresh, overrides
 
 
 def main() -> None:
@@ -71,8 +59,8 @@ def main() -> None:
     parser.add_argument("--val", nargs="+", required=True)
     parser.add_argument("--stride", type=int, default=1)
     parser.add_argument("--variant", action="append", required=True,
-                        help="name:key=value;... (StageConfig fields; head=fresh|checkpoint, default fresh; "
-                             "loss=ploss|frobenius, default ploss)")
+                        help="name:key=value;... (StageConfig fields, e.g. rotation_loss=ploss, "
+                             "weights=5,2,100,1; head=fresh|checkpoint, default fresh)")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     variants = [variant(v) for v in args.variant]
@@ -81,17 +69,16 @@ def main() -> None:
     model = with_roi_head(model.float())
     start = {k: v.clone() for k, v in model.roi_head.state_dict().items()}
     catalog = load_catalog()
-    criterion = SetCriterion.from_catalog(catalog, HungarianMatcher(), rotation_half_turns=True)
     min_visib = StageConfig().min_visib
     frames = collect_maps(model, split_dataset(args.data, model, catalog, args.stride, min_visib), device)
     held = {folder: collect_maps(model, split_dataset([folder], model, catalog, 1, min_visib), device)
             for folder in args.val}
     rows = []
-    ploss = criterion.rotation_loss
-    for name, fresh, frobenius, overrides in variants:
+    for name, fresh, overrides in variants:
         cfg = StageConfig(**overrides)
         cfg.validate()
-        criterion.rotation_loss = frobenius_half_turn_loss if frobenius else ploss
+        criterion = SetCriterion.from_catalog(catalog, HungarianMatcher(), rotation_half_turns=True,
+                                              roi_rotation=cfg.rotation_loss)
         torch.manual_seed(cfg.seed)
         if fresh:
             channels = model.roi_head.box_reader.reduce.in_channels
@@ -102,7 +89,7 @@ def main() -> None:
         for folder, maps in held.items():
             row = score_roi_head(model, maps, cfg.box_noise, device)
             print(f"{name} {folder}: {describe(row)}", flush=True)
-            rows.append({"variant": name, "fresh": fresh, "frobenius": frobenius,
+            rows.append({"variant": name, "fresh": fresh,
                          "settings": dataclasses.asdict(cfg), "split": folder, "last_losses": log[-1], **row})
     if args.out:
         args.out.write_text(json.dumps(rows, indent=2) + "\n")
