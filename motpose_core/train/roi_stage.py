@@ -56,7 +56,7 @@ from motpose_core.train.config import ConfigError
 
 LOSS_KEYS = ("loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn")
 # the RoI losses' weights with the Frobenius rotation loss, the stage's best in its sweep
-# (docs/EXPERIMENTS.md, 2026-12-24, second entry); with ploss the detector A/B's were 5, 2, 100, 1
+# (docs/EXPERIMENTS.md, 2026-12-24 (2)); with ploss the detector A/B's were 5, 2, 100, 1
 DEFAULT_WEIGHTS = (5.0, 2.0, 1.0, 1.0)
 
 
