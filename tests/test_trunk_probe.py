@@ -12,6 +12,7 @@ import torch
 from motpose_core.catalog import load_catalog
 from motpose_core.model.dense_trunk import DenseTrunk
 from motpose_core.model.heads import NUM_KEYPOINTS
+from motpose_core.model.matcher import paired_box_iou
 from motpose_core.model.roi import CONTEXT, GRID, displaced_boxes
 
 RESEARCH = Path(__file__).resolve().parents[1] / "tools" / "research"
@@ -133,10 +134,10 @@ def test_an_unknown_map_choice_is_refused():
 def test_displaced_boxes_move_as_much_as_asked():
     boxes = torch.tensor([[0.5, 0.5, 0.2, 0.1]]).expand(400, 4)
     assert torch.equal(displaced_boxes(boxes, 0.0, torch.Generator()), boxes)
-    assert torch.allclose(trunk_probe.keypoint_probe.paired_iou(boxes, boxes), torch.ones(400))
+    assert torch.allclose(paired_box_iou(boxes, boxes), torch.ones(400))
     displaced = [displaced_boxes(boxes, sigma, torch.Generator().manual_seed(0))
                  for sigma in (0.05, 0.15, 0.3)]
-    ious = [float(trunk_probe.keypoint_probe.paired_iou(b, boxes).mean()) for b in displaced]
+    ious = [float(paired_box_iou(b, boxes).mean()) for b in displaced]
     assert 1.0 > ious[0] > ious[1] > ious[2] > 0.2
 
 
@@ -201,7 +202,7 @@ def _box_objects(count: int, informative: bool, seed: int) -> dict[str, torch.Te
     objects["boxes"] = torch.cat([truth[:, :2] + truth[:, 2:] * delta[:, :2],
                                   truth[:, 2:] * delta[:, 2:].exp()], 1)
     objects["boxes_gt"] = truth
-    objects["iou"] = trunk_probe.keypoint_probe.paired_iou(objects["boxes"], truth)
+    objects["iou"] = paired_box_iou(objects["boxes"], truth)
     seen = delta if informative else torch.randn(count, 4, generator=g)
     objects["fine"][:, :4] = seen[:, :, None, None]
     return objects

@@ -32,6 +32,11 @@ def box_iou(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tenso
     return inter / union.clamp(min=1e-12), union
 
 
+def paired_box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """IoU of paired cxcywh boxes a (M, 4) and b (M, 4): (M,)."""
+    return torch.diagonal(box_iou(box_cxcywh_to_xyxy(a), box_cxcywh_to_xyxy(b))[0])
+
+
 def generalized_box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Pairwise generalised IoU (Rezatofighi et al. 2019) of xyxy boxes a (n, 4), b (m, 4): (n, m)."""
     iou, union = box_iou(a, b)

@@ -48,7 +48,7 @@ from motpose_core.data.reader import DataError, find_sequences, read_sequence
 from motpose_core.device import resolve_device
 from motpose_core.eval.rotation import rotation_error_deg, rotation_error_modulo_half_turns_deg
 from motpose_core.model.criterion import ROI_ROTATION_LOSSES, SetCriterion
-from motpose_core.model.matcher import HungarianMatcher, box_cxcywh_to_xyxy, box_iou
+from motpose_core.model.matcher import HungarianMatcher, paired_box_iou
 from motpose_core.model.motpose import MOTPose
 from motpose_core.model.postprocess import turned_rotations
 from motpose_core.model.roi import displaced_boxes
@@ -188,7 +188,8 @@ def score_roi_head(model: MOTPose, frames: FrameMaps, box_noise: float, device: 
         R_gt = target["R"].double().numpy()
         shown = displaced_boxes(target["boxes"], box_noise, generator)
         refined = model.boxed_roi(maps, [shown.to(device)], 0.0)["boxes"].cpu()
-        ious = [_paired_iou(boxes, target["boxes"]) for boxes in (shown, refined)]
+        truth = target["boxes"].float()
+        ious = [paired_box_iou(boxes.float(), truth).double().numpy() for boxes in (shown, refined)]
         rows.append(np.stack([rotation_error_modulo_half_turns_deg(R, R_gt), rotation_error_deg(R, R_gt),
                               *ious], -1))
     table = np.concatenate(rows)  # (objects, 4)
@@ -205,12 +206,6 @@ def describe(row: dict[str, float | int]) -> str:
             f"({100 * row['rotation_under_30_deg']:.0f} % under 30), {row['rotation_deg']:.1f} in full "
             f"(half turn right {100 * row['half_turn_right']:.0f} %), box IoU {row['box_iou_displaced']:.2f} "
             f"-> {row['box_iou_refined']:.2f}, {row['objects']} objects")
-
-
-def _paired_iou(a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
-    """(G, 4) x (G, 4) cxcywh -> (G,) IoU of each pair."""
-    iou, _ = box_iou(box_cxcywh_to_xyxy(a.float()), box_cxcywh_to_xyxy(b.float()))
-    return iou.diagonal().double().numpy()
 
 
 def split_dataset(folders: list[str], model: MOTPose, catalog: ObjectCatalog, stride: int,

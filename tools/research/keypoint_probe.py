@@ -43,7 +43,7 @@ from motpose_core.eval.rotation import rotation_error_modulo_half_turns_deg
 from motpose_core.geometry import keypoint_spread
 from motpose_core.model import criterion
 from motpose_core.model.heads import DetectionHeads
-from motpose_core.model.matcher import HungarianMatcher, box_cxcywh_to_xyxy, box_iou
+from motpose_core.model.matcher import HungarianMatcher
 from motpose_core.model.motpose import MOTPose
 from motpose_core.model.pnp import solve_pnp
 
@@ -122,11 +122,6 @@ def pnp_errors(keypoints_px: np.ndarray, sizes: np.ndarray, K: np.ndarray, R_gt:
         errors.append(PNP_FAILED_DEG if pose is None
                       else float(rotation_error_modulo_half_turns_deg(pose[0][None], R[None])[0]))
     return np.array(errors, dtype=np.float64).reshape(len(keypoints_px))
-
-
-def paired_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """IoU of paired cxcywh boxes (M, 4), (M, 4) -> (M,)."""
-    return torch.diagonal(box_iou(box_cxcywh_to_xyxy(a), box_cxcywh_to_xyxy(b))[0])
 
 
 def summary(keypoints: torch.Tensor, objects: dict[str, torch.Tensor], image_size: tuple[int, int]) -> dict:

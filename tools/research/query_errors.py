@@ -41,7 +41,7 @@ from motpose_core.eval.rotation import (
 )
 from motpose_core.geometry import keypoint_spread
 from motpose_core.model.criterion import class_error
-from motpose_core.model.matcher import HungarianMatcher
+from motpose_core.model.matcher import HungarianMatcher, paired_box_iou
 from motpose_core.model.postprocess import turned_rotations
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -65,7 +65,7 @@ def roi_rows(model, image: torch.Tensor, target: dict) -> np.ndarray:
     read = model.read_roi(image[None], [target["boxes"]])
     R = turned_rotations({"pred_R": read["R"], "pred_half_turn": read["half_turn"]})  # (G, 3, 3)
     R_gt = target["R"].double().numpy()
-    iou = keypoint_probe.paired_iou(read["boxes"], target["boxes"]).double().numpy()
+    iou = paired_box_iou(read["boxes"], target["boxes"]).double().numpy()
     modulo = rotation_error_modulo_half_turns_deg(R, R_gt)
     return np.stack([rotation_error_deg(R, R_gt), modulo, iou], axis=-1)
 
@@ -107,7 +107,7 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
         R, R_gt = turned_rotations(out)[0, src.numpy()], target["R"][tgt].double().numpy()
         t, t_gt = out["pred_t"][0, src].double().numpy(), target["t"][tgt].double().numpy()
         modulo = rotation_error_modulo_half_turns_deg(R, R_gt)
-        iou = keypoint_probe.paired_iou(out["pred_boxes"][0, src], target["boxes"][tgt]).double().numpy()
+        iou = paired_box_iou(out["pred_boxes"][0, src], target["boxes"][tgt]).double().numpy()
         pnp = pnp_errors(kp_normalised, target["labels"][tgt], R_gt, target["K"], catalog, cfg.image_size)
         rows.append(np.stack([np.linalg.norm(kp - kp_gt, axis=-1).mean(-1),
                               keypoint_spread(kp) / keypoint_spread(kp_gt),

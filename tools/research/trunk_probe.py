@@ -67,11 +67,11 @@ from motpose_core.catalog import ObjectCatalog, load_catalog
 from motpose_core.eval.rotation import rotation_error_deg, rotation_error_modulo_half_turns_deg
 from motpose_core.geometry import HALF_TURNS
 from motpose_core.model.backbone import ResNet, load_torchvision_weights, zero_init_residuals
-from motpose_core.model.criterion import SetCriterion
+from motpose_core.model.criterion import SetCriterion, half_turn_frobenius, nearest_half_turn
 from motpose_core.model.dense_trunk import DenseTrunk
 from motpose_core.model.geometry import rot6d_to_matrix
 from motpose_core.model.heads import MLP, NUM_KEYPOINTS
-from motpose_core.model.matcher import HungarianMatcher
+from motpose_core.model.matcher import HungarianMatcher, paired_box_iou
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.roi import GRID, REDUCED_CHANNELS, box_grid, displaced_boxes
 from motpose_core.model.roi_head import CONV_CHANNELS, conv_reader, refine_boxes
@@ -161,7 +161,7 @@ def sample_objects(maps: Sequence[tuple[dict[str, torch.Tensor], dict]], catalog
         sampled = displaced_boxes(target["boxes"], box_noise, generator) if boxes is None else boxes[i]
         part = {name: sample_boxes(feature_map, sampled) for name, feature_map in frame.items()}
         part.update({"boxes": sampled, "boxes_gt": target["boxes"], "labels": target["labels"],
-                     "iou": keypoint_probe.paired_iou(sampled, target["boxes"]),
+                     "iou": paired_box_iou(sampled, target["boxes"]),
                      "keypoints_gt": target["keypoints"],
                      "K": target["K"].expand(len(sizes), 3, 3), "R_gt": target["R"],
                      "size": torch.tensor(np.array(sizes), dtype=torch.float32).reshape(-1, 3)})
@@ -224,21 +224,16 @@ class RoIProbe(nn.Module):
         return boxes[:, None, :2] + boxes[:, None, 2:] * offsets
 
 
-def half_turn_distances(R: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
-    """(M, 3, 3) pairs -> (M, 4) squared Frobenius distances of R to each half turn of R_gt."""
-    turns = torch.as_tensor(HALF_TURNS, dtype=R.dtype)  # (4, 3, 3)
-    return ((R[:, None] - R_gt[:, None] @ turns) ** 2).sum((-1, -2))
-
-
 def half_turn_loss(R: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
-    """Mean over (M, 3, 3) pairs of the squared Frobenius distance to the nearest half turn of R_gt."""
-    return half_turn_distances(R, R_gt).min(dim=1).values.mean()
+    """Mean over (M, 3, 3) pairs of the squared Frobenius distance to the nearest half turn of R_gt
+    (`criterion.half_turn_frobenius`, the RoI head's `roi_rotation: frobenius`)."""
+    return half_turn_frobenius(R, R_gt).mean()
 
 
 def half_turn_class_loss(R: torch.Tensor, logits: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
     """`half_turn_loss` plus the cross-entropy of the logits (M, 4) against the half turn that takes R
     to the truth (R_gt = R H_k up to the error: H_k is its own inverse), the class detached from R."""
-    nearest = half_turn_distances(R, R_gt).detach().argmin(dim=1)  # (M,)
+    nearest = nearest_half_turn(R.detach(), R_gt)  # (M,)
     return half_turn_loss(R, R_gt) + F.cross_entropy(logits, nearest)
 
 
@@ -337,7 +332,7 @@ def evaluate_box(probe: RoIProbe, objects: dict[str, torch.Tensor]) -> dict:
     """The mean IoU with the true boxes of the sampled boxes and of the probe's refinement of them,
     and the fractions over 0.75."""
     with torch.no_grad():
-        refined = keypoint_probe.paired_iou(probe(objects), objects["boxes_gt"])
+        refined = paired_box_iou(probe(objects), objects["boxes_gt"])
     return {"objects": len(refined),
             **{name: {"iou": float(iou.mean()), "iou_over_075": float((iou > 0.75).float().mean())}
                for name, iou in (("sampled", objects["iou"]), ("probe", refined))}}
