@@ -261,6 +261,9 @@ def test_command_line_reports_bad_input_without_a_traceback(generated, tmp_path,
     assert "is not a folder" in capsys.readouterr().err
     assert cli_main(["pretrain", "--config", str(config), "--minutes", "0"]) == 2
     assert "--minutes must be positive" in capsys.readouterr().err
+    config.write_text(json.dumps(tiny(generated, tmp_path / "out", optim__lr=1e30)))
+    assert cli_main(["pretrain", "--config", str(config), "--no-progress"]) == 2
+    assert "pretraining loss is not finite at step" in capsys.readouterr().err
 
 
 def test_shipped_trunk_fits_the_lite_detector_and_says_how_it_was_made(repo_root):

@@ -117,3 +117,12 @@ def test_missing_data_and_checkpoints_fail_with_their_names(generated, detector,
         StageConfig(frames_per_step=0).validate()
     with pytest.raises(ConfigError, match="--rotation-loss must be one of"):
         StageConfig(rotation_loss="l1").validate()
+
+
+def test_a_diverging_fit_is_reported_without_a_traceback(generated, detector, tmp_path, capsys):
+    out = tmp_path / "diverged.pt"
+    rc = cli_main(["fit-roi-head", "--checkpoint", str(detector), "--data", str(generated / "train_pick3"),
+                   "--out", str(out), "--steps", "20", "--frames-per-step", "2", "--lr", "1e30",
+                   "--no-progress"])
+    assert rc == 2 and "the loss is not finite at step" in capsys.readouterr().err
+    assert not out.exists()

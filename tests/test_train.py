@@ -165,6 +165,19 @@ def test_command_reports_bad_config(tmp_path, capsys):
     assert "optim.epochs" in capsys.readouterr().err
 
 
+def test_command_reports_a_diverged_training_without_a_traceback(tmp_path, capsys, monkeypatch):
+    data = (ToyWindows(4, 2, seed=1), ToyWindows(2, 2, seed=2))
+    monkeypatch.setattr("motpose_core.train.engine.train",
+                        lambda cfg, **kw: train(cfg, datasets=data, collate_fn=collate_toy, **kw))
+    path = tmp_path / "diverging.yaml"
+    path.write_text(yaml.safe_dump(tiny_config(tmp_path, optim={"epochs": 2, "lr": 1e30, "lr_backbone": 1e30,
+                                                                "lr_pose": 1e30, "clip": 0.0})))
+    parser = __import__("argparse").ArgumentParser()
+    command.add_arguments(parser)
+    assert command.run(parser.parse_args(["--config", str(path), "--no-progress"])) == 2
+    assert "diverged" in capsys.readouterr().err
+
+
 def test_lr_schedules(tmp_path):
     step = train_config_from_dict(tiny_config(tmp_path, optim={"schedule": "step", "lr_drop": 2,
                                                                "epochs": 6}))

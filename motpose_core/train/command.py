@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = apply_overrides(load_train_config(args.config), args)
         result = train(cfg, resume=args.resume, progress=not args.no_progress, init_from=args.init_from)
-    except (ConfigError, CatalogError, CheckpointError, DataError) as exc:
+    except (ConfigError, CatalogError, CheckpointError, DataError, FloatingPointError) as exc:
         print(f"motpose train: {exc}", file=sys.stderr)
         return 2
     if result.history and env_dist_info().is_main:

@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
         if args.minutes is not None and not args.minutes > 0:
             raise ConfigError(f"--minutes must be positive, got {args.minutes}")
         result = pretrain(cfg, resume=args.resume, minutes=args.minutes, progress=not args.no_progress)
-    except (ConfigError, CatalogError, DataError) as exc:
+    except (ConfigError, CatalogError, DataError, FloatingPointError) as exc:
         print(f"motpose pretrain: {exc}", file=sys.stderr)
         return 2
     done = "finished" if result.step >= cfg.optim.steps else "stopped (--resume continues)"
@@ -244,7 +244,7 @@ def _train_step(model: DenseTrunk, optimizer: torch.optim.Optimizer, scaler: tor
     total = weights.dense_cls * losses["loss_dense_cls"] + weights.dense_coords * losses["loss_dense_coords"]
     if not torch.isfinite(total):
         raise FloatingPointError(f"pretraining loss is not finite at step {step + 1}: "
-                                 f"{ {k: float(v) for k, v in losses.items()} } (lower optim.lr?)")
+                                 f"{ {k: float(v.detach()) for k, v in losses.items()} } (lower optim.lr?)")
     optimizer.zero_grad(set_to_none=True)
     scaler.scale(total).backward()
     if cfg.optim.clip > 0:

@@ -252,7 +252,7 @@ def run(args: argparse.Namespace) -> int:
         cfg.validate()
         summary = fit_stage(args.checkpoint, args.data, args.val, args.out, cfg, args.device,
                             progress=not args.no_progress)
-    except (ConfigError, CheckpointError, CatalogError, DataError, ValueError) as exc:
+    except (ConfigError, CheckpointError, CatalogError, DataError, ValueError, FloatingPointError) as exc:
         print(f"motpose fit-roi-head: {exc}", file=sys.stderr)
         return 2
     for name in ("before", "after"):
