@@ -12,6 +12,7 @@ from motpose_core.eval.rotation import (
     rotation_error_deg,
     rotation_error_modulo_half_turns_deg,
     rotation_spread_deg,
+    rotation_summary,
 )
 
 
@@ -164,3 +165,14 @@ def test_rotation_errors_and_spread():
     random = Rotation.random(20000, random_state=0).as_matrix()
     errors = rotation_error_modulo_half_turns_deg(random, np.broadcast_to(np.eye(3), random.shape))
     assert np.median(errors) == pytest.approx(79.0, abs=1.0)
+
+
+def test_rotation_summary_counts_a_half_turn_right_only_where_the_full_error_is_the_modulo_one():
+    deg = np.radians
+    R_gt = np.stack([np.eye(3)] * 4)
+    flip = np.diag([-1.0, -1.0, 1.0])
+    R = np.stack([_rot_z(deg(10.0)), _rot_z(deg(40.0)), flip @ _rot_z(deg(20.0)), flip @ _rot_z(deg(50.0))])
+    row = rotation_summary(rotation_error_deg(R, R_gt), rotation_error_modulo_half_turns_deg(R, R_gt))
+    assert row["rotation_deg_modulo_half_turns"] == pytest.approx(30.0)  # median of 10, 40, 20, 50
+    assert row["rotation_deg"] == pytest.approx(85.0)  # median of 10, 40, 160, 130
+    assert row["rotation_under_30_deg"] == 0.5 and row["half_turn_right"] == 0.5

@@ -46,7 +46,11 @@ from motpose_core.checkpoint import CheckpointError, load_checkpoint, save_check
 from motpose_core.data.dataset import PAPER_MIN_VISIB, WindowDataset
 from motpose_core.data.reader import DataError, find_sequences, read_sequence
 from motpose_core.device import resolve_device
-from motpose_core.eval.rotation import rotation_error_deg, rotation_error_modulo_half_turns_deg
+from motpose_core.eval.rotation import (
+    rotation_error_deg,
+    rotation_error_modulo_half_turns_deg,
+    rotation_summary,
+)
 from motpose_core.model.criterion import ROI_ROTATION_LOSSES, SetCriterion
 from motpose_core.model.matcher import HungarianMatcher, paired_box_iou
 from motpose_core.model.motpose import MOTPose
@@ -193,10 +197,7 @@ def score_roi_head(model: MOTPose, frames: FrameMaps, box_noise: float, device: 
         rows.append(np.stack([rotation_error_modulo_half_turns_deg(R, R_gt), rotation_error_deg(R, R_gt),
                               *ious], -1))
     table = np.concatenate(rows)  # (objects, 4)
-    modulo, full = table[:, 0], table[:, 1]
-    return {"objects": len(table), "rotation_deg_modulo_half_turns": float(np.median(modulo)),
-            "rotation_under_30_deg": float((modulo < 30).mean()), "rotation_deg": float(np.median(full)),
-            "half_turn_right": float((np.abs(full - modulo) < 1e-3).mean()),
+    return {"objects": len(table), **rotation_summary(table[:, 1], table[:, 0]),
             "box_iou_displaced": float(table[:, 2].mean()), "box_iou_refined": float(table[:, 3].mean())}
 
 

@@ -38,6 +38,7 @@ from motpose_core.eval.rotation import (
     rotation_error_deg,
     rotation_error_modulo_half_turns_deg,
     rotation_spread_deg,
+    rotation_summary,
 )
 from motpose_core.geometry import keypoint_spread
 from motpose_core.model.criterion import class_error
@@ -129,12 +130,8 @@ def query_errors(path: str, sequences: list, stride: int) -> dict:
                                            "pnp_under_30deg": float(np.mean(r[:, 2] < 30.0))}}
     if roi_read:
         r = np.concatenate(roi_read)
-        reader["roi_head_at_true_boxes"] = {
-            "objects": len(r), "rotation_deg": float(np.median(r[:, 0])),
-            "rotation_deg_modulo_half_turns": float(np.median(r[:, 1])),
-            "under_30deg_modulo_half_turns": float(np.mean(r[:, 1] < 30.0)),
-            "half_turn_right": float(np.mean(r[:, 0] - r[:, 1] < 1e-6)),
-            "refined_box_iou": float(np.median(r[:, 2]))}
+        reader["roi_head_at_true_boxes"] = {"objects": len(r), **rotation_summary(r[:, 0], r[:, 1]),
+                                            "refined_box_iou": float(np.median(r[:, 2]))}
     return {**reader, "checkpoint": path, "windows": len(data), "class_error": float(np.mean(errors)),
             "keypoint_px": float(a[0]), "keypoint_spread_ratio": float(a[1]), "rotation_deg": float(a[2]),
             "rotation_deg_modulo_half_turns": float(a[3]), "translation_cm": float(a[4]),
@@ -173,7 +170,7 @@ def main() -> None:
             print(f"  the RoI head at the true boxes ({q['objects']} objects): rotation "
                   f"{q['rotation_deg']:.0f} deg "
                   f"({q['rotation_deg_modulo_half_turns']:.0f} modulo half turns, "
-                  f"{100 * q['under_30deg_modulo_half_turns']:.0f} % under 30; half turn right "
+                  f"{100 * q['rotation_under_30_deg']:.0f} % under 30; half turn right "
                   f"{100 * q['half_turn_right']:.0f} %), refined box IoU {q['refined_box_iou']:.2f}")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -64,7 +64,11 @@ from torch import nn
 from tqdm import tqdm
 
 from motpose_core.catalog import ObjectCatalog, load_catalog
-from motpose_core.eval.rotation import rotation_error_deg, rotation_error_modulo_half_turns_deg
+from motpose_core.eval.rotation import (
+    rotation_error_deg,
+    rotation_error_modulo_half_turns_deg,
+    rotation_summary,
+)
 from motpose_core.geometry import HALF_TURNS
 from motpose_core.model.backbone import ResNet, load_torchvision_weights, zero_init_residuals
 from motpose_core.model.criterion import SetCriterion, half_turn_frobenius, nearest_half_turn
@@ -318,11 +322,8 @@ def evaluate_rotation(probe: RoIProbe, objects: dict[str, torch.Tensor], constan
     R_gt = objects["R_gt"].double().numpy()
 
     def summary(pred: np.ndarray) -> dict:
-        errors, full = rotation_error_modulo_half_turns_deg(pred, R_gt), rotation_error_deg(pred, R_gt)
-        return {"rotation_deg_modulo_half_turns": float(np.median(errors)),
-                "rotation_under_30_deg": float(np.mean(errors < 30.0)),
-                "rotation_deg": float(np.median(full)),
-                "half_turn_right": float(np.mean(full - errors < 1e-6))}
+        return rotation_summary(rotation_error_deg(pred, R_gt),
+                                rotation_error_modulo_half_turns_deg(pred, R_gt))
 
     return {"objects": len(R), "probe": summary(R),
             "constant": summary(np.broadcast_to(constant, R_gt.shape).copy())}
