@@ -76,8 +76,26 @@ def test_a_detector_fitted_with_the_head_keeps_its_weights_and_reads_its_trainin
     again = tmp_path / "again.pt"
     assert cli_main(["fit-roi-head", "--checkpoint", str(out), "--data", train, "--out", str(again),
                      "--steps", "1", "--lr", "1e-12", "--rotation-loss", "ploss", "--no-progress"]) == 0
+    capsys.readouterr()
     continued = load_checkpoint(again)[0].state_dict()
     assert all(torch.allclose(after[k], continued[k], atol=1e-6) for k in after)
+    # --translation on that detector: a fresh translation reader beside the fitted head, which it keeps.
+    placed = tmp_path / "placed.pt"
+    assert cli_main(["fit-roi-head", "--checkpoint", str(out), "--data", train, "--val", train,
+                     "--out", str(placed), "--steps", "200", "--frames-per-step", "2", "--box-noise", "0.05",
+                     "--translation", "--no-progress"]) == 0
+    assert "translation" in capsys.readouterr().out
+    model, cfg, _ = load_checkpoint(placed)
+    grown = model.state_dict()
+    assert cfg.roi_translation and set(grown) - set(after)
+    assert all(k.startswith("roi_head.translation_reader.") for k in set(grown) - set(after))
+    summary = json.loads(placed.with_suffix(".json").read_text())
+    assert summary["settings"]["translation"]
+    first, last = summary["losses"][0], summary["losses"][-1]
+    assert last["loss_roi_trans"] < 0.7 * first["loss_roi_trans"]
+    scored = {name: summary["val"][name][train] for name in ("before", "after")}
+    assert scored["after"]["translation_cm"] < scored["before"]["translation_cm"]
+    assert scored["after"]["centre_px"] < scored["before"]["centre_px"]
 
 
 def test_with_roi_head_adds_a_fresh_head_only_where_there_is_none(detector):
@@ -99,6 +117,7 @@ def test_with_roi_head_adds_a_fresh_head_only_where_there_is_none(detector):
     (["--box-noise", "1.5"], "--box-noise must be in [0, 1)"),
     (["--weights", "5", "2", "0", "1"], "--weights must be 4 positive numbers"),
     (["--lr", "-1"], "--lr must be positive"),
+    (["--translation-weight", "0"], "--translation-weight must be positive"),
 ])
 def test_bad_options_are_named(generated, detector, tmp_path, capsys, args, message):
     rc = cli_main(["fit-roi-head", "--checkpoint", str(detector), "--data", str(generated / "train_pick3"),

@@ -76,6 +76,7 @@ def test_shipped_configs(repo_root):
     ("model", {"roi_features": True, "roi_head": True}, "loss.weights.roi_bbox"),  # its losses must be > 0
     ("loss", {"roi_rotation": "l2"}, "loss.roi_rotation"),
     ("loss", {"roi_rotation": "frobenius"}, "loss.roi_rotation"),  # needs model.roi_head
+    ("loss", {"weights": {"roi_trans": 1.0}}, "loss.weights.roi_trans"),  # needs model.roi_translation
     ("loss", {"rotation_half_turns": True, "weights": {"half_turn": 1.0}}, "loss.weights.half_turn"),
     ("device", "tpu", "device"),
 ])
@@ -245,8 +246,8 @@ def test_the_teacher_forced_reader_trains_on_its_own_loss(tmp_path):
 
 
 def test_the_roi_head_trains_on_its_own_losses(tmp_path):
-    weights = {"roi_bbox": 5.0, "roi_giou": 2.0, "roi_rot": 100.0, "roi_half_turn": 1.0}
-    model = {"roi_features": True, "roi_head": True, "reader_box_noise": 0.0}
+    weights = {"roi_bbox": 5.0, "roi_giou": 2.0, "roi_rot": 100.0, "roi_half_turn": 1.0, "roi_trans": 1.0}
+    model = {"roi_features": True, "roi_head": True, "roi_translation": True, "reader_box_noise": 0.0}
     cfg = train_config_from_dict(tiny_config(tmp_path, model=model, log_every=1,
                                              optim={"epochs": 8, "lr_pose": 1e-3}, loss={"weights": weights}))
     trainer = Trainer(cfg, (ToyWindows(4, 2, seed=1), ToyWindows(2, 2, seed=2)), progress=False,
@@ -256,11 +257,12 @@ def test_the_roi_head_trains_on_its_own_losses(tmp_path):
     trainer.fit()
     records = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     steps = [r for r in records if r["type"] == "step"]
-    for key in ("loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn"):
+    for key in ("loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn", "loss_roi_trans"):
         values = [r[key] for r in steps]
         assert len(values) == 16 and all(math.isfinite(v) for v in values), key
-    rotation = [r["loss_roi_rot"] for r in steps]
-    assert sum(rotation[-2:]) < 0.7 * sum(rotation[:2])  # the same 4 windows in the first and the last epoch
+    for key in ("loss_roi_rot", "loss_roi_trans"):
+        values = [r[key] for r in steps]
+        assert sum(values[-2:]) < 0.7 * sum(values[:2]), key  # the same 4 windows in the first and last epoch
     epochs = [r for r in records if r["type"] == "epoch"]  # validated in eval mode: the RoI head's boxes
     assert len(epochs) == 8 and all(math.isfinite(r["val"]["loss_bbox"]) for r in epochs)
 

@@ -107,6 +107,11 @@ class ModelConfig:
     # with roi_head (training only): the RoI head reads a detached map, so its losses train the head
     # but not the trunk (as a probe reads a frozen trunk); the trunk learns from the other losses
     roi_head_detach: bool = False
+    # with roi_head: a third reader of the RoI head reads each object's translation at the refined box
+    # as CDPN's scale-invariant translation (centre offset in box units, depth relative to the box's
+    # size; model.roi_head.site_translation), trained by loss.weights.roi_trans; at inference it
+    # is the queries' translation
+    roi_translation: bool = False
     # convergence aid (not in the paper): a dense head (model.dense_head) on the backbone map of this
     # stride, trained per pixel to the class and normalised object coordinates (criterion dense_cls /
     # dense_coords); 0 = none. 8 = layer2's map; the backbone's output stride (16 with
@@ -173,7 +178,7 @@ class ModelConfig:
         for name in ("freeze_stem", "temporal_fusion", "tefm", "tofm_keypoints", "tofm_pose",
                      "encoder_class_head", "query_selection", "keypoints_in_box",
                      "rotation_from_embedding", "roi_features", "keypoint_reader", "keypoint_reader_teacher",
-                     "half_turn_class", "roi_head", "roi_head_detach"):
+                     "half_turn_class", "roi_head", "roi_head_detach", "roi_translation"):
             if not isinstance(getattr(self, name), bool):
                 _fail(where, name, f"must be true or false, got {getattr(self, name)!r}")
         if self.query_selection and not self.encoder_class_head:
@@ -197,6 +202,8 @@ class ModelConfig:
             _fail(where, "roi_head_copies", f"must be a whole number >= 1, got {self.roi_head_copies!r}")
         if self.roi_head_detach and not self.roi_head:
             _fail(where, "roi_head_detach", "needs roi_head: true (the head that reads the detached map)")
+        if self.roi_translation and not self.roi_head:
+            _fail(where, "roi_translation", "needs roi_head: true (the head whose reader it is)")
         if self.roi_head and self.half_turn_class:
             _fail(where, "half_turn_class", "must be false with roi_head (the RoI head reads the half turn)")
         if self.keypoint_reader_teacher and not self.keypoint_reader:

@@ -50,6 +50,7 @@ from torch import nn
 from motpose_core.geometry import HALF_TURNS, ibb_edges
 from motpose_core.model.geometry import CROSS_RATIO_SQ, cell_centres, cross_ratio_sq
 from motpose_core.model.matcher import HungarianMatcher, box_cxcywh_to_xyxy, generalized_box_iou
+from motpose_core.model.roi_head import site_targets
 
 LOGGED_METRICS = ("class_error",)  # returned with the loss terms, not part of the total
 
@@ -85,6 +86,7 @@ class LossWeights:
     roi_giou: float = 0.0  # not in the paper: the RoI head's refined box 1 - GIoU
     roi_rot: float = 0.0  # not in the paper: the RoI head's rotation PLoss to the nearest half turn / SLoss
     roi_half_turn: float = 0.0  # not in the paper: cross-entropy of the RoI head's half-turn logits
+    roi_trans: float = 0.0  # not in the paper: L1 of the RoI head's SITE translation read (roi_translation)
 
     def per_term(self) -> dict[str, float]:
         """Weight of each loss key the criterion returns (both pose parts share the pose weight)."""
@@ -95,7 +97,7 @@ class LossWeights:
                 "loss_dense_cls": self.dense_cls, "loss_dense_coords": self.dense_coords,
                 "loss_reader_kp": self.reader_kp, "loss_half_turn": self.half_turn,
                 "loss_roi_bbox": self.roi_bbox, "loss_roi_giou": self.roi_giou, "loss_roi_rot": self.roi_rot,
-                "loss_roi_half_turn": self.roi_half_turn}
+                "loss_roi_half_turn": self.roi_half_turn, "loss_roi_trans": self.roi_trans}
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -228,12 +230,15 @@ class SetCriterion(nn.Module):
     def __init__(self, num_classes: int, matcher: HungarianMatcher, model_points: torch.Tensor,
                  symmetric: torch.Tensor, weights: LossWeights | None = None, eos_coef: float = 0.1,
                  cr_min_edge: float = 0.1, rotation_half_turns: bool = False,
-                 roi_rotation: str = "ploss") -> None:
+                 roi_rotation: str = "ploss", image_size: tuple[int, int] | None = None) -> None:
         """model_points (C, P, 3) metres per class index; symmetric (C,) bool per class index;
         `rotation_half_turns`: the PLoss of the non-symmetric objects is taken to the nearest of the
         true rotation's half turns (`half_turn_ploss`); `roi_rotation`: the RoI head's rotation loss,
-        "ploss" (as the pose loss with half turns) or "frobenius" (`half_turn_frobenius`, every object)."""
+        "ploss" (as the pose loss with half turns) or "frobenius" (`half_turn_frobenius`, every object);
+        `image_size` (W, H), the size the targets' K refer to, is needed by the RoI head's translation
+        loss (roi_translation) only."""
         super().__init__()
+        self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         if roi_rotation not in ROI_ROTATION_LOSSES:
             raise ValueError(f"criterion: roi_rotation must be one of {', '.join(ROI_ROTATION_LOSSES)}, "
                              f"got {roi_rotation!r}")
@@ -255,12 +260,13 @@ class SetCriterion(nn.Module):
     @classmethod
     def from_catalog(cls, catalog, matcher: HungarianMatcher, weights: LossWeights | None = None,
                      num_points: int = 500, eos_coef: float = 0.1, cr_min_edge: float = 0.1,
-                     rotation_half_turns: bool = False, roi_rotation: str = "ploss") -> SetCriterion:
+                     rotation_half_turns: bool = False, roi_rotation: str = "ploss",
+                     image_size: tuple[int, int] | None = None) -> SetCriterion:
         """Build with `num_points` model points per object from an ObjectCatalog (class = obj_id - 1)."""
         points = torch.stack([torch.as_tensor(catalog.model_points(i, num_points)) for i in catalog.ids])
         symmetric = torch.tensor([catalog[i].symmetric for i in catalog.ids], dtype=torch.bool)
         return cls(catalog.num_classes, matcher, points, symmetric, weights, eos_coef, cr_min_edge,
-                   rotation_half_turns, roi_rotation)
+                   rotation_half_turns, roi_rotation, image_size)
 
     def forward(self, outputs: dict, targets: list[dict[str, torch.Tensor]],
                 frame_targets: list[list[dict[str, torch.Tensor]]] | None = None,
@@ -316,7 +322,9 @@ class SetCriterion(nn.Module):
         targets' order; with "copies" c, each image's boxes c times over) against those objects:
         refined box L1 and 1 - GIoU, rotation PLoss to the nearest half turn (ShapeMatch-loss for
         symmetric objects; with roi_rotation "frobenius" `half_turn_frobenius`) and the half-turn
-        cross-entropy (`half_turn_loss`), each summed over the reads / (number of objects x c)."""
+        cross-entropy (`half_turn_loss`), and with a "site" read (roi_translation) its L1 to the read
+        that gives the true translation at the refined box (`roi_head.site_targets`), each summed over
+        the reads / (number of objects x c)."""
         device, copies = roi["boxes"].device, int(roi.get("copies", 1))
 
         def cat(key: str) -> torch.Tensor:
@@ -333,9 +341,18 @@ class SetCriterion(nn.Module):
             rotation = half_turn_frobenius(R, R_gt)  # (K,)
         else:
             rotation = self.rotation_loss(R, R_gt, labels, half_turns=True)  # (K,)
-        return {"loss_roi_bbox": box["loss_bbox"], "loss_roi_giou": box["loss_giou"],
-                "loss_roi_rot": rotation.sum() / num,
-                "loss_roi_half_turn": self.half_turn_loss(roi["half_turn"], R, labels, R_gt, num)}
+        losses = {"loss_roi_bbox": box["loss_bbox"], "loss_roi_giou": box["loss_giou"],
+                  "loss_roi_rot": rotation.sum() / num,
+                  "loss_roi_half_turn": self.half_turn_loss(roi["half_turn"], R, labels, R_gt, num)}
+        if "site" in roi:
+            if self.image_size is None:
+                raise ValueError("criterion: the RoI head's translation loss needs image_size (the size the "
+                                 "targets' K refer to)")
+            K = torch.cat([t["K"].expand(len(t["labels"]) * copies, 3, 3) for t in targets])
+            K = K.to(device).float()  # (reads, 3, 3)
+            goal = site_targets(roi["boxes"].detach().float(), cat("t").float(), K, self.image_size)
+            losses["loss_roi_trans"] = (roi["site"].float() - goal).abs().sum() / num
+        return losses
 
     def layer_losses(self, outputs: dict, targets: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
         """The terms of one frame's outputs: the last decoder layer (with `class_error`) and each

@@ -42,7 +42,10 @@ A disabled module is the identity; with no past frame the result is the single-f
 With `half_turn_class` (for a rotation trained up to a half turn, `loss.rotation_half_turns`)
 pred_half_turn (B, N, 4) holds the logits of which half turn of pred_R about the model axes
 (`HALF_TURNS`, the identity first) is the object's, read from the fused embeddings; pred_R stays
-the regressed rotation and `postprocess.turned_rotations` turns it.
+the regressed rotation and `postprocess.turned_rotations` turns it. With `roi_head` the RoI head's
+read inside each query's box gives pred_boxes, pred_rot6d, pred_R and pred_half_turn out of training
+mode, and with `roi_translation` also pred_t (`roi_head.site_translation`); in training mode, with
+`forward(..., boxes=)`, teacher_roi holds its read at the true boxes for the criterion's roi losses.
 """
 
 from __future__ import annotations
@@ -60,7 +63,7 @@ from motpose_core.model.position_encoding import PositionEmbeddingSine, relative
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.query_selection import QuerySelection
 from motpose_core.model.roi import RoIFeatures, displaced_boxes
-from motpose_core.model.roi_head import RoIHead, unpack
+from motpose_core.model.roi_head import RoIHead, site_translation, unpack
 from motpose_core.model.temporal import TEFM, TOFM
 from motpose_core.model.transformer import Transformer
 from motpose_core.torchfile import read_torch_file
@@ -112,7 +115,7 @@ class MOTPose(nn.Module):
         if cfg.half_turn_class:
             self.half_turn_head = MLP(d, d, len(HALF_TURNS), 3)
             self.half_turn_head.zero_last()  # ties: the identity, the regressed rotation unturned
-        self.roi_head = RoIHead(roi_channels) if cfg.roi_head else None
+        self.roi_head = RoIHead(roi_channels, cfg.roi_translation) if cfg.roi_head else None
 
     # ---- single-frame path -------------------------------------------------------------------
     def encode_frames(self, images: torch.Tensor
@@ -314,6 +317,9 @@ class MOTPose(nn.Module):
             read_out = unpack(self.roi_head(roi_map, out["pred_boxes"]))
             out.update(pred_boxes=read_out["boxes"], pred_rot6d=read_out["rot6d"], pred_R=read_out["R"],
                        pred_half_turn=read_out["half_turn"])
+            if "site" in read_out:
+                out["pred_t"] = site_translation(read_out["boxes"], read_out["site"], K[:, None],
+                                                 self.cfg.image_size)
         if with_state:
             own_state = (("embeddings", emb), ("keypoints", own_kp), ("pose", own_pose))
             out["frame_state"] = {key: value for key, value in own_state if value is not None}

@@ -317,6 +317,9 @@ def _validate(cfg: TrainConfig) -> None:
         if (getattr(lo.weights, key) > 0) != cfg.model.roi_head:
             fail_field(src, f"loss.weights.{key}", "must be > 0 exactly when model.roi_head is true (the "
                        f"RoI head's losses train it and only it), got {getattr(lo.weights, key)}")
+    if (lo.weights.roi_trans > 0) != cfg.model.roi_translation:
+        fail_field(src, "loss.weights.roi_trans", "must be > 0 exactly when model.roi_translation is true "
+                   f"(the loss that trains the RoI head's translation reader), got {lo.weights.roi_trans}")
     if lo.roi_rotation not in ROI_ROTATION_LOSSES:
         fail_field(src, "loss.roi_rotation", f"must be one of {', '.join(ROI_ROTATION_LOSSES)}, "
                    f"got {lo.roi_rotation!r}")

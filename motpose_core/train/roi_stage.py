@@ -52,13 +52,16 @@ from motpose_core.eval.rotation import (
     rotation_summary,
 )
 from motpose_core.model.criterion import ROI_ROTATION_LOSSES, SetCriterion
+from motpose_core.model.geometry import project
 from motpose_core.model.matcher import HungarianMatcher, paired_box_iou
 from motpose_core.model.motpose import MOTPose
 from motpose_core.model.postprocess import turned_rotations
 from motpose_core.model.roi import displaced_boxes
+from motpose_core.model.roi_head import site_translation
 from motpose_core.train.config import ConfigError
 
 LOSS_KEYS = ("loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn")
+TRANSLATION_KEY = "loss_roi_trans"  # with --translation (the head's translation reader)
 # the RoI losses' weights with the Frobenius rotation loss, the stage's best in its sweep
 # (docs/EXPERIMENTS.md, 2026-12-24 (2)); with ploss the detector A/B's were 5, 2, 100, 1
 DEFAULT_WEIGHTS = (5.0, 2.0, 1.0, 1.0)
@@ -78,6 +81,8 @@ class StageConfig:
     stride: int = 1
     min_visib: float = PAPER_MIN_VISIB
     seed: int = 0
+    translation: bool = False
+    translation_weight: float = 1.0
 
     def validate(self) -> None:
         for name in ("steps", "frames_per_step", "stride"):
@@ -98,23 +103,32 @@ class StageConfig:
                               f"half turn), got {list(self.weights)}")
         if not 0 <= self.min_visib <= 1:
             raise ConfigError(f"--min-visib must be in [0, 1], got {self.min_visib}")
+        if not self.translation_weight > 0:
+            raise ConfigError(f"--translation-weight must be positive, got {self.translation_weight}")
+
+    def loss_weights(self) -> dict[str, float]:
+        """The weight of each RoI loss the fit sums (the translation's with a translation reader)."""
+        weights = dict(zip(LOSS_KEYS, self.weights, strict=True))
+        return {**weights, TRANSLATION_KEY: self.translation_weight} if self.translation else weights
 
 
 @dataclass
 class FrameMaps:
     """The frozen RoI maps of frames that show objects: maps (F, C, h8, w8) float16 and per frame
-    its targets ("labels" (G,), "boxes" (G, 4) cxcywh, "R" (G, 3, 3))."""
+    its targets ("labels" (G,), "boxes" (G, 4) cxcywh, "R" (G, 3, 3), "t" (G, 3), "K" (3, 3))."""
 
     maps: torch.Tensor
     targets: list[dict[str, torch.Tensor]]
 
 
-def with_roi_head(model: MOTPose) -> MOTPose:
-    """`model` if it has the RoI head, else the same detector with a fresh one (every other weight
-    copied, in the same mode; the new head's last layers are zero: the query's box, no rotation)."""
-    if model.roi_head is not None:
+def with_roi_head(model: MOTPose, translation: bool = False) -> MOTPose:
+    """`model` if it has the RoI head (and, with `translation`, its translation reader), else the same
+    detector with a fresh head or reader (every other weight copied, in the same mode; new readers'
+    last layers are zero: the query's box, no rotation, the centre of the box)."""
+    if model.roi_head is not None and (model.roi_head.translation_reader is not None or not translation):
         return model
-    cfg = dataclasses.replace(model.cfg, roi_head=True)
+    cfg = dataclasses.replace(model.cfg, roi_head=True,
+                              roi_translation=translation or model.cfg.roi_translation)
     grown = MOTPose(cfg, load_pretrained=False)  # its weights are the model's
     missing, unexpected = grown.load_state_dict(model.state_dict(), strict=False)
     if unexpected or any(not key.startswith("roi_head.") for key in missing):
@@ -134,7 +148,7 @@ def collect_maps(model: MOTPose, dataset: WindowDataset, device: torch.device,
         if len(target["labels"]) == 0:
             continue
         maps.append(model.roi_map(images.to(device)).half().cpu())  # (1, C, h8, w8)
-        targets.append({key: target[key] for key in ("labels", "boxes", "R")})
+        targets.append({key: target[key] for key in ("labels", "boxes", "R", "t", "K")})
     if not maps:
         raise DataError("fit-roi-head: no frame shows an object of at least --min-visib visibility")
     return FrameMaps(torch.cat(maps), targets)
@@ -153,6 +167,7 @@ def fit_roi_head(model: MOTPose, frames: FrameMaps, criterion: SetCriterion, cfg
     optimizer = torch.optim.AdamW(head.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     generator = torch.Generator().manual_seed(cfg.seed)
     count = len(frames.targets)
+    weights = cfg.loss_weights()
     log, window = [], []
     for step in tqdm(range(cfg.steps), desc="fit RoI head", unit="step", disable=not progress):
         for group in optimizer.param_groups:
@@ -162,15 +177,15 @@ def fit_roi_head(model: MOTPose, frames: FrameMaps, criterion: SetCriterion, cfg
         targets = [{k: v.to(device) for k, v in frames.targets[i].items()} for i in pick]
         read = model.boxed_roi(maps, [t["boxes"] for t in targets], cfg.box_noise)
         losses = criterion.roi_losses(read, targets)
-        total = sum(w * losses[key] for key, w in zip(LOSS_KEYS, cfg.weights, strict=True))
+        total = sum(w * losses[key] for key, w in weights.items())
         if not torch.isfinite(total):
             raise FloatingPointError(f"fit-roi-head: the loss is not finite at step {step + 1} (lower --lr?)")
         optimizer.zero_grad(set_to_none=True)
         total.backward()
         optimizer.step()
-        window.append({key: float(losses[key].detach()) for key in LOSS_KEYS})
+        window.append({key: float(losses[key].detach()) for key in weights})
         if len(window) == 100 or step == cfg.steps - 1:
-            log.append({"step": step + 1, **{k: float(np.mean([w[k] for w in window])) for k in LOSS_KEYS}})
+            log.append({"step": step + 1, **{k: float(np.mean([w[k] for w in window])) for k in weights}})
             window = []
     model.eval()
     return log
@@ -181,7 +196,9 @@ def score_roi_head(model: MOTPose, frames: FrameMaps, box_noise: float, device: 
                    seed: int = 0) -> dict[str, float | int]:
     """The head's read at every true box of `frames`: median rotation error modulo half turns and in
     full (turned by its most likely half turn), the fraction under 30 deg modulo half turns, the half
-    turn right, and the mean IoU of boxes displaced by `box_noise` before and after its refinement."""
+    turn right, and the mean IoU of boxes displaced by `box_noise` before and after its refinement;
+    with a translation reader, the median error of its translation read at those displaced boxes (in
+    full, in depth, and of the projected centre in pixels)."""
     model.eval()
     generator = torch.Generator().manual_seed(seed)
     rows = []
@@ -191,14 +208,33 @@ def score_roi_head(model: MOTPose, frames: FrameMaps, box_noise: float, device: 
         R = turned_rotations({"pred_R": read["R"], "pred_half_turn": read["half_turn"]})  # (G, 3, 3)
         R_gt = target["R"].double().numpy()
         shown = displaced_boxes(target["boxes"], box_noise, generator)
-        refined = model.boxed_roi(maps, [shown.to(device)], 0.0)["boxes"].cpu()
+        at_shown = model.boxed_roi(maps, [shown.to(device)], 0.0)
         truth = target["boxes"].float()
-        ious = [paired_box_iou(boxes.float(), truth).double().numpy() for boxes in (shown, refined)]
-        rows.append(np.stack([rotation_error_modulo_half_turns_deg(R, R_gt), rotation_error_deg(R, R_gt),
-                              *ious], -1))
-    table = np.concatenate(rows)  # (objects, 4)
-    return {"objects": len(table), **rotation_summary(table[:, 1], table[:, 0]),
-            "box_iou_displaced": float(table[:, 2].mean()), "box_iou_refined": float(table[:, 3].mean())}
+        ious = [paired_box_iou(boxes.float(), truth).double().numpy()
+                for boxes in (shown, at_shown["boxes"].cpu())]
+        row = [rotation_error_modulo_half_turns_deg(R, R_gt), rotation_error_deg(R, R_gt), *ious]
+        if "site" in at_shown:
+            row += translation_errors(at_shown, target, model.cfg.image_size)
+        rows.append(np.stack(row, -1))
+    table = np.concatenate(rows)  # (objects, 4 or 7)
+    out = {"objects": len(table), **rotation_summary(table[:, 1], table[:, 0]),
+           "box_iou_displaced": float(table[:, 2].mean()), "box_iou_refined": float(table[:, 3].mean())}
+    if table.shape[1] > 4:
+        out.update({name: float(np.median(table[:, 4 + k]))
+                    for k, name in enumerate(("translation_cm", "depth_cm", "centre_px"))})
+    return out
+
+
+def translation_errors(read: dict[str, torch.Tensor], target: dict[str, torch.Tensor],
+                       image_size: tuple[int, int]) -> list[np.ndarray]:
+    """The RoI head's translation read (`boxed_roi` with "site") against the target's objects: per object
+    the error in full and in depth (cm) and the projected centre's (pixels)."""
+    K = target["K"].float()
+    t = site_translation(read["boxes"].cpu().float(), read["site"].cpu().float(), K, image_size)  # (G, 3)
+    t_gt = target["t"].float()
+    centre = project(t[:, None], K)[:, 0] - project(t_gt[:, None], K)[:, 0]  # (G, 2)
+    return [100 * (t - t_gt).norm(dim=-1).double().numpy(), 100 * (t - t_gt)[:, 2].abs().double().numpy(),
+            centre.norm(dim=-1).double().numpy()]
 
 
 def describe(row: dict[str, float | int]) -> str:
@@ -206,7 +242,10 @@ def describe(row: dict[str, float | int]) -> str:
     return (f"rotation {row['rotation_deg_modulo_half_turns']:.1f} deg modulo half turns "
             f"({100 * row['rotation_under_30_deg']:.0f} % under 30), {row['rotation_deg']:.1f} in full "
             f"(half turn right {100 * row['half_turn_right']:.0f} %), box IoU {row['box_iou_displaced']:.2f} "
-            f"-> {row['box_iou_refined']:.2f}, {row['objects']} objects")
+            f"-> {row['box_iou_refined']:.2f}"
+            + (f", translation {row['translation_cm']:.2f} cm (depth {row['depth_cm']:.2f} cm, centre "
+               f"{row['centre_px']:.1f} px)" if "translation_cm" in row else "")
+            + f", {row['objects']} objects")
 
 
 def split_dataset(folders: list[str], model: MOTPose, catalog: ObjectCatalog, stride: int,
@@ -238,6 +277,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "loss for symmetric objects), as model.roi_head trains by default")
     parser.add_argument("--weights", type=float, nargs=4, default=list(defaults.weights),
                         metavar=("BOX", "GIOU", "ROT", "TURN"), help="the RoI losses' weights")
+    parser.add_argument("--translation", action="store_true",
+                        help="add the head's translation reader (model.roi_translation) where the detector "
+                             "has none; a detector's own reader is fitted in any case")
+    parser.add_argument("--translation-weight", type=float, default=defaults.translation_weight,
+                        help="the translation loss's weight (loss.weights.roi_trans)")
     parser.add_argument("--stride", type=int, default=defaults.stride, help="every N-th frame of --data")
     parser.add_argument("--min-visib", type=float, default=defaults.min_visib,
                         help="objects less visible than this are left out")
@@ -249,7 +293,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         cfg = StageConfig(args.steps, args.frames_per_step, args.lr, args.weight_decay, args.box_noise,
-                          args.rotation_loss, tuple(args.weights), args.stride, args.min_visib, args.seed)
+                          args.rotation_loss, tuple(args.weights), args.stride, args.min_visib, args.seed,
+                          args.translation, args.translation_weight)
         cfg.validate()
         summary = fit_stage(args.checkpoint, args.data, args.val, args.out, cfg, args.device,
                             progress=not args.no_progress)
@@ -269,10 +314,12 @@ def fit_stage(checkpoint: str, data: list[str], val: list[str], out: str, cfg: S
     started = time.monotonic()
     device = resolve_device(device_name)
     model, _, extra = load_checkpoint(checkpoint, device)
-    model = with_roi_head(model.float())
+    model = with_roi_head(model.float(), cfg.translation)
+    cfg = dataclasses.replace(cfg, translation=model.cfg.roi_translation)  # a detector's reader is fitted too
     catalog = load_catalog()
     criterion = SetCriterion.from_catalog(catalog, HungarianMatcher(), rotation_half_turns=True,
-                                          roi_rotation=cfg.rotation_loss).to(device)
+                                          roi_rotation=cfg.rotation_loss,
+                                          image_size=model.cfg.image_size).to(device)
     frames = collect_maps(model, split_dataset(data, model, catalog, cfg.stride, cfg.min_visib), device,
                           progress)
     held_out = {folder: collect_maps(model, split_dataset([folder], model, catalog, 1, cfg.min_visib),

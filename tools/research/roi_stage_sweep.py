@@ -75,14 +75,14 @@ def main() -> None:
             for folder in args.val}
     rows = []
     for name, fresh, overrides in variants:
-        cfg = StageConfig(**overrides)
+        cfg = StageConfig(**{**overrides, "translation": model.cfg.roi_translation})  # a reader is fitted
         cfg.validate()
         criterion = SetCriterion.from_catalog(catalog, HungarianMatcher(), rotation_half_turns=True,
-                                              roi_rotation=cfg.rotation_loss)
+                                              roi_rotation=cfg.rotation_loss, image_size=model.cfg.image_size)
         torch.manual_seed(cfg.seed)
         if fresh:
             channels = model.roi_head.box_reader.reduce.in_channels
-            model.roi_head = RoIHead(channels)
+            model.roi_head = RoIHead(channels, model.cfg.roi_translation)
         else:
             model.roi_head.load_state_dict(start)
         log = fit_roi_head(model, frames, criterion, cfg, device)
