@@ -23,7 +23,7 @@ from motpose_core.model.criterion import (
     temporal_consistency_loss,
 )
 from motpose_core.model.matcher import HungarianMatcher
-from motpose_core.model.roi_head import site_targets
+from motpose_core.model.roi_head import centre_targets
 
 
 def _rot_z(angle: float) -> torch.Tensor:
@@ -338,17 +338,17 @@ def test_the_roi_head_losses_compare_its_read_at_the_true_boxes_with_those_objec
     frobenius = SetCriterion.from_catalog(catalog, HungarianMatcher(), num_points=9, roi_rotation="frobenius")
     expected = 4.0 * (1.0 - math.cos(0.7)) / 2
     assert frobenius.roi_losses(read, targets)["loss_roi_rot"].item() == pytest.approx(expected, rel=1e-4)
-    # The translation read: zero where it is the read that gives the true translation at the read's box.
+    # The centre read: zero where it points at the true translation's projection from the read's box.
     K = torch.tensor([[300.0, 0.0, 79.5], [0.0, 300.0, 59.5], [0.0, 0.0, 1.0]])
     t_gt = torch.tensor([[0.05, 0.0, 0.7], [-0.1, 0.05, 0.9]])
     placed = [{**target, "t": t_gt[i:i + 1], "K": K} for i, target in enumerate(targets)]
-    site = site_targets(boxes, t_gt, K.expand(2, 3, 3), (160, 120))
+    centre = centre_targets(boxes, t_gt, K.expand(2, 3, 3), (160, 120))
     sized = SetCriterion.from_catalog(catalog, HungarianMatcher(), num_points=9, image_size=(160, 120))
-    assert sized.roi_losses({**read, "site": site}, placed)["loss_roi_trans"].item() < 1e-5
-    off = sized.roi_losses({**read, "site": site + torch.tensor([0.1, -0.2, 0.3])}, placed)
-    assert off["loss_roi_trans"].item() == pytest.approx(0.6, rel=1e-4)  # L1 0.1 + 0.2 + 0.3 per object
+    assert sized.roi_losses({**read, "centre": centre}, placed)["loss_roi_trans"].item() < 1e-5
+    off = sized.roi_losses({**read, "centre": centre + torch.tensor([0.1, -0.2])}, placed)
+    assert off["loss_roi_trans"].item() == pytest.approx(0.3, rel=1e-4)  # L1 0.1 + 0.2 per object
     with pytest.raises(ValueError, match="needs image_size"):
-        crit.roi_losses({**read, "site": site}, placed)
+        crit.roi_losses({**read, "centre": centre}, placed)
     with pytest.raises(ValueError, match="roi_rotation must be one of"):
         SetCriterion.from_catalog(catalog, HungarianMatcher(), num_points=20, roi_rotation="l1")
     total = SetCriterion.from_catalog(catalog, HungarianMatcher(), LossWeights(roi_rot=3.0), num_points=200)

@@ -850,29 +850,23 @@ def test_roi_head_refines_boxes_and_reads_rotations_that_only_its_losses_train()
             ModelConfig.from_dict(bad)
 
 
-def test_the_site_translation_decodes_a_box_relative_read_and_inverts_its_targets():
-    from motpose_core.model.roi_head import NOMINAL_SIZE_M, site_targets, site_translation
+def test_the_centre_read_places_the_projected_centre_in_box_units_and_inverts_its_targets():
+    from motpose_core.model.roi_head import centre_pixels, centre_targets, centre_translation
 
     K = torch.tensor([[600.0, 0.0, 159.5], [0.0, 580.0, 119.5], [0.0, 0.0, 1.0]])
-    boxes = torch.tensor([[0.25, 0.5, 0.1, 0.2], [0.7, 0.3, 0.3, 0.15]])  # longer sides 48, 96 px (320x240)
-    zero = site_translation(boxes, torch.zeros(2, 3), K, (320, 240))
-    # a zero read: the box centre's ray, at the depth where NOMINAL_SIZE_M fills the longer side
-    depth = 590.0 * NOMINAL_SIZE_M / torch.tensor([48.0, 96.0])
-    assert torch.allclose(zero[:, 2], depth)
-    centre = boxes[:, :2] * torch.tensor([320.0, 240.0]) - 0.5
-    assert torch.allclose(zero[:, 0], depth * (centre[:, 0] - 159.5) / 600.0, atol=1e-6)
-    assert torch.allclose(zero[:, 1], depth * (centre[:, 1] - 119.5) / 580.0, atol=1e-6)
+    boxes = torch.tensor([[0.25, 0.5, 0.1, 0.2], [0.7, 0.3, 0.3, 0.15]])  # 32 x 48 and 96 x 36 px at 320x240
+    assert torch.allclose(centre_pixels(boxes, torch.zeros(2, 2), (320, 240)),
+                          torch.tensor([[79.5, 119.5], [223.5, 71.5]]))  # a zero read: the box centre
+    assert torch.allclose(centre_pixels(boxes, torch.tensor([[0.5, -0.25], [0.0, 1.0]]), (320, 240)),
+                          torch.tensor([[95.5, 107.5], [223.5, 107.5]]))  # half a width right, a height down
     t = torch.tensor([[-0.1, 0.02, 0.8], [0.2, -0.1, 1.5]])
-    read = site_targets(boxes, t, K, (320, 240))
-    assert torch.allclose(site_translation(boxes, read, K, (320, 240)), t, atol=1e-5)
-    # twice as far, the same box: the read's depth term grows by log 2, its centre offset stays
-    far = site_targets(boxes, t * 2.0, K, (320, 240))
-    assert torch.allclose(far[:, :2], read[:, :2], atol=1e-5)
-    assert torch.allclose(far[:, 2] - read[:, 2], torch.full((2,), math.log(2.0)), atol=1e-5)
+    read = centre_targets(boxes, t, K, (320, 240))
+    assert torch.allclose(centre_translation(boxes, read, t[:, 2], K, (320, 240)), t, atol=1e-5)
+    assert torch.allclose(centre_targets(boxes, t * 2.0, K, (320, 240)), read, atol=1e-5)  # the same ray
 
 
 def test_the_roi_head_translation_reader_gives_the_queries_translation_and_trains_on_its_read():
-    from motpose_core.model.roi_head import PACKED, SITE, site_translation, unpack
+    from motpose_core.model.roi_head import CENTRE, PACKED, centre_translation, unpack
 
     cfg = tiny_cfg(roi_head=True, roi_translation=True, reader_box_noise=0.0)
     model = MOTPose(cfg).eval()
@@ -887,17 +881,19 @@ def test_the_roi_head_translation_reader_gives_the_queries_translation_and_train
             other.load_state_dict({k: v for k, v in model.state_dict().items() if not k.startswith(prefix)})
             others[head] = other(images, K)
         read = unpack(model.roi_head(fine, others[False]["pred_boxes"]))  # at the queries' own boxes
-    assert model.roi_head(fine, out["pred_boxes"]).shape == (2, N, PACKED + SITE)
-    decoded = site_translation(read["boxes"], read["site"], K[:, -1, None], (W, H))
+    assert model.roi_head(fine, out["pred_boxes"]).shape == (2, N, PACKED + CENTRE)
+    depth = others[True]["pred_uvz"][..., 2]  # the pose head's depth (as fused)
+    decoded = centre_translation(read["boxes"], read["centre"], depth, K[:, -1, None], (W, H))
     assert torch.allclose(out["pred_t"], decoded, atol=1e-5)
-    assert not torch.allclose(out["pred_t"], others[True]["pred_t"])  # the detector's translation replaced
+    assert torch.allclose(out["pred_t"][..., 2], others[True]["pred_t"][..., 2])  # the same depth ...
+    assert not torch.allclose(out["pred_t"], others[True]["pred_t"])  # ... along the centre read's ray
     for name in ("pred_boxes", "pred_R", "pred_half_turn"):
         assert torch.allclose(out[name], others[True][name], atol=1e-5), name  # the other reads unchanged
     model.train()
     true_boxes = [torch.tensor([[0.4, 0.5, 0.3, 0.2]]), torch.tensor([[0.5, 0.5, 0.5, 0.5]])]
     teacher = model(images, K, boxes=true_boxes)["teacher_roi"]
-    assert teacher["site"].shape == (2, SITE)
-    weighted_sum([teacher["site"]]).backward()
+    assert teacher["centre"].shape == (2, CENTRE)
+    weighted_sum([teacher["centre"]]).backward()
     reader = model.roi_head.translation_reader
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in reader.parameters())
     assert all(p.grad is None or p.grad.abs().sum() == 0 for p in model.roi_head.rotation_reader.parameters())

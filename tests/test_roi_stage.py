@@ -84,7 +84,7 @@ def test_a_detector_fitted_with_the_head_keeps_its_weights_and_reads_its_trainin
     assert cli_main(["fit-roi-head", "--checkpoint", str(out), "--data", train, "--val", train,
                      "--out", str(placed), "--steps", "200", "--frames-per-step", "2", "--box-noise", "0.05",
                      "--translation", "--no-progress"]) == 0
-    assert "translation" in capsys.readouterr().out
+    assert "px off" in capsys.readouterr().out
     model, cfg, _ = load_checkpoint(placed)
     grown = model.state_dict()
     assert cfg.roi_translation and set(grown) - set(after)
@@ -94,8 +94,8 @@ def test_a_detector_fitted_with_the_head_keeps_its_weights_and_reads_its_trainin
     first, last = summary["losses"][0], summary["losses"][-1]
     assert last["loss_roi_trans"] < 0.7 * first["loss_roi_trans"]
     scored = {name: summary["val"][name][train] for name in ("before", "after")}
-    assert scored["after"]["translation_cm"] < scored["before"]["translation_cm"]
     assert scored["after"]["centre_px"] < scored["before"]["centre_px"]
+    assert scored["after"]["box_centre_px"] == scored["before"]["box_centre_px"]  # the same displaced boxes
 
 
 def test_with_roi_head_adds_a_fresh_head_only_where_there_is_none(detector):

@@ -107,10 +107,10 @@ class ModelConfig:
     # with roi_head (training only): the RoI head reads a detached map, so its losses train the head
     # but not the trunk (as a probe reads a frozen trunk); the trunk learns from the other losses
     roi_head_detach: bool = False
-    # with roi_head: a third reader of the RoI head reads each object's translation at the refined box
-    # as CDPN's scale-invariant translation (centre offset in box units, depth relative to the box's
-    # size; model.roi_head.site_translation), trained by loss.weights.roi_trans; at inference it
-    # is the queries' translation
+    # with roi_head: a third reader of the RoI head reads where each object's centre projects, as an
+    # offset in units of the refined box (model.roi_head.centre_translation), trained by
+    # loss.weights.roi_trans; at inference the queries' translation is that pixel's ray at the pose
+    # head's depth
     roi_translation: bool = False
     # convergence aid (not in the paper): a dense head (model.dense_head) on the backbone map of this
     # stride, trained per pixel to the class and normalised object coordinates (criterion dense_cls /

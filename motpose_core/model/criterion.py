@@ -50,7 +50,7 @@ from torch import nn
 from motpose_core.geometry import HALF_TURNS, ibb_edges
 from motpose_core.model.geometry import CROSS_RATIO_SQ, cell_centres, cross_ratio_sq
 from motpose_core.model.matcher import HungarianMatcher, box_cxcywh_to_xyxy, generalized_box_iou
-from motpose_core.model.roi_head import site_targets
+from motpose_core.model.roi_head import centre_targets
 
 LOGGED_METRICS = ("class_error",)  # returned with the loss terms, not part of the total
 
@@ -86,7 +86,7 @@ class LossWeights:
     roi_giou: float = 0.0  # not in the paper: the RoI head's refined box 1 - GIoU
     roi_rot: float = 0.0  # not in the paper: the RoI head's rotation PLoss to the nearest half turn / SLoss
     roi_half_turn: float = 0.0  # not in the paper: cross-entropy of the RoI head's half-turn logits
-    roi_trans: float = 0.0  # not in the paper: L1 of the RoI head's SITE translation read (roi_translation)
+    roi_trans: float = 0.0  # not in the paper: L1 of the RoI head's centre read (roi_translation)
 
     def per_term(self) -> dict[str, float]:
         """Weight of each loss key the criterion returns (both pose parts share the pose weight)."""
@@ -322,9 +322,9 @@ class SetCriterion(nn.Module):
         targets' order; with "copies" c, each image's boxes c times over) against those objects:
         refined box L1 and 1 - GIoU, rotation PLoss to the nearest half turn (ShapeMatch-loss for
         symmetric objects; with roi_rotation "frobenius" `half_turn_frobenius`) and the half-turn
-        cross-entropy (`half_turn_loss`), and with a "site" read (roi_translation) its L1 to the read
-        that gives the true translation at the refined box (`roi_head.site_targets`), each summed over
-        the reads / (number of objects x c)."""
+        cross-entropy (`half_turn_loss`), and with a "centre" read (roi_translation) its L1 to the read
+        of the true translation's projection at the refined box (`roi_head.centre_targets`), each summed
+        over the reads / (number of objects x c)."""
         device, copies = roi["boxes"].device, int(roi.get("copies", 1))
 
         def cat(key: str) -> torch.Tensor:
@@ -344,14 +344,14 @@ class SetCriterion(nn.Module):
         losses = {"loss_roi_bbox": box["loss_bbox"], "loss_roi_giou": box["loss_giou"],
                   "loss_roi_rot": rotation.sum() / num,
                   "loss_roi_half_turn": self.half_turn_loss(roi["half_turn"], R, labels, R_gt, num)}
-        if "site" in roi:
+        if "centre" in roi:
             if self.image_size is None:
                 raise ValueError("criterion: the RoI head's translation loss needs image_size (the size the "
                                  "targets' K refer to)")
             K = torch.cat([t["K"].expand(len(t["labels"]) * copies, 3, 3) for t in targets])
             K = K.to(device).float()  # (reads, 3, 3)
-            goal = site_targets(roi["boxes"].detach().float(), cat("t").float(), K, self.image_size)
-            losses["loss_roi_trans"] = (roi["site"].float() - goal).abs().sum() / num
+            goal = centre_targets(roi["boxes"].detach().float(), cat("t").float(), K, self.image_size)
+            losses["loss_roi_trans"] = (roi["centre"].float() - goal).abs().sum() / num
         return losses
 
     def layer_losses(self, outputs: dict, targets: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:

@@ -44,7 +44,8 @@ pred_half_turn (B, N, 4) holds the logits of which half turn of pred_R about the
 (`HALF_TURNS`, the identity first) is the object's, read from the fused embeddings; pred_R stays
 the regressed rotation and `postprocess.turned_rotations` turns it. With `roi_head` the RoI head's
 read inside each query's box gives pred_boxes, pred_rot6d, pred_R and pred_half_turn out of training
-mode, and with `roi_translation` also pred_t (`roi_head.site_translation`); in training mode, with
+mode, and with `roi_translation` also pred_t (`roi_head.centre_translation`: its centre read at the
+pose head's depth); in training mode, with
 `forward(..., boxes=)`, teacher_roi holds its read at the true boxes for the criterion's roi losses.
 """
 
@@ -63,7 +64,7 @@ from motpose_core.model.position_encoding import PositionEmbeddingSine, relative
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.query_selection import QuerySelection
 from motpose_core.model.roi import RoIFeatures, displaced_boxes
-from motpose_core.model.roi_head import RoIHead, site_translation, unpack
+from motpose_core.model.roi_head import RoIHead, centre_translation, unpack
 from motpose_core.model.temporal import TEFM, TOFM
 from motpose_core.model.transformer import Transformer
 from motpose_core.torchfile import read_torch_file
@@ -317,9 +318,10 @@ class MOTPose(nn.Module):
             read_out = unpack(self.roi_head(roi_map, out["pred_boxes"]))
             out.update(pred_boxes=read_out["boxes"], pred_rot6d=read_out["rot6d"], pred_R=read_out["R"],
                        pred_half_turn=read_out["half_turn"])
-            if "site" in read_out:
-                out["pred_t"] = site_translation(read_out["boxes"], read_out["site"], K[:, None],
-                                                 self.cfg.image_size)
+            if "centre" in read_out:  # its centre at the pose head's depth
+                depth = out["pred_uvz"][..., 2]  # (B, N)
+                out["pred_t"] = centre_translation(read_out["boxes"], read_out["centre"], depth, K[:, None],
+                                                   self.cfg.image_size)
         if with_state:
             own_state = (("embeddings", emb), ("keypoints", own_kp), ("pose", own_pose))
             out["frame_state"] = {key: value for key, value in own_state if value is not None}

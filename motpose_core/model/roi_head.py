@@ -14,12 +14,12 @@ into a 6-D rotation and 4 half-turn logits (which of the rotation's half turns a
 the map, the S x S grid of `motpose_core.model.roi` inside the box, three 3 x 3 convolutions (the
 last of stride 2) and an MLP. Their last layers start at zero: the given box, the identity rotation.
 
-With `translation` (`model.roi_translation`) a third reader, at the refined box, reads the object's
-translation as CDPN / GDR-Net's scale-invariant translation (SITE): the projected centre as an offset
-in units of the box's sides, the depth as the log of its ratio to the depth at which an object
-`NOMINAL_SIZE_M` across would fill the box's longer side (`site_translation`). Each term is free of the
-object's distance and of the camera, which the detector's translation (from the keypoints' centroid
-and a depth regressed from their 64 values) is not.
+With `translation` (`model.roi_translation`) a third reader, at the refined box, reads where the
+object's centre projects, as an offset in units of the box's sides (the centre part of CDPN / GDR-Net's
+scale-invariant translation): the translation is that pixel's ray at the detector's depth
+(`centre_translation`). The depth stays the pose head's (fused over time by TOFM2): read from the
+patch as CDPN does, relative to the box's size, it was 3-4 times worse (8-10 cm against 2-3), since a
+box here bounds the visible part only, which the keypoints that give the detector's depth do not.
 
 The model trains it on the true boxes of the supervised frame displaced as a detector's would be
 (`reader_box_noise`), by its own losses (criterion roi_bbox, roi_giou, roi_rot, roi_half_turn,
@@ -41,11 +41,9 @@ CONV_CHANNELS = 64  # the first two convolutions' width; the last doubles it
 HIDDEN = 256  # the MLPs' width
 MAX_LOG_SCALE = 2.0  # a refined side is at most e^2 times the given one (or 1 / e^2)
 # the packed output per box: refined box (4), 6-D rotation (6), half-turn logits (4); with the
-# translation reader 3 more: the SITE read (centre offset in box units (2), log depth ratio (1))
+# translation reader 2 more: the projected centre's offset from the box centre in units of its sides
 PACKED = 4 + 6 + len(HALF_TURNS)
-SITE = 3
-NOMINAL_SIZE_M = 0.1  # a zero depth read: an object this large (metres) fills the box's longer side
-MAX_LOG_DEPTH = 3.0  # the depth is at most e^3 times that (or 1 / e^3)
+CENTRE = 2
 
 
 def conv_reader(channels: int) -> nn.Sequential:
@@ -78,41 +76,37 @@ def refine_boxes(boxes: torch.Tensor, deltas: torch.Tensor) -> torch.Tensor:
     return torch.cat([boxes[..., :2] + boxes[..., 2:] * deltas[..., :2], boxes[..., 2:] * scale], dim=-1)
 
 
-def site_translation(boxes: torch.Tensor, site: torch.Tensor, K: torch.Tensor,
-                     image_size: tuple[int, int]) -> torch.Tensor:
-    """Boxes (..., 4) cxcywh normalised (those the translation reader read at), its SITE read (..., 3)
-    and K (..., 3, 3) at image_size (W, H) -> camera translations (..., 3), metres: the projected
-    centre at the box centre + site[:2] x the box's sides, the depth exp(site[2]) (clamped to
-    +-MAX_LOG_DEPTH) times f NOMINAL_SIZE_M / (the box's longer side in pixels)."""
-    scale = boxes.new_tensor(image_size)  # (2,) W, H
-    uv = (boxes[..., :2] + boxes[..., 2:] * site[..., :2]) * scale - 0.5  # (..., 2) pixels
-    side = (boxes[..., 2:] * scale).amax(dim=-1).clamp(min=1.0)  # (...) pixels
-    ratio = site[..., 2].clamp(-MAX_LOG_DEPTH, MAX_LOG_DEPTH).exp()
-    z = geometry.mean_focal(K) * NOMINAL_SIZE_M / side * ratio
-    return geometry.backproject(uv, z, K)
+def centre_pixels(boxes: torch.Tensor, centre: torch.Tensor, image_size: tuple[int, int]) -> torch.Tensor:
+    """Boxes (..., 4) cxcywh normalised (those the translation reader read at) and its read (..., 2)
+    -> the projected centre (..., 2) in pixels of image_size (W, H): the box centre + the read x
+    the box's sides (normalised = (pixel + 0.5) / size, as `heads.decode_pose`)."""
+    return (boxes[..., :2] + boxes[..., 2:] * centre) * boxes.new_tensor(image_size) - 0.5
 
 
-def site_targets(boxes: torch.Tensor, t: torch.Tensor, K: torch.Tensor,
-                 image_size: tuple[int, int]) -> torch.Tensor:
-    """The SITE read (..., 3) that `site_translation` turns into the translations t (..., 3) at the
-    boxes (..., 4) with K (..., 3, 3) (before its depth clamp)."""
-    scale = boxes.new_tensor(image_size)
-    centre = (geometry.project(t[..., None, :], K)[..., 0, :] + 0.5) / scale  # (..., 2) normalised
-    offsets = (centre - boxes[..., :2]) / boxes[..., 2:].clamp(min=1e-6)
-    side = (boxes[..., 2:] * scale).amax(dim=-1).clamp(min=1.0)
-    log_ratio = torch.log(t[..., 2].clamp(min=1e-3) * side / (geometry.mean_focal(K) * NOMINAL_SIZE_M))
-    return torch.cat([offsets, log_ratio[..., None]], dim=-1)
+def centre_translation(boxes: torch.Tensor, centre: torch.Tensor, z: torch.Tensor, K: torch.Tensor,
+                       image_size: tuple[int, int]) -> torch.Tensor:
+    """The translation (..., 3), metres, whose projection is `centre_pixels` of the read, at depth z
+    (...) with K (..., 3, 3)."""
+    return geometry.backproject(centre_pixels(boxes, centre, image_size), z, K)
+
+
+def centre_targets(boxes: torch.Tensor, t: torch.Tensor, K: torch.Tensor,
+                   image_size: tuple[int, int]) -> torch.Tensor:
+    """The read (..., 2) at the boxes (..., 4) whose `centre_pixels` is the projection of the
+    translations t (..., 3) with K (..., 3, 3)."""
+    centre = (geometry.project(t[..., None, :], K)[..., 0, :] + 0.5) / boxes.new_tensor(image_size)
+    return (centre - boxes[..., :2]) / boxes[..., 2:].clamp(min=1e-6)
 
 
 class RoIHead(nn.Module):
-    """RoI map (M, C, h8, w8) + boxes (M, G, 4) -> packed (M, G, PACKED (+ SITE)) (`unpack`): the
-    refined box, the 6-D rotation read at it and the half-turn logits (and the SITE read)."""
+    """RoI map (M, C, h8, w8) + boxes (M, G, 4) -> packed (M, G, PACKED (+ CENTRE)) (`unpack`): the
+    refined box, the 6-D rotation read at it and the half-turn logits (and the centre read)."""
 
     def __init__(self, in_channels: int, translation: bool = False) -> None:
         super().__init__()
         self.box_reader = PatchReader(in_channels, 4)
         self.rotation_reader = PatchReader(in_channels, 6 + len(HALF_TURNS))
-        self.translation_reader = PatchReader(in_channels, SITE) if translation else None
+        self.translation_reader = PatchReader(in_channels, CENTRE) if translation else None
         self.register_buffer("rot6d_offset", torch.tensor(geometry.IDENTITY_6D), persistent=False)
 
     def forward(self, fine: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
@@ -121,16 +115,16 @@ class RoIHead(nn.Module):
         read = self.rotation_reader(fine, refined.detach()).float()  # (M, G, 10)
         parts = [refined, read[..., :6] + self.rot6d_offset, read[..., 6:]]
         if self.translation_reader is not None:
-            parts.append(self.translation_reader(fine, refined.detach()).float())  # (M, G, 3)
+            parts.append(self.translation_reader(fine, refined.detach()).float())  # (M, G, 2)
         return torch.cat(parts, dim=-1)
 
 
 def unpack(packed: torch.Tensor) -> dict[str, torch.Tensor]:
-    """(..., PACKED (+ SITE)) -> "boxes" (..., 4), "rot6d" (..., 6), "R" (..., 3, 3), "half_turn"
-    (..., 4) (and "site" (..., 3))."""
+    """(..., PACKED (+ CENTRE)) -> "boxes" (..., 4), "rot6d" (..., 6), "R" (..., 3, 3), "half_turn"
+    (..., 4) (and "centre" (..., 2))."""
     rot6d = packed[..., 4:10]
     out = {"boxes": packed[..., :4], "rot6d": rot6d, "R": geometry.rot6d_to_matrix(rot6d),
            "half_turn": packed[..., 10:PACKED]}
-    if packed.shape[-1] == PACKED + SITE:
-        out["site"] = packed[..., PACKED:]
+    if packed.shape[-1] == PACKED + CENTRE:
+        out["centre"] = packed[..., PACKED:]
     return out

@@ -57,7 +57,7 @@ from motpose_core.model.matcher import HungarianMatcher, paired_box_iou
 from motpose_core.model.motpose import MOTPose
 from motpose_core.model.postprocess import turned_rotations
 from motpose_core.model.roi import displaced_boxes
-from motpose_core.model.roi_head import site_translation
+from motpose_core.model.roi_head import centre_pixels
 from motpose_core.train.config import ConfigError
 
 LOSS_KEYS = ("loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn")
@@ -197,8 +197,8 @@ def score_roi_head(model: MOTPose, frames: FrameMaps, box_noise: float, device: 
     """The head's read at every true box of `frames`: median rotation error modulo half turns and in
     full (turned by its most likely half turn), the fraction under 30 deg modulo half turns, the half
     turn right, and the mean IoU of boxes displaced by `box_noise` before and after its refinement;
-    with a translation reader, the median error of its translation read at those displaced boxes (in
-    full, in depth, and of the projected centre in pixels)."""
+    with a translation reader, the median distance in pixels of its centre read at those displaced
+    boxes from the projected centre (and that of the displaced boxes' own centres)."""
     model.eval()
     generator = torch.Generator().manual_seed(seed)
     rows = []
@@ -213,28 +213,25 @@ def score_roi_head(model: MOTPose, frames: FrameMaps, box_noise: float, device: 
         ious = [paired_box_iou(boxes.float(), truth).double().numpy()
                 for boxes in (shown, at_shown["boxes"].cpu())]
         row = [rotation_error_modulo_half_turns_deg(R, R_gt), rotation_error_deg(R, R_gt), *ious]
-        if "site" in at_shown:
-            row += translation_errors(at_shown, target, model.cfg.image_size)
+        if "centre" in at_shown:
+            row += centre_errors(at_shown, shown, target, model.cfg.image_size)
         rows.append(np.stack(row, -1))
-    table = np.concatenate(rows)  # (objects, 4 or 7)
+    table = np.concatenate(rows)  # (objects, 4 or 6)
     out = {"objects": len(table), **rotation_summary(table[:, 1], table[:, 0]),
            "box_iou_displaced": float(table[:, 2].mean()), "box_iou_refined": float(table[:, 3].mean())}
     if table.shape[1] > 4:
-        out.update({name: float(np.median(table[:, 4 + k]))
-                    for k, name in enumerate(("translation_cm", "depth_cm", "centre_px"))})
+        out.update(centre_px=float(np.median(table[:, 4])), box_centre_px=float(np.median(table[:, 5])))
     return out
 
 
-def translation_errors(read: dict[str, torch.Tensor], target: dict[str, torch.Tensor],
-                       image_size: tuple[int, int]) -> list[np.ndarray]:
-    """The RoI head's translation read (`boxed_roi` with "site") against the target's objects: per object
-    the error in full and in depth (cm) and the projected centre's (pixels)."""
-    K = target["K"].float()
-    t = site_translation(read["boxes"].cpu().float(), read["site"].cpu().float(), K, image_size)  # (G, 3)
-    t_gt = target["t"].float()
-    centre = project(t[:, None], K)[:, 0] - project(t_gt[:, None], K)[:, 0]  # (G, 2)
-    return [100 * (t - t_gt).norm(dim=-1).double().numpy(), 100 * (t - t_gt)[:, 2].abs().double().numpy(),
-            centre.norm(dim=-1).double().numpy()]
+def centre_errors(read: dict[str, torch.Tensor], shown: torch.Tensor, target: dict[str, torch.Tensor],
+                  image_size: tuple[int, int]) -> list[np.ndarray]:
+    """Per object, the distance in pixels from the projection of its true translation of the RoI head's
+    centre read (`boxed_roi` with "centre", at the boxes `shown` (G, 4)) and of the centre of `shown`."""
+    truth = project(target["t"].float()[:, None], target["K"].float())[:, 0]  # (G, 2) pixels
+    read_px = centre_pixels(read["boxes"].cpu().float(), read["centre"].cpu().float(), image_size)
+    box_px = centre_pixels(shown.float(), torch.zeros(len(shown), 2), image_size)
+    return [(px - truth).norm(dim=-1).double().numpy() for px in (read_px, box_px)]
 
 
 def describe(row: dict[str, float | int]) -> str:
@@ -243,8 +240,8 @@ def describe(row: dict[str, float | int]) -> str:
             f"({100 * row['rotation_under_30_deg']:.0f} % under 30), {row['rotation_deg']:.1f} in full "
             f"(half turn right {100 * row['half_turn_right']:.0f} %), box IoU {row['box_iou_displaced']:.2f} "
             f"-> {row['box_iou_refined']:.2f}"
-            + (f", translation {row['translation_cm']:.2f} cm (depth {row['depth_cm']:.2f} cm, centre "
-               f"{row['centre_px']:.1f} px)" if "translation_cm" in row else "")
+            + (f", centre {row['centre_px']:.1f} px off (the box's {row['box_centre_px']:.1f})"
+               if "centre_px" in row else "")
             + f", {row['objects']} objects")
 
 
