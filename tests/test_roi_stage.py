@@ -145,3 +145,19 @@ def test_a_diverging_fit_is_reported_without_a_traceback(generated, detector, tm
                    "--no-progress"])
     assert rc == 2 and "the loss is not finite at step" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_the_fit_is_seeded_and_the_translation_reader_leaves_the_other_reads_as_they_were(
+        generated, detector, tmp_path):
+    train = str(generated / "train_pick3")
+    heads = {}
+    for name, extra in (("plain", []), ("placed", ["--translation"]), ("again", [])):
+        out = tmp_path / f"{name}.pt"
+        torch.rand(7 if name == "again" else 1)  # the global generator elsewhere: no matter
+        assert cli_main(["fit-roi-head", "--checkpoint", str(detector), "--data", train, "--out", str(out),
+                         "--steps", "30", "--frames-per-step", "2", "--no-progress", *extra]) == 0
+        heads[name] = load_checkpoint(out)[0].roi_head.state_dict()
+    shared = [k for k in heads["plain"] if not k.startswith("translation_reader.")]
+    assert set(heads["placed"]) - set(shared) and len(shared) == len(heads["plain"])
+    for name in ("placed", "again"):
+        assert all(torch.equal(heads[name][k], heads["plain"][k]) for k in shared), name

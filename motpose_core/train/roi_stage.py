@@ -166,6 +166,7 @@ def fit_roi_head(model: MOTPose, frames: FrameMaps, criterion: SetCriterion, cfg
     head = model.roi_head.train().requires_grad_(True)
     optimizer = torch.optim.AdamW(head.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     generator = torch.Generator().manual_seed(cfg.seed)
+    torch.manual_seed(cfg.seed)  # the boxes' displacement (boxed_roi): the same fit whatever ran before
     count = len(frames.targets)
     weights = cfg.loss_weights()
     log, window = [], []
@@ -282,7 +283,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stride", type=int, default=defaults.stride, help="every N-th frame of --data")
     parser.add_argument("--min-visib", type=float, default=defaults.min_visib,
                         help="objects less visible than this are left out")
-    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--seed", type=int, default=defaults.seed,
+                        help="seeds a fresh head's weights, the frames drawn and the boxes' displacement")
     parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -311,6 +313,7 @@ def fit_stage(checkpoint: str, data: list[str], val: list[str], out: str, cfg: S
     started = time.monotonic()
     device = resolve_device(device_name)
     model, _, extra = load_checkpoint(checkpoint, device)
+    torch.manual_seed(cfg.seed)  # a fresh head's weights: the same whatever ran before
     model = with_roi_head(model.float(), cfg.translation)
     cfg = dataclasses.replace(cfg, translation=model.cfg.roi_translation)  # a detector's reader is fitted too
     catalog = load_catalog()
