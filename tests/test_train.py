@@ -245,24 +245,33 @@ def test_the_teacher_forced_reader_trains_on_its_own_loss(tmp_path):
     assert any(not torch.equal(start[k], moved[k]) for k in start if k.startswith("keypoint_reader.mlp"))
 
 
-def test_the_roi_head_trains_on_its_own_losses(tmp_path):
-    weights = {"roi_bbox": 5.0, "roi_giou": 2.0, "roi_rot": 100.0, "roi_half_turn": 1.0, "roi_trans": 1.0}
-    model = {"roi_features": True, "roi_head": True, "roi_translation": True, "reader_box_noise": 0.0}
+@pytest.mark.parametrize("translation", [False, True])
+def test_the_roi_head_trains_on_its_own_losses(tmp_path, translation):
+    weights = {"roi_bbox": 5.0, "roi_giou": 2.0, "roi_rot": 100.0, "roi_half_turn": 1.0}
+    model = {"roi_features": True, "roi_head": True, "reader_box_noise": 0.0}
+    if translation:
+        weights["roi_trans"], model["roi_translation"] = 1.0, True
     cfg = train_config_from_dict(tiny_config(tmp_path, model=model, log_every=1,
                                              optim={"epochs": 8, "lr_pose": 1e-3}, loss={"weights": weights}))
     trainer = Trainer(cfg, (ToyWindows(4, 2, seed=1), ToyWindows(2, 2, seed=2)), progress=False,
                       collate_fn=collate_toy)
     assert {id(p) for p in trainer.model.roi_head.parameters()} <= {
         id(p) for g in trainer.optimizer.param_groups if g["lr"] == 1e-3 for p in g["params"]}
+    last_layer = trainer.model.roi_head.rotation_reader.mlp.layers[-1].weight
+    if translation:  # its zero last layer moves: the centre read trains (its fall: tests/test_roi_stage.py)
+        last_layer = trainer.model.roi_head.translation_reader.mlp.layers[-1].weight
+    assert not last_layer.any()
     trainer.fit()
+    assert last_layer.abs().sum() > 0
     records = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     steps = [r for r in records if r["type"] == "step"]
-    for key in ("loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn", "loss_roi_trans"):
+    keys = ["loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn"]
+    for key in keys + (["loss_roi_trans"] if translation else []):
         values = [r[key] for r in steps]
         assert len(values) == 16 and all(math.isfinite(v) for v in values), key
-    for key in ("loss_roi_rot", "loss_roi_trans"):
-        values = [r[key] for r in steps]
-        assert sum(values[-2:]) < 0.7 * sum(values[:2]), key  # the same 4 windows in the first and last epoch
+    assert translation or "loss_roi_trans" not in steps[0]
+    rotation = [r["loss_roi_rot"] for r in steps]
+    assert sum(rotation[-2:]) < 0.7 * sum(rotation[:2])  # the same 4 windows in the first and the last epoch
     epochs = [r for r in records if r["type"] == "epoch"]  # validated in eval mode: the RoI head's boxes
     assert len(epochs) == 8 and all(math.isfinite(r["val"]["loss_bbox"]) for r in epochs)
 
