@@ -50,7 +50,7 @@ def test_a_detector_fitted_with_the_head_keeps_its_weights_and_reads_its_trainin
     train = str(generated / "train_pick3")
     rc = cli_main(["fit-roi-head", "--checkpoint", str(detector), "--data", train, "--val", train,
                    "--out", str(out), "--steps", "200", "--frames-per-step", "2", "--box-noise", "0.05",
-                   "--no-progress"])
+                   "--no-translation", "--no-progress"])
     assert rc == 0
     printed = capsys.readouterr().out
     assert "before" in printed and "after" in printed and f"wrote {out}" in printed
@@ -79,11 +79,11 @@ def test_a_detector_fitted_with_the_head_keeps_its_weights_and_reads_its_trainin
     capsys.readouterr()
     continued = load_checkpoint(again)[0].state_dict()
     assert all(torch.allclose(after[k], continued[k], atol=1e-6) for k in after)
-    # --translation on that detector: a fresh translation reader beside the fitted head, which it keeps.
+    # By default (--translation) a fresh translation reader beside the fitted head, which it keeps.
     placed = tmp_path / "placed.pt"
     assert cli_main(["fit-roi-head", "--checkpoint", str(out), "--data", train, "--val", train,
                      "--out", str(placed), "--steps", "200", "--frames-per-step", "2", "--box-noise", "0.05",
-                     "--translation", "--no-progress"]) == 0
+                     "--no-progress"]) == 0
     assert "px off" in capsys.readouterr().out
     model, cfg, _ = load_checkpoint(placed)
     grown = model.state_dict()
@@ -151,7 +151,7 @@ def test_the_fit_is_seeded_and_the_translation_reader_leaves_the_other_reads_as_
         generated, detector, tmp_path):
     train = str(generated / "train_pick3")
     heads = {}
-    for name, extra in (("plain", []), ("placed", ["--translation"]), ("again", [])):
+    for name, extra in (("plain", ["--no-translation"]), ("placed", []), ("again", ["--no-translation"])):
         out = tmp_path / f"{name}.pt"
         torch.rand(7 if name == "again" else 1)  # the global generator elsewhere: no matter
         assert cli_main(["fit-roi-head", "--checkpoint", str(detector), "--data", train, "--out", str(out),

@@ -12,15 +12,17 @@ fixed backbone:
 2. the RoI head alone is fitted on them: each step reads the true boxes of `--frames-per-step`
    random frames, each box displaced anew as a detector's (`--box-noise`), with the training
    criterion's RoI losses (`SetCriterion.roi_losses`: refined box L1 and GIoU, the rotation's
-   distance to the nearest half turn of the truth (`--rotation-loss`), half-turn cross-entropy),
-   AdamW with cosine decay;
+   distance to the nearest half turn of the truth (`--rotation-loss`), half-turn cross-entropy, and
+   the L1 of the reader of the projected centre, `model.roi_translation`, which `--translation`, the
+   default, adds), AdamW with cosine decay, seeded (`--seed`);
 3. the detector with the fitted head is written as a new checkpoint: everything but `roi_head.*` is
-   the input checkpoint's, and the config gains `roi_head: true`. A checkpoint without the head gets
-   a fresh one; one with it continues from its head.
+   the input checkpoint's, and the config gains `roi_head: true` (and `roi_translation: true`). A
+   checkpoint without the head (or the reader) gets a fresh one; one with it continues from its head.
 
 With `--val` split folders, the head's read at their true boxes is scored before and after
 (rotation error modulo half turns and in full, the half turn right, the refined boxes' IoU at boxes
-displaced as in training), printed and written to the JSON beside the checkpoint.
+displaced as in training, the centre read's distance from the projected centre in pixels), printed and
+written to the JSON beside the checkpoint.
 
     motpose fit-roi-head --checkpoint runs/synpick_lite/best.pt --data data/synpick_lite_faces/train_pick3 \\
         --val data/synpick_lite_faces_test/test_pick3 --out runs/synpick_lite/best_roi.pt
@@ -61,7 +63,7 @@ from motpose_core.model.roi_head import centre_pixels
 from motpose_core.train.config import ConfigError
 
 LOSS_KEYS = ("loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn")
-TRANSLATION_KEY = "loss_roi_trans"  # with --translation (the head's translation reader)
+TRANSLATION_KEY = "loss_roi_trans"  # with the head's translation reader (--translation, the default)
 # the RoI losses' weights with the Frobenius rotation loss, the stage's best in its sweep
 # (docs/EXPERIMENTS.md, 2026-12-24 (2)); with ploss the detector A/B's were 5, 2, 100, 1
 DEFAULT_WEIGHTS = (5.0, 2.0, 1.0, 1.0)
@@ -81,7 +83,7 @@ class StageConfig:
     stride: int = 1
     min_visib: float = PAPER_MIN_VISIB
     seed: int = 0
-    translation: bool = False
+    translation: bool = True
     translation_weight: float = 1.0
 
     def validate(self) -> None:
@@ -275,9 +277,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "loss for symmetric objects), as model.roi_head trains by default")
     parser.add_argument("--weights", type=float, nargs=4, default=list(defaults.weights),
                         metavar=("BOX", "GIOU", "ROT", "TURN"), help="the RoI losses' weights")
-    parser.add_argument("--translation", action="store_true",
-                        help="add the head's translation reader (model.roi_translation) where the detector "
-                             "has none; a detector's own reader is fitted in any case")
+    parser.add_argument("--translation", action=argparse.BooleanOptionalAction, default=defaults.translation,
+                        help="add the head's reader of the projected centre (model.roi_translation) where "
+                             "the detector has none (the default: +3.6 ADD(-S) AUC in docs/EXPERIMENTS.md, "
+                             "2026-12-24 (3)); a detector's own reader is fitted in any case")
     parser.add_argument("--translation-weight", type=float, default=defaults.translation_weight,
                         help="the translation loss's weight (loss.weights.roi_trans)")
     parser.add_argument("--stride", type=int, default=defaults.stride, help="every N-th frame of --data")
