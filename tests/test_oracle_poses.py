@@ -38,6 +38,8 @@ def test_each_variant_puts_its_part_right_from_the_nearest_true_object_of_the_cl
     assert np.array_equal(fixed["R_gt"][0].R, R2) and np.array_equal(fixed["R_gt"][0].t, near_second.t)
     assert np.array_equal(fixed["t_gt"][0].t, [0.3, 0.0, 1.0])
     assert np.array_equal(fixed["t_gt"][0].R, near_second.R)
+    ray = fixed["depth_gt"][0].t  # the prediction's own ray, at the true depth
+    assert ray[2] == pytest.approx(1.0) and ray[:2] == pytest.approx(near_second.t[:2] / 1.02)
     turned = fixed["half_turn"][0].R  # the half turn undone, the 0.2 rad about z left
     assert rotation_error_deg(turned[None], R2[None])[0] == pytest.approx(np.degrees(0.2))
     for name in oracle_poses.VARIANTS:

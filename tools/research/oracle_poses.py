@@ -6,6 +6,7 @@ translation is nearest its own (none: it is left as it is, a false positive stay
 per part, each written as `<out>_<variant>.csv`:
 - `R_gt`: the true rotation (what the translation, the detections and their classes allow);
 - `t_gt`: the true translation (what the rotation allows);
+- `depth_gt`: the translation moved along its own ray to the true depth (what the depth costs);
 - `half_turn`: the predicted rotation turned by the half turn about a model axis (`HALF_TURNS`) that
   takes it nearest the truth (what a right half turn would give).
 `motpose evaluate --results <out>_<variant>.csv --data SPLIT --skip-first T-1` scores each; the
@@ -44,6 +45,7 @@ def nearest_turn(R: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
 VARIANTS: dict[str, Fix] = {
     "R_gt": lambda p, o: (o.R, p.t),
     "t_gt": lambda p, o: (p.R, o.t),
+    "depth_gt": lambda p, o: (p.R, p.t * (o.t[2] / p.t[2])),
     "half_turn": lambda p, o: (nearest_turn(p.R, o.R), p.t),
 }
 
