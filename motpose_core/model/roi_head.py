@@ -19,7 +19,9 @@ object's centre projects, as an offset in units of the box's sides (the centre p
 scale-invariant translation): the translation is that pixel's ray at the detector's depth
 (`centre_translation`). The depth stays the pose head's (fused over time by TOFM2): read from the
 patch as CDPN does, relative to the box's size, it was 3-4 times worse (8-10 cm against 2-3), since a
-box here bounds the visible part only, which the keypoints that give the detector's depth do not.
+box here bounds the visible part only. The pose head's depth is itself no better than a constant at
+the bin's distance, while a reader of the patch trained by the L1 of the log depth read it 2-4 times
+better (docs/EXPERIMENTS.md, 2026-12-24 (3)): the next output this reader should get.
 
 The model trains it on the true boxes of the supervised frame displaced as a detector's would be
 (`reader_box_noise`), by its own losses (criterion roi_bbox, roi_giou, roi_rot, roi_half_turn,

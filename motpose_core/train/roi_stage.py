@@ -127,7 +127,7 @@ def with_roi_head(model: MOTPose, translation: bool = False) -> MOTPose:
     """`model` if it has the RoI head (and, with `translation`, its translation reader), else the same
     detector with a fresh head or reader (every other weight copied, in the same mode; new readers'
     last layers are zero: the query's box, no rotation, the centre of the box)."""
-    if model.roi_head is not None and (model.roi_head.translation_reader is not None or not translation):
+    if model.cfg.roi_head and (model.cfg.roi_translation or not translation):
         return model
     cfg = dataclasses.replace(model.cfg, roi_head=True,
                               roi_translation=translation or model.cfg.roi_translation)
