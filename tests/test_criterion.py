@@ -349,6 +349,14 @@ def test_the_roi_head_losses_compare_its_read_at_the_true_boxes_with_those_objec
     assert off["loss_roi_trans"].item() == pytest.approx(0.3, rel=1e-4)  # L1 0.1 + 0.2 per object
     with pytest.raises(ValueError, match="needs image_size"):
         crit.roi_losses({**read, "centre": centre}, placed)
+    # The depth read: the L1 of the log depth (a relative error), summed over the reads / objects.
+    depth = t_gt[:, 2] * torch.tensor([1.1, 0.8])
+    deep = sized.roi_losses({**read, "centre": centre, "log_depth": depth.log(), "depth": depth}, placed)
+    expected = (math.log(1.1) + abs(math.log(0.8))) / 2
+    assert deep["loss_roi_depth"].item() == pytest.approx(expected, rel=1e-4)
+    assert deep["loss_roi_trans"].item() < 1e-5 and "loss_roi_depth" not in off
+    with pytest.raises(ValueError, match="depth in metres"):
+        sized.roi_losses({**read, "centre": centre, "log_depth": depth.log()}, placed)
     with pytest.raises(ValueError, match="roi_rotation must be one of"):
         SetCriterion.from_catalog(catalog, HungarianMatcher(), num_points=20, roi_rotation="l1")
     total = SetCriterion.from_catalog(catalog, HungarianMatcher(), LossWeights(roi_rot=3.0), num_points=200)

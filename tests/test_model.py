@@ -901,6 +901,66 @@ def test_the_roi_head_translation_reader_gives_the_queries_translation_and_train
         ModelConfig.from_dict({"roi_translation": True})
 
 
+def test_the_roi_head_depth_reader_sets_the_queries_depth_on_the_centre_ray_and_reads_the_box_size():
+    from motpose_core.model.roi_head import (
+        CENTRE,
+        DEPTH,
+        PACKED,
+        PatchReader,
+        RoIHead,
+        centre_translation,
+        read_depth,
+        unpack,
+    )
+
+    K0 = torch.tensor([[600.0, 0.0, 159.5], [0.0, 580.0, 119.5], [0.0, 0.0, 1.0]])
+    assert read_depth(torch.tensor([0.0, math.log(2.0)]), K0, 0.9, 1180.0).tolist() == pytest.approx(
+        [0.9 * 590.0 / 1180.0, 0.9 * 590.0 / 1180.0 * 2.0])  # the prior x f / f_train at a zero read
+    reader = PatchReader(8, DEPTH, box_size=True)
+    perturb_zero_init(reader)
+    fine = torch.randn(1, 8, 6, 8)
+    small, large = torch.tensor([[[0.5, 0.5, 0.1, 0.1]]]), torch.tensor([[[0.5, 0.5, 0.4, 0.4]]])
+    assert not torch.allclose(reader(fine, small), reader(fine, large))  # the same map, sides apart
+    cfg = tiny_cfg(roi_head=True, roi_translation=True, roi_depth=True, reader_box_noise=0.0)
+    model = MOTPose(cfg).eval()
+    perturb_zero_init(model)
+    images, K = torch.rand(2, T, 3, H, W), camera()
+    with torch.no_grad():
+        out = model(images, K)
+        fine = model.roi_map(images[:, -1])
+        without = MOTPose(dataclasses.replace(cfg, roi_depth=False)).eval()
+        without.load_state_dict({k: v for k, v in model.state_dict().items()
+                                 if not k.startswith("roi_head.depth_reader.")})
+        plain = without(images, K)
+        headless = MOTPose(dataclasses.replace(cfg, roi_head=False, roi_translation=False, roi_depth=False))
+        headless.load_state_dict({k: v for k, v in model.state_dict().items()
+                                  if not k.startswith("roi_head.")})
+        packed = model.roi_head(fine, headless.eval()(images, K)["pred_boxes"])  # at the queries' own boxes
+    assert packed.shape == (2, N, PACKED + CENTRE + DEPTH)
+    read = unpack(packed)
+    depth = read_depth(read["log_depth"], K[:, -1, None], cfg.depth_prior, cfg.f_train)  # (B, N)
+    assert torch.allclose(out["pred_t"], centre_translation(read["boxes"], read["centre"], depth,
+                                                            K[:, -1, None], (W, H)), atol=1e-5)
+    assert not torch.allclose(out["pred_t"][..., 2], plain["pred_t"][..., 2])  # not the pose head's depth
+    ray = out["pred_t"] / out["pred_t"][..., 2:]
+    assert torch.allclose(ray, plain["pred_t"] / plain["pred_t"][..., 2:], atol=1e-5)  # on the same ray
+    for name in ("pred_boxes", "pred_R", "pred_half_turn"):
+        assert torch.allclose(out[name], plain[name], atol=1e-5), name  # the other reads unchanged
+    model.train()
+    true_boxes = [torch.tensor([[0.4, 0.5, 0.3, 0.2]]), torch.tensor([[0.5, 0.5, 0.5, 0.5]])]
+    teacher = model(images, K, boxes=true_boxes)["teacher_roi"]
+    expected = read_depth(teacher["log_depth"], K[:, -1], cfg.depth_prior, cfg.f_train)
+    assert torch.allclose(teacher["depth"], expected)  # each box at its own frame's camera
+    weighted_sum([teacher["depth"][:, None]]).backward()
+    head = model.roi_head
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in head.depth_reader.parameters())
+    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in head.translation_reader.parameters())
+    with pytest.raises(ValueError, match="'roi_depth'"):
+        ModelConfig.from_dict({"roi_head": True, "roi_depth": True})
+    with pytest.raises(ValueError, match="needs the translation reader"):
+        RoIHead(8, translation=False, depth=True)
+
+
 @pytest.mark.parametrize("detach", [False, True])
 def test_the_roi_head_losses_train_the_trunk_unless_it_reads_a_detached_map(detach):
     cfg = tiny_cfg(roi_features=True, roi_head=True, roi_head_detach=detach)

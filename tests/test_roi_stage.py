@@ -79,22 +79,27 @@ def test_a_detector_fitted_with_the_head_keeps_its_weights_and_reads_its_trainin
     capsys.readouterr()
     continued = load_checkpoint(again)[0].state_dict()
     assert all(torch.allclose(after[k], continued[k], atol=1e-6) for k in after)
-    # By default (--translation) a fresh translation reader beside the fitted head, which it keeps.
+    # By default (--translation, --depth) fresh translation and depth readers beside the fitted head,
+    # which it keeps.
     placed = tmp_path / "placed.pt"
     assert cli_main(["fit-roi-head", "--checkpoint", str(out), "--data", train, "--val", train,
                      "--out", str(placed), "--steps", "200", "--frames-per-step", "2", "--box-noise", "0.05",
                      "--no-progress"]) == 0
-    assert "px off" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "px off" in printed and "cm off" in printed
     model, cfg, _ = load_checkpoint(placed)
     grown = model.state_dict()
-    assert cfg.roi_translation and set(grown) - set(after)
-    assert all(k.startswith("roi_head.translation_reader.") for k in set(grown) - set(after))
+    assert cfg.roi_translation and cfg.roi_depth and set(grown) - set(after)
+    readers = {k.split(".")[1] for k in set(grown) - set(after)}
+    assert readers == {"translation_reader", "depth_reader"}
     summary = json.loads(placed.with_suffix(".json").read_text())
-    assert summary["settings"]["translation"]
+    assert summary["settings"]["translation"] and summary["settings"]["depth"]
     first, last = summary["losses"][0], summary["losses"][-1]
     assert last["loss_roi_trans"] < 0.7 * first["loss_roi_trans"]
+    assert last["loss_roi_depth"] < 0.7 * first["loss_roi_depth"]
     scored = {name: summary["val"][name][train] for name in ("before", "after")}
     assert scored["after"]["centre_px"] < scored["before"]["centre_px"]
+    assert scored["after"]["depth_cm"] < 0.7 * scored["before"]["depth_cm"]
     assert scored["after"]["box_centre_px"] == scored["before"]["box_centre_px"]  # the same displaced boxes
 
 
@@ -118,6 +123,8 @@ def test_with_roi_head_adds_a_fresh_head_only_where_there_is_none(detector):
     (["--weights", "5", "2", "0", "1"], "--weights must be 4 positive numbers"),
     (["--lr", "-1"], "--lr must be positive"),
     (["--translation-weight", "0"], "--translation-weight must be positive"),
+    (["--depth-weight", "0"], "--depth-weight must be positive"),
+    (["--depth", "--no-translation"], "--depth needs --translation"),
 ])
 def test_bad_options_are_named(generated, detector, tmp_path, capsys, args, message):
     rc = cli_main(["fit-roi-head", "--checkpoint", str(detector), "--data", str(generated / "train_pick3"),
@@ -147,7 +154,7 @@ def test_a_diverging_fit_is_reported_without_a_traceback(generated, detector, tm
     assert not out.exists()
 
 
-def test_the_fit_is_seeded_and_the_translation_reader_leaves_the_other_reads_as_they_were(
+def test_the_fit_is_seeded_and_the_translation_and_depth_readers_leave_the_other_reads_as_they_were(
         generated, detector, tmp_path):
     train = str(generated / "train_pick3")
     heads = {}
@@ -157,7 +164,7 @@ def test_the_fit_is_seeded_and_the_translation_reader_leaves_the_other_reads_as_
         assert cli_main(["fit-roi-head", "--checkpoint", str(detector), "--data", train, "--out", str(out),
                          "--steps", "30", "--frames-per-step", "2", "--no-progress", *extra]) == 0
         heads[name] = load_checkpoint(out)[0].roi_head.state_dict()
-    shared = [k for k in heads["plain"] if not k.startswith("translation_reader.")]
+    shared = [k for k in heads["plain"] if not k.startswith(("translation_reader.", "depth_reader."))]
     assert set(heads["placed"]) - set(shared) and len(shared) == len(heads["plain"])
     for name in ("placed", "again"):
         assert all(torch.equal(heads[name][k], heads["plain"][k]) for k in shared), name

@@ -77,6 +77,7 @@ def test_shipped_configs(repo_root):
     ("loss", {"roi_rotation": "l2"}, "loss.roi_rotation"),
     ("loss", {"roi_rotation": "frobenius"}, "loss.roi_rotation"),  # needs model.roi_head
     ("loss", {"weights": {"roi_trans": 1.0}}, "loss.weights.roi_trans"),  # needs model.roi_translation
+    ("loss", {"weights": {"roi_depth": 1.0}}, "loss.weights.roi_depth"),  # needs model.roi_depth
     ("loss", {"rotation_half_turns": True, "weights": {"half_turn": 1.0}}, "loss.weights.half_turn"),
     ("device", "tpu", "device"),
 ])
@@ -86,6 +87,16 @@ def test_config_errors_name_file_and_field(tmp_path, section, values, field):
     with pytest.raises(ConfigError) as err:
         load_train_config(path)
     assert str(path) in str(err.value) and field in str(err.value)
+
+
+def test_the_depth_reader_needs_its_loss(tmp_path):
+    weights = {"roi_bbox": 5.0, "roi_giou": 2.0, "roi_rot": 100.0, "roi_half_turn": 1.0, "roi_trans": 1.0}
+    model = {"roi_features": True, "roi_head": True, "roi_translation": True, "roi_depth": True}
+    with pytest.raises(ConfigError, match=r"loss\.weights\.roi_depth"):
+        train_config_from_dict(tiny_config(tmp_path, model=model, loss={"weights": weights}))
+    weights["roi_depth"] = 1.0
+    cfg = train_config_from_dict(tiny_config(tmp_path, model=model, loss={"weights": weights}))
+    assert cfg.model.roi_depth and cfg.loss.weights.roi_depth == 1.0
 
 
 def test_the_half_turn_rotation_loss_reaches_the_criterion(tmp_path):
@@ -249,27 +260,29 @@ def test_the_teacher_forced_reader_trains_on_its_own_loss(tmp_path):
 def test_the_roi_head_trains_on_its_own_losses(tmp_path, translation):
     weights = {"roi_bbox": 5.0, "roi_giou": 2.0, "roi_rot": 100.0, "roi_half_turn": 1.0}
     model = {"roi_features": True, "roi_head": True, "reader_box_noise": 0.0}
-    if translation:
-        weights["roi_trans"], model["roi_translation"] = 1.0, True
+    if translation:  # with the centre and the depth readers
+        weights.update(roi_trans=1.0, roi_depth=1.0)
+        model.update(roi_translation=True, roi_depth=True)
     cfg = train_config_from_dict(tiny_config(tmp_path, model=model, log_every=1,
                                              optim={"epochs": 8, "lr_pose": 1e-3}, loss={"weights": weights}))
     trainer = Trainer(cfg, (ToyWindows(4, 2, seed=1), ToyWindows(2, 2, seed=2)), progress=False,
                       collate_fn=collate_toy)
     assert {id(p) for p in trainer.model.roi_head.parameters()} <= {
         id(p) for g in trainer.optimizer.param_groups if g["lr"] == 1e-3 for p in g["params"]}
-    last_layer = trainer.model.roi_head.rotation_reader.mlp.layers[-1].weight
-    if translation:  # its zero last layer moves: the centre read trains (its fall: tests/test_roi_stage.py)
-        last_layer = trainer.model.roi_head.translation_reader.mlp.layers[-1].weight
-    assert not last_layer.any()
+    head = trainer.model.roi_head
+    # their zero last layers move: the reads train (the centre's and depth's fall: tests/test_roi_stage.py)
+    readers = [head.rotation_reader, *([head.translation_reader, head.depth_reader] if translation else [])]
+    last_layers = [reader.mlp.layers[-1].weight for reader in readers]
+    assert not any(layer.any() for layer in last_layers)
     trainer.fit()
-    assert last_layer.abs().sum() > 0
+    assert all(layer.abs().sum() > 0 for layer in last_layers)
     records = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     steps = [r for r in records if r["type"] == "step"]
     keys = ["loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn"]
-    for key in keys + (["loss_roi_trans"] if translation else []):
+    for key in keys + (["loss_roi_trans", "loss_roi_depth"] if translation else []):
         values = [r[key] for r in steps]
         assert len(values) == 16 and all(math.isfinite(v) for v in values), key
-    assert translation or "loss_roi_trans" not in steps[0]
+    assert translation or not {"loss_roi_trans", "loss_roi_depth"} & set(steps[0])
     rotation = [r["loss_roi_rot"] for r in steps]
     assert sum(rotation[-2:]) < 0.7 * sum(rotation[:2])  # the same 4 windows in the first and the last epoch
     epochs = [r for r in records if r["type"] == "epoch"]  # validated in eval mode: the RoI head's boxes

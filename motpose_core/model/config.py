@@ -112,6 +112,11 @@ class ModelConfig:
     # loss.weights.roi_trans; at inference the queries' translation is that pixel's ray at the pose
     # head's depth
     roi_translation: bool = False
+    # with roi_translation: a fourth reader of the RoI head reads each object's depth (the log of its
+    # ratio to depth_prior x f / f_train, from the patch and the box's size; model.roi_head.read_depth),
+    # trained by loss.weights.roi_depth; at inference the centre's ray is taken at that depth instead of
+    # the pose head's
+    roi_depth: bool = False
     # convergence aid (not in the paper): a dense head (model.dense_head) on the backbone map of this
     # stride, trained per pixel to the class and normalised object coordinates (criterion dense_cls /
     # dense_coords); 0 = none. 8 = layer2's map; the backbone's output stride (16 with
@@ -178,7 +183,8 @@ class ModelConfig:
         for name in ("freeze_stem", "temporal_fusion", "tefm", "tofm_keypoints", "tofm_pose",
                      "encoder_class_head", "query_selection", "keypoints_in_box",
                      "rotation_from_embedding", "roi_features", "keypoint_reader", "keypoint_reader_teacher",
-                     "half_turn_class", "roi_head", "roi_head_detach", "roi_translation"):
+                     "half_turn_class", "roi_head", "roi_head_detach", "roi_translation",
+                     "roi_depth"):
             if not isinstance(getattr(self, name), bool):
                 _fail(where, name, f"must be true or false, got {getattr(self, name)!r}")
         if self.query_selection and not self.encoder_class_head:
@@ -204,6 +210,8 @@ class ModelConfig:
             _fail(where, "roi_head_detach", "needs roi_head: true (the head that reads the detached map)")
         if self.roi_translation and not self.roi_head:
             _fail(where, "roi_translation", "needs roi_head: true (the head whose reader it is)")
+        if self.roi_depth and not self.roi_translation:
+            _fail(where, "roi_depth", "needs roi_translation: true (the depth is taken on its centre's ray)")
         if self.roi_head and self.half_turn_class:
             _fail(where, "half_turn_class", "must be false with roi_head (the RoI head reads the half turn)")
         if self.keypoint_reader_teacher and not self.keypoint_reader:

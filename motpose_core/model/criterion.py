@@ -56,6 +56,7 @@ LOGGED_METRICS = ("class_error",)  # returned with the loss terms, not part of t
 
 
 ROI_ROTATION_LOSSES = ("ploss", "frobenius")  # the RoI head's rotation loss (SetCriterion.roi_rotation)
+MIN_DEPTH = 1e-3  # metres: a true depth the log-depth loss clamps to (an object at the lens)
 
 
 def base_term(key: str, terms: Collection[str]) -> str:
@@ -87,6 +88,7 @@ class LossWeights:
     roi_rot: float = 0.0  # not in the paper: the RoI head's rotation PLoss to the nearest half turn / SLoss
     roi_half_turn: float = 0.0  # not in the paper: cross-entropy of the RoI head's half-turn logits
     roi_trans: float = 0.0  # not in the paper: L1 of the RoI head's centre read (roi_translation)
+    roi_depth: float = 0.0  # not in the paper: L1 of the log of the RoI head's depth read (roi_depth)
 
     def per_term(self) -> dict[str, float]:
         """Weight of each loss key the criterion returns (both pose parts share the pose weight)."""
@@ -97,7 +99,8 @@ class LossWeights:
                 "loss_dense_cls": self.dense_cls, "loss_dense_coords": self.dense_coords,
                 "loss_reader_kp": self.reader_kp, "loss_half_turn": self.half_turn,
                 "loss_roi_bbox": self.roi_bbox, "loss_roi_giou": self.roi_giou, "loss_roi_rot": self.roi_rot,
-                "loss_roi_half_turn": self.roi_half_turn, "loss_roi_trans": self.roi_trans}
+                "loss_roi_half_turn": self.roi_half_turn, "loss_roi_trans": self.roi_trans,
+                "loss_roi_depth": self.roi_depth}
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -323,7 +326,8 @@ class SetCriterion(nn.Module):
         refined box L1 and 1 - GIoU, rotation PLoss to the nearest half turn (ShapeMatch-loss for
         symmetric objects; with roi_rotation "frobenius" `half_turn_frobenius`) and the half-turn
         cross-entropy (`half_turn_loss`), and with a "centre" read (roi_translation) its L1 to the read
-        of the true translation's projection at the refined box (`roi_head.centre_targets`), each summed
+        of the true translation's projection at the refined box (`roi_head.centre_targets`), and with
+        a "log_depth" read (roi_depth) the L1 of the log of its "depth" to the true depth, each summed
         over the reads / (number of objects x c)."""
         device, copies = roi["boxes"].device, int(roi.get("copies", 1))
 
@@ -352,6 +356,12 @@ class SetCriterion(nn.Module):
             K = K.to(device).float()  # (reads, 3, 3)
             goal = centre_targets(roi["boxes"].detach().float(), cat("t").float(), K, self.image_size)
             losses["loss_roi_trans"] = (roi["centre"].float() - goal).abs().sum() / num
+        if "log_depth" in roi:
+            if "depth" not in roi:
+                raise ValueError("criterion: the RoI head's depth loss needs its depth in metres "
+                                 "(MOTPose.boxed_roi(..., K=) gives it)")
+            z_gt = cat("t")[:, 2].float().clamp(min=MIN_DEPTH)  # (reads,)
+            losses["loss_roi_depth"] = (roi["depth"].float().log() - z_gt.log()).abs().sum() / num
         return losses
 
     def layer_losses(self, outputs: dict, targets: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:

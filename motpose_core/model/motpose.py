@@ -45,7 +45,7 @@ pred_half_turn (B, N, 4) holds the logits of which half turn of pred_R about the
 the regressed rotation and `postprocess.turned_rotations` turns it. With `roi_head` the RoI head's
 read inside each query's box gives pred_boxes, pred_rot6d, pred_R and pred_half_turn out of training
 mode, and with `roi_translation` also pred_t (`roi_head.centre_translation`: its centre read at the
-pose head's depth); in training mode, with
+pose head's depth, or with `roi_depth` at its own depth read); in training mode, with
 `forward(..., boxes=)`, teacher_roi holds its read at the true boxes for the criterion's roi losses.
 """
 
@@ -64,7 +64,7 @@ from motpose_core.model.position_encoding import PositionEmbeddingSine, relative
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.query_selection import QuerySelection
 from motpose_core.model.roi import RoIFeatures, displaced_boxes
-from motpose_core.model.roi_head import RoIHead, centre_translation, unpack
+from motpose_core.model.roi_head import RoIHead, centre_translation, read_depth, unpack
 from motpose_core.model.temporal import TEFM, TOFM
 from motpose_core.model.transformer import Transformer
 from motpose_core.torchfile import read_torch_file
@@ -116,7 +116,7 @@ class MOTPose(nn.Module):
         if cfg.half_turn_class:
             self.half_turn_head = MLP(d, d, len(HALF_TURNS), 3)
             self.half_turn_head.zero_last()  # ties: the identity, the regressed rotation unturned
-        self.roi_head = RoIHead(roi_channels, cfg.roi_translation) if cfg.roi_head else None
+        self.roi_head = RoIHead(roi_channels, cfg.roi_translation, cfg.roi_depth) if cfg.roi_head else None
 
     # ---- single-frame path -------------------------------------------------------------------
     def encode_frames(self, images: torch.Tensor
@@ -189,13 +189,15 @@ class MOTPose(nn.Module):
         return self._boxed_keypoints(fine, boxes, 0.0)
 
     @torch.no_grad()
-    def read_roi(self, images: torch.Tensor, boxes: list[torch.Tensor]) -> dict[str, torch.Tensor]:
+    def read_roi(self, images: torch.Tensor, boxes: list[torch.Tensor], K: torch.Tensor | None = None
+                 ) -> dict[str, torch.Tensor]:
         """The RoI head's read inside given boxes (a diagnostic of what it reads at the true boxes, what
         its training fits): images (M, 3, H, W) in [0, 1], boxes per image (M tensors (G_m, 4)
-        cxcywh) -> `roi_head.unpack` of its read, (sum G_m, ...) in the order of the boxes."""
+        cxcywh) (and their cameras K (M, 3, 3)) -> `boxed_roi`'s read, (sum G_m, ...) in the order of
+        the boxes."""
         if self.roi_head is None:
             raise ValueError("read_roi needs a model with roi_head: true")
-        return self.boxed_roi(self.roi_map(images), boxes, 0.0)
+        return self.boxed_roi(self.roi_map(images), boxes, 0.0, K)
 
     def roi_map(self, images: torch.Tensor) -> torch.Tensor:
         """Images (M, 3, H, W) in [0, 1] -> the map the RoI readers sample (M, C, h8, w8)."""
@@ -212,15 +214,20 @@ class MOTPose(nn.Module):
         keypoints = shown[..., None, :2] + shown[..., None, 2:] * offsets  # (B, G, 32, 2)
         return torch.cat([keypoints[b, :n] for b, n in enumerate(counts)])
 
-    def boxed_roi(self, fine: torch.Tensor, boxes: list[torch.Tensor], noise: float
-                   ) -> dict[str, torch.Tensor]:
+    def boxed_roi(self, fine: torch.Tensor, boxes: list[torch.Tensor], noise: float,
+                  K: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """The RoI head on maps (B, C, h8, w8) at boxes per map (B tensors (G_b, 4) cxcywh), displaced
         by `noise` -> `roi_head.unpack` of its read (sum G_b, ...) in the order of the boxes, with
-        "shown" (sum G_b, 4), the displaced boxes it read at."""
+        "shown" (sum G_b, 4), the displaced boxes it read at; with a depth reader and the maps' cameras
+        K (B, 3, 3) at the model input size, "depth" (sum G_b,) in metres (`roi_head.read_depth`)."""
         shown, counts = _padded_boxes(fine, boxes, noise)  # (B, G, 4)
-        packed = self.roi_head(fine, shown)  # (B, G, PACKED)
+        packed = self.roi_head(fine, shown)  # (B, G, PACKED ...)
         flat = torch.cat([packed[b, :n] for b, n in enumerate(counts)])
-        return {**unpack(flat), "shown": torch.cat([shown[b, :n] for b, n in enumerate(counts)])}
+        out = {**unpack(flat), "shown": torch.cat([shown[b, :n] for b, n in enumerate(counts)])}
+        if "log_depth" in out and K is not None:
+            cameras = torch.cat([K[b].expand(n, 3, 3) for b, n in enumerate(counts)]).to(flat)
+            out["depth"] = read_depth(out["log_depth"], cameras, self.cfg.depth_prior, self.cfg.f_train)
+        return out
 
     def _backbone_maps(self, normalized: torch.Tensor, pixel_head: bool
                        ) -> tuple[torch.Tensor, torch.Tensor | None, dict[str, torch.Tensor]]:
@@ -318,8 +325,12 @@ class MOTPose(nn.Module):
             read_out = unpack(self.roi_head(roi_map, out["pred_boxes"]))
             out.update(pred_boxes=read_out["boxes"], pred_rot6d=read_out["rot6d"], pred_R=read_out["R"],
                        pred_half_turn=read_out["half_turn"])
-            if "centre" in read_out:  # its centre at the pose head's depth
-                depth = out["pred_uvz"][..., 2]  # (B, N)
+            if "centre" in read_out:  # its centre at its own depth read, else at the pose head's
+                if "log_depth" in read_out:
+                    depth = read_depth(read_out["log_depth"], K[:, None], self.cfg.depth_prior,
+                                       self.cfg.f_train)  # (B, N)
+                else:
+                    depth = out["pred_uvz"][..., 2]  # (B, N)
                 out["pred_t"] = centre_translation(read_out["boxes"], read_out["centre"], depth, K[:, None],
                                                    self.cfg.image_size)
         if with_state:
@@ -374,7 +385,7 @@ class MOTPose(nn.Module):
             if self._roi_teacher:
                 copies = self.cfg.roi_head_copies  # each true box read this many times, displaced anew
                 seen = last.detach() if self.cfg.roi_head_detach else last  # its losses train the trunk?
-                read = self.boxed_roi(seen, [box.repeat(copies, 1) for box in boxes], noise)
+                read = self.boxed_roi(seen, [box.repeat(copies, 1) for box in boxes], noise, K[:, -1])
                 out["teacher_roi"] = {**read, "copies": copies}
         return out
 

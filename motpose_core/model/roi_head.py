@@ -17,11 +17,14 @@ last of stride 2) and an MLP. Their last layers start at zero: the given box, th
 With `translation` (`model.roi_translation`) a third reader, at the refined box, reads where the
 object's centre projects, as an offset in units of the box's sides (the centre part of CDPN / GDR-Net's
 scale-invariant translation): the translation is that pixel's ray at the detector's depth
-(`centre_translation`). The depth stays the pose head's (fused over time by TOFM2): read from the
-patch as CDPN does, relative to the box's size, it was 3-4 times worse (8-10 cm against 2-3), since a
-box here bounds the visible part only. The pose head's depth is itself no better than a constant at
-the bin's distance, while a reader of the patch trained by the L1 of the log depth read it 2-4 times
-better (docs/EXPERIMENTS.md, 2026-12-24 (3)): the next output this reader should get.
+(`centre_translation`). With `depth` (`model.roi_depth`) a fourth reader, at the refined box, reads
+the depth as the log of its ratio to the pose head's prior (`model.depth_prior` x f / f_train, as
+`heads.decode_pose`), its MLP also given the logs of the box's sides (the patch is resampled to a fixed
+grid, so it sees no scale otherwise); that depth replaces the pose head's on the centre's ray. Read
+relative to the box's size alone, as CDPN does, the depth was 3-4 times worse than the pose head's
+(8-10 cm against 2-3), since a box here bounds the visible part only; the pose head's is itself no
+better than a constant at the bin's distance, while a reader of the patch and the box size, trained by
+the L1 of the log depth, read it 2-4 times better (docs/EXPERIMENTS.md, 2026-12-24 (3)).
 
 The model trains it on the true boxes of the supervised frame displaced as a detector's would be
 (`reader_box_noise`), by its own losses (criterion roi_bbox, roi_giou, roi_rot, roi_half_turn,
@@ -41,11 +44,14 @@ from motpose_core.model.roi import GRID, REDUCED_CHANNELS, sample_patches
 
 CONV_CHANNELS = 64  # the first two convolutions' width; the last doubles it
 HIDDEN = 256  # the MLPs' width
+MIN_SIDE = 1e-4  # a box side (normalised) the size read clamps to
 MAX_LOG_SCALE = 2.0  # a refined side is at most e^2 times the given one (or 1 / e^2)
 # the packed output per box: refined box (4), 6-D rotation (6), half-turn logits (4); with the
-# translation reader 2 more: the projected centre's offset from the box centre in units of its sides
+# translation reader 2 more: the projected centre's offset from the box centre in units of its sides;
+# with the depth reader 1 more: the log of the depth's ratio to the prior (`read_depth`)
 PACKED = 4 + 6 + len(HALF_TURNS)
 CENTRE = 2
+DEPTH = 1
 
 
 def conv_reader(channels: int) -> nn.Sequential:
@@ -57,18 +63,24 @@ def conv_reader(channels: int) -> nn.Sequential:
 
 
 class PatchReader(nn.Module):
-    """RoI map (M, C, h8, w8) + boxes (M, G, 4) cxcywh normalised -> (M, G, out) read off each patch."""
+    """RoI map (M, C, h8, w8) + boxes (M, G, 4) cxcywh normalised -> (M, G, out) read off each patch;
+    with `box_size` the MLP also reads log(w), log(h) of each box."""
 
-    def __init__(self, in_channels: int, out: int) -> None:
+    def __init__(self, in_channels: int, out: int, box_size: bool = False) -> None:
         super().__init__()
+        self.box_size = box_size
         self.reduce = nn.Conv2d(in_channels, REDUCED_CHANNELS, kernel_size=1)
         self.conv = conv_reader(REDUCED_CHANNELS)
-        self.mlp = MLP(2 * CONV_CHANNELS * ((GRID + 1) // 2) ** 2, HIDDEN, out, 3)
+        self.mlp = MLP(2 * CONV_CHANNELS * ((GRID + 1) // 2) ** 2 + (2 if box_size else 0), HIDDEN, out, 3)
         self.mlp.zero_last()
 
     def forward(self, fine: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
         patches = sample_patches(self.reduce(fine), boxes[None])[0]  # (M, G, R, S, S)
-        return self.mlp(self.conv(patches.flatten(0, 1))).unflatten(0, patches.shape[:2])
+        features = self.conv(patches.flatten(0, 1))  # (M G, F)
+        if self.box_size:
+            sides = boxes.flatten(0, 1)[:, 2:].float().clamp(min=MIN_SIDE).log()  # (M G, 2)
+            features = torch.cat([features, sides.to(features.dtype)], dim=-1)
+        return self.mlp(features).unflatten(0, patches.shape[:2])
 
 
 def refine_boxes(boxes: torch.Tensor, deltas: torch.Tensor) -> torch.Tensor:
@@ -100,15 +112,25 @@ def centre_targets(boxes: torch.Tensor, t: torch.Tensor, K: torch.Tensor,
     return (centre - boxes[..., :2]) / boxes[..., 2:].clamp(min=1e-6)
 
 
-class RoIHead(nn.Module):
-    """RoI map (M, C, h8, w8) + boxes (M, G, 4) -> packed (M, G, PACKED (+ CENTRE)) (`unpack`): the
-    refined box, the 6-D rotation read at it and the half-turn logits (and the centre read)."""
+def read_depth(log_depth: torch.Tensor, K: torch.Tensor, depth_prior: float, f_train: float) -> torch.Tensor:
+    """The depth reader's read (...) -> depth (...) in metres for cameras K (..., 3, 3) at the model input
+    size: depth_prior x f / f_train x exp(read), the pose head's prior at a zero read."""
+    return depth_prior * geometry.mean_focal(K) / f_train * log_depth.exp()
 
-    def __init__(self, in_channels: int, translation: bool = False) -> None:
+
+class RoIHead(nn.Module):
+    """RoI map (M, C, h8, w8) + boxes (M, G, 4) -> packed (M, G, PACKED (+ CENTRE (+ DEPTH)))
+    (`unpack`): the refined box, the 6-D rotation read at it and the half-turn logits (and the centre
+    read, and the depth read)."""
+
+    def __init__(self, in_channels: int, translation: bool = False, depth: bool = False) -> None:
         super().__init__()
+        if depth and not translation:
+            raise ValueError("RoIHead: the depth reader needs the translation reader (the centre's ray)")
         self.box_reader = PatchReader(in_channels, 4)
         self.rotation_reader = PatchReader(in_channels, 6 + len(HALF_TURNS))
         self.translation_reader = PatchReader(in_channels, CENTRE) if translation else None
+        self.depth_reader = PatchReader(in_channels, DEPTH, box_size=True) if depth else None
         self.register_buffer("rot6d_offset", torch.tensor(geometry.IDENTITY_6D), persistent=False)
 
     def forward(self, fine: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
@@ -116,17 +138,20 @@ class RoIHead(nn.Module):
         refined = refine_boxes(boxes, self.box_reader(fine, boxes).float())  # (M, G, 4)
         read = self.rotation_reader(fine, refined.detach()).float()  # (M, G, 10)
         parts = [refined, read[..., :6] + self.rot6d_offset, read[..., 6:]]
-        if self.translation_reader is not None:
-            parts.append(self.translation_reader(fine, refined.detach()).float())  # (M, G, 2)
+        for reader in (self.translation_reader, self.depth_reader):
+            if reader is not None:
+                parts.append(reader(fine, refined.detach()).float())  # (M, G, 2), (M, G, 1)
         return torch.cat(parts, dim=-1)
 
 
 def unpack(packed: torch.Tensor) -> dict[str, torch.Tensor]:
-    """(..., PACKED (+ CENTRE)) -> "boxes" (..., 4), "rot6d" (..., 6), "R" (..., 3, 3), "half_turn"
-    (..., 4) (and "centre" (..., 2))."""
+    """(..., PACKED (+ CENTRE (+ DEPTH))) -> "boxes" (..., 4), "rot6d" (..., 6), "R" (..., 3, 3),
+    "half_turn" (..., 4) (and "centre" (..., 2), and "log_depth" (...), `read_depth`'s input)."""
     rot6d = packed[..., 4:10]
     out = {"boxes": packed[..., :4], "rot6d": rot6d, "R": geometry.rot6d_to_matrix(rot6d),
            "half_turn": packed[..., 10:PACKED]}
-    if packed.shape[-1] == PACKED + CENTRE:
-        out["centre"] = packed[..., PACKED:]
+    if packed.shape[-1] >= PACKED + CENTRE:
+        out["centre"] = packed[..., PACKED:PACKED + CENTRE]
+    if packed.shape[-1] == PACKED + CENTRE + DEPTH:
+        out["log_depth"] = packed[..., PACKED + CENTRE]
     return out

@@ -320,6 +320,9 @@ def _validate(cfg: TrainConfig) -> None:
     if (lo.weights.roi_trans > 0) != cfg.model.roi_translation:
         fail_field(src, "loss.weights.roi_trans", "must be > 0 exactly when model.roi_translation is true "
                    f"(the loss that trains the RoI head's translation reader), got {lo.weights.roi_trans}")
+    if (lo.weights.roi_depth > 0) != cfg.model.roi_depth:
+        fail_field(src, "loss.weights.roi_depth", "must be > 0 exactly when model.roi_depth is true "
+                   f"(the loss that trains the RoI head's depth reader), got {lo.weights.roi_depth}")
     if lo.roi_rotation not in ROI_ROTATION_LOSSES:
         fail_field(src, "loss.roi_rotation", f"must be one of {', '.join(ROI_ROTATION_LOSSES)}, "
                    f"got {lo.roi_rotation!r}")

@@ -14,15 +14,16 @@ fixed backbone:
    criterion's RoI losses (`SetCriterion.roi_losses`: refined box L1 and GIoU, the rotation's
    distance to the nearest half turn of the truth (`--rotation-loss`), half-turn cross-entropy, and
    the L1 of the reader of the projected centre, `model.roi_translation`, which `--translation`, the
-   default, adds), AdamW with cosine decay, seeded (`--seed`);
+   default, adds, and the L1 of the log depth of the depth reader, `model.roi_depth`, which `--depth`,
+   the default, adds), AdamW with cosine decay, seeded (`--seed`);
 3. the detector with the fitted head is written as a new checkpoint: everything but `roi_head.*` is
-   the input checkpoint's, and the config gains `roi_head: true` (and `roi_translation: true`). A
-   checkpoint without the head (or the reader) gets a fresh one; one with it continues from its head.
+   the input checkpoint's, and the config gains `roi_head: true` (and `roi_translation`, `roi_depth`).
+   A checkpoint without the head (or a reader) gets a fresh one; one with it continues from its head.
 
 With `--val` split folders, the head's read at their true boxes is scored before and after
 (rotation error modulo half turns and in full, the half turn right, the refined boxes' IoU at boxes
-displaced as in training, the centre read's distance from the projected centre in pixels), printed and
-written to the JSON beside the checkpoint.
+displaced as in training, the centre read's distance from the projected centre in pixels, the depth
+read's error in centimetres), printed and written to the JSON beside the checkpoint.
 
     motpose fit-roi-head --checkpoint runs/synpick_lite/best.pt --data data/synpick_lite_faces/train_pick3 \\
         --val data/synpick_lite_faces_test/test_pick3 --out runs/synpick_lite/best_roi.pt
@@ -64,6 +65,7 @@ from motpose_core.train.config import ConfigError
 
 LOSS_KEYS = ("loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn")
 TRANSLATION_KEY = "loss_roi_trans"  # with the head's translation reader (--translation, the default)
+DEPTH_KEY = "loss_roi_depth"  # with the head's depth reader (--depth, the default)
 # the RoI losses' weights with the Frobenius rotation loss, the stage's best in its sweep
 # (docs/EXPERIMENTS.md, 2026-12-24 (2)); with ploss the detector A/B's were 5, 2, 100, 1
 DEFAULT_WEIGHTS = (5.0, 2.0, 1.0, 1.0)
@@ -85,6 +87,8 @@ class StageConfig:
     seed: int = 0
     translation: bool = True
     translation_weight: float = 1.0
+    depth: bool = True
+    depth_weight: float = 1.0
 
     def validate(self) -> None:
         for name in ("steps", "frames_per_step", "stride"):
@@ -107,11 +111,20 @@ class StageConfig:
             raise ConfigError(f"--min-visib must be in [0, 1], got {self.min_visib}")
         if not self.translation_weight > 0:
             raise ConfigError(f"--translation-weight must be positive, got {self.translation_weight}")
+        if not self.depth_weight > 0:
+            raise ConfigError(f"--depth-weight must be positive, got {self.depth_weight}")
+        if self.depth and not self.translation:
+            raise ConfigError("--depth needs --translation (the depth is taken on the centre's ray)")
 
     def loss_weights(self) -> dict[str, float]:
-        """The weight of each RoI loss the fit sums (the translation's with a translation reader)."""
+        """The weight of each RoI loss the fit sums (the translation's with a translation reader, the
+        depth's with a depth reader)."""
         weights = dict(zip(LOSS_KEYS, self.weights, strict=True))
-        return {**weights, TRANSLATION_KEY: self.translation_weight} if self.translation else weights
+        if self.translation:
+            weights[TRANSLATION_KEY] = self.translation_weight
+        if self.depth:
+            weights[DEPTH_KEY] = self.depth_weight
+        return weights
 
 
 @dataclass
@@ -123,14 +136,16 @@ class FrameMaps:
     targets: list[dict[str, torch.Tensor]]
 
 
-def with_roi_head(model: MOTPose, translation: bool = False) -> MOTPose:
-    """`model` if it has the RoI head (and, with `translation`, its translation reader), else the same
-    detector with a fresh head or reader (every other weight copied, in the same mode; new readers'
-    last layers are zero: the query's box, no rotation, the centre of the box)."""
-    if model.cfg.roi_head and (model.cfg.roi_translation or not translation):
+def with_roi_head(model: MOTPose, translation: bool = False, depth: bool = False) -> MOTPose:
+    """`model` if it has the RoI head (and, with `translation` / `depth`, its translation / depth
+    reader), else the same detector with a fresh head or readers (every other weight copied, in the
+    same mode; new readers' last layers are zero: the query's box, no rotation, the centre of the box,
+    the prior depth)."""
+    wanted = {"roi_head": True, "roi_translation": translation or model.cfg.roi_translation,
+              "roi_depth": depth or model.cfg.roi_depth}
+    if all(getattr(model.cfg, key) == value for key, value in wanted.items()):
         return model
-    cfg = dataclasses.replace(model.cfg, roi_head=True,
-                              roi_translation=translation or model.cfg.roi_translation)
+    cfg = dataclasses.replace(model.cfg, **wanted)
     grown = MOTPose(cfg, load_pretrained=False)  # its weights are the model's
     missing, unexpected = grown.load_state_dict(model.state_dict(), strict=False)
     if unexpected or any(not key.startswith("roi_head.") for key in missing):
@@ -178,7 +193,8 @@ def fit_roi_head(model: MOTPose, frames: FrameMaps, criterion: SetCriterion, cfg
         pick = torch.randint(count, (min(cfg.frames_per_step, count),), generator=generator).tolist()
         maps = frames.maps[pick].to(device).float()  # (B, C, h8, w8)
         targets = [{k: v.to(device) for k, v in frames.targets[i].items()} for i in pick]
-        read = model.boxed_roi(maps, [t["boxes"] for t in targets], cfg.box_noise)
+        read = model.boxed_roi(maps, [t["boxes"] for t in targets], cfg.box_noise,
+                               torch.stack([t["K"] for t in targets]))
         losses = criterion.roi_losses(read, targets)
         total = sum(w * losses[key] for key, w in weights.items())
         if not torch.isfinite(total):
@@ -201,7 +217,8 @@ def score_roi_head(model: MOTPose, frames: FrameMaps, box_noise: float, device: 
     full (turned by its most likely half turn), the fraction under 30 deg modulo half turns, the half
     turn right, and the mean IoU of boxes displaced by `box_noise` before and after its refinement;
     with a translation reader, the median distance in pixels of its centre read at those displaced
-    boxes from the projected centre (and that of the displaced boxes' own centres)."""
+    boxes from the projected centre (and that of the displaced boxes' own centres); with a depth
+    reader, the median error in centimetres of its depth read there."""
     model.eval()
     generator = torch.Generator().manual_seed(seed)
     rows = []
@@ -211,19 +228,23 @@ def score_roi_head(model: MOTPose, frames: FrameMaps, box_noise: float, device: 
         R = turned_rotations({"pred_R": read["R"], "pred_half_turn": read["half_turn"]})  # (G, 3, 3)
         R_gt = target["R"].double().numpy()
         shown = displaced_boxes(target["boxes"], box_noise, generator)
-        at_shown = model.boxed_roi(maps, [shown.to(device)], 0.0)
+        at_shown = model.boxed_roi(maps, [shown.to(device)], 0.0, target["K"][None].to(device))
         truth = target["boxes"].float()
         ious = [paired_box_iou(boxes.float(), truth).double().numpy()
                 for boxes in (shown, at_shown["boxes"].cpu())]
         row = [rotation_error_modulo_half_turns_deg(R, R_gt), rotation_error_deg(R, R_gt), *ious]
         if "centre" in at_shown:
             row += centre_errors(at_shown, shown, target, model.cfg.image_size)
+        if "depth" in at_shown:
+            row.append(100 * (at_shown["depth"].cpu().double() - target["t"][:, 2].double()).abs().numpy())
         rows.append(np.stack(row, -1))
-    table = np.concatenate(rows)  # (objects, 4 or 6)
+    table = np.concatenate(rows)  # (objects, 4 (+ 2 (+ 1)))
     out = {"objects": len(table), **rotation_summary(table[:, 1], table[:, 0]),
            "box_iou_displaced": float(table[:, 2].mean()), "box_iou_refined": float(table[:, 3].mean())}
     if table.shape[1] > 4:
         out.update(centre_px=float(np.median(table[:, 4])), box_centre_px=float(np.median(table[:, 5])))
+    if table.shape[1] > 6:
+        out["depth_cm"] = float(np.median(table[:, 6]))
     return out
 
 
@@ -245,6 +266,7 @@ def describe(row: dict[str, float | int]) -> str:
             f"-> {row['box_iou_refined']:.2f}"
             + (f", centre {row['centre_px']:.1f} px off (the box's {row['box_centre_px']:.1f})"
                if "centre_px" in row else "")
+            + (f", depth {row['depth_cm']:.2f} cm off" if "depth_cm" in row else "")
             + f", {row['objects']} objects")
 
 
@@ -283,6 +305,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "2026-12-24 (3)); a detector's own reader is fitted in any case")
     parser.add_argument("--translation-weight", type=float, default=defaults.translation_weight,
                         help="the translation loss's weight (loss.weights.roi_trans)")
+    parser.add_argument("--depth", action=argparse.BooleanOptionalAction, default=None,
+                        help="add the head's depth reader (model.roi_depth) where the detector has none "
+                             "(the default with --translation); a detector's own reader is fitted in any "
+                             "case")
+    parser.add_argument("--depth-weight", type=float, default=defaults.depth_weight,
+                        help="the depth loss's weight (loss.weights.roi_depth)")
     parser.add_argument("--stride", type=int, default=defaults.stride, help="every N-th frame of --data")
     parser.add_argument("--min-visib", type=float, default=defaults.min_visib,
                         help="objects less visible than this are left out")
@@ -296,7 +324,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = StageConfig(args.steps, args.frames_per_step, args.lr, args.weight_decay, args.box_noise,
                           args.rotation_loss, tuple(args.weights), args.stride, args.min_visib, args.seed,
-                          args.translation, args.translation_weight)
+                          args.translation, args.translation_weight,
+                          args.translation if args.depth is None else args.depth, args.depth_weight)
         cfg.validate()
         summary = fit_stage(args.checkpoint, args.data, args.val, args.out, cfg, args.device,
                             progress=not args.no_progress)
@@ -317,8 +346,9 @@ def fit_stage(checkpoint: str, data: list[str], val: list[str], out: str, cfg: S
     device = resolve_device(device_name)
     model, _, extra = load_checkpoint(checkpoint, device)
     torch.manual_seed(cfg.seed)  # a fresh head's weights: the same whatever ran before
-    model = with_roi_head(model.float(), cfg.translation)
-    cfg = dataclasses.replace(cfg, translation=model.cfg.roi_translation)  # a detector's reader is fitted too
+    model = with_roi_head(model.float(), cfg.translation, cfg.depth)
+    # a detector's own readers are fitted too
+    cfg = dataclasses.replace(cfg, translation=model.cfg.roi_translation, depth=model.cfg.roi_depth)
     catalog = load_catalog()
     criterion = SetCriterion.from_catalog(catalog, HungarianMatcher(), rotation_half_turns=True,
                                           roi_rotation=cfg.rotation_loss,

@@ -2,13 +2,15 @@
 RoI head (`model.roi_head`) would give, apart from any detector training.
 
 The detector (a checkpoint with the RoI head) is frozen. Its RoI map of every frame of the training
-folders is collected once (`motpose fit-roi-head`'s `collect_maps`), and a fresh reader of the shape
-of the head's readers (1 x 1 reduction, three 3 x 3 convolutions, MLP) is fitted to each object's
+folders is collected once (`motpose fit-roi-head`'s `collect_maps`), and a fresh reader of the head's
+(`roi_head.PatchReader`: 1 x 1 reduction, three 3 x 3 convolutions, MLP) is fitted to each object's
 depth at its true box displaced as a detector's (`--box-noise`) and refined by the checkpoint's own box
 reader: the read is the log of the depth's ratio to the pose head's prior (`model.depth_prior` scaled
-by f / f_train, as `heads.decode_pose`), the loss its L1 (a relative error, every object alike).
+by f / f_train, as `heads.decode_pose`; `roi_head.read_depth`), the loss its L1 (a relative error, every
+object alike).
 `--box-size` also gives the MLP the logs of the box's sides in image units: the patch is resampled to
-a fixed grid, so without them the reader sees no scale. Judged on held-out folders by the median depth
+a fixed grid, so without them the reader sees no scale. `model.roi_depth` is this reader with
+`--box-size`, inside the head. Judged on held-out folders by the median depth
 error in centimetres against a constant (the training objects' median depth).
 
     .venv/bin/python tools/research/depth_probe.py runs/x/best_roi.pt --train data/ab_faces/train_pick3 \\
@@ -24,46 +26,17 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
 from tqdm import tqdm
 
 from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import load_checkpoint
 from motpose_core.data.dataset import PAPER_MIN_VISIB
-from motpose_core.model import geometry
-from motpose_core.model.heads import MLP
-from motpose_core.model.roi import GRID, REDUCED_CHANNELS, displaced_boxes, sample_patches
-from motpose_core.model.roi_head import CONV_CHANNELS, HIDDEN, conv_reader
+from motpose_core.model.roi import displaced_boxes
+from motpose_core.model.roi_head import DEPTH, PatchReader, read_depth
 from motpose_core.train.roi_stage import FrameMaps, collect_maps, split_dataset
 
 
-class DepthReader(nn.Module):
-    """RoI map (M, C, h8, w8) + boxes (M, G, 4) -> (M, G) log depth ratio; with `box_size` the MLP also
-    reads log(w), log(h) of each box (normalised)."""
-
-    def __init__(self, in_channels: int, box_size: bool) -> None:
-        super().__init__()
-        self.box_size = box_size
-        self.reduce = nn.Conv2d(in_channels, REDUCED_CHANNELS, kernel_size=1)
-        self.conv = conv_reader(REDUCED_CHANNELS)
-        features = 2 * CONV_CHANNELS * ((GRID + 1) // 2) ** 2 + (2 if box_size else 0)
-        self.mlp = MLP(features, HIDDEN, 1, 3)
-        self.mlp.zero_last()
-
-    def forward(self, fine: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
-        patches = sample_patches(self.reduce(fine), boxes[None])[0]  # (M, G, R, S, S)
-        features = self.conv(patches.flatten(0, 1))  # (M G, F)
-        if self.box_size:
-            features = torch.cat([features, boxes.flatten(0, 1)[:, 2:].clamp(min=1e-4).log()], dim=-1)
-        return self.mlp(features)[:, 0].unflatten(0, patches.shape[:2])
-
-
-def prior_depth(K: torch.Tensor, depth_prior: float, f_train: float) -> torch.Tensor:
-    """The pose head's depth at a zero read for cameras K (..., 3, 3): depth_prior x f / f_train."""
-    return depth_prior * geometry.mean_focal(K) / f_train
-
-
-def frame_read(model, reader: DepthReader, frames: FrameMaps, i: int, noise: float,
+def frame_read(model, reader: PatchReader, frames: FrameMaps, i: int, noise: float,
                generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
     """The reader's depth (G,) at frame i's true boxes displaced by `noise` and refined by the
     checkpoint's box reader, and the true depths (G,)."""
@@ -72,12 +45,12 @@ def frame_read(model, reader: DepthReader, frames: FrameMaps, i: int, noise: flo
     shown = displaced_boxes(target["boxes"].float(), noise, generator)
     with torch.no_grad():
         refined = model.boxed_roi(maps, [shown], 0.0)["boxes"]
-    log_ratio = reader(maps, refined[None])[0]
-    z = prior_depth(target["K"].float(), model.cfg.depth_prior, model.cfg.f_train) * log_ratio.exp()
+    log_ratio = reader(maps, refined[None])[0, :, 0]  # (G,)
+    z = read_depth(log_ratio, target["K"].float(), model.cfg.depth_prior, model.cfg.f_train)
     return z, target["t"][:, 2].float()
 
 
-def fit(model, reader: DepthReader, frames: FrameMaps, steps: int, batch: int, noise: float,
+def fit(model, reader: PatchReader, frames: FrameMaps, steps: int, batch: int, noise: float,
         lr: float, seed: int) -> list[float]:
     """AdamW with cosine decay on the L1 of the log depth; the mean loss of every 100 steps."""
     optimizer = torch.optim.AdamW(reader.parameters(), lr=lr, weight_decay=1e-4)
@@ -102,7 +75,7 @@ def fit(model, reader: DepthReader, frames: FrameMaps, steps: int, batch: int, n
 
 
 @torch.no_grad()
-def score(model, reader: DepthReader, frames: FrameMaps, noise: float, constant: float) -> dict[str, float]:
+def score(model, reader: PatchReader, frames: FrameMaps, noise: float, constant: float) -> dict[str, float]:
     """Median depth error (cm) of the reader and of `constant` at every true object of `frames`."""
     generator = torch.Generator().manual_seed(1)
     pairs = [frame_read(model, reader, frames, i, noise, generator) for i in range(len(frames.targets))]
@@ -137,7 +110,7 @@ def main(argv: list[str] | None = None) -> None:
              for f in args.test}
     constant = float(np.median(torch.cat([t["t"][:, 2] for t in train.targets]).numpy()))
     torch.manual_seed(args.seed)
-    reader = DepthReader(model.roi_head.box_reader.reduce.in_channels, args.box_size)
+    reader = PatchReader(model.roi_head.box_reader.reduce.in_channels, DEPTH, args.box_size)
     losses = fit(model, reader, train, args.steps, args.batch, args.box_noise, args.lr, args.seed)
     rows = {name: score(model, reader, frames, args.box_noise, constant) for name, frames in tests.items()}
     for folder, row in rows.items():

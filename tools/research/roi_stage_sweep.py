@@ -75,14 +75,16 @@ def main() -> None:
             for folder in args.val}
     rows = []
     for name, fresh, overrides in variants:
-        cfg = StageConfig(**{**overrides, "translation": model.cfg.roi_translation})  # a reader is fitted
+        # the checkpoint's readers are fitted
+        cfg = StageConfig(**{**overrides, "translation": model.cfg.roi_translation,
+                             "depth": model.cfg.roi_depth})
         cfg.validate()
         criterion = SetCriterion.from_catalog(catalog, HungarianMatcher(), rotation_half_turns=True,
                                               roi_rotation=cfg.rotation_loss, image_size=model.cfg.image_size)
         torch.manual_seed(cfg.seed)
         if fresh:
             channels = model.roi_head.box_reader.reduce.in_channels
-            model.roi_head = RoIHead(channels, model.cfg.roi_translation)
+            model.roi_head = RoIHead(channels, model.cfg.roi_translation, model.cfg.roi_depth)
         else:
             model.roi_head.load_state_dict(start)
         log = fit_roi_head(model, frames, criterion, cfg, device)
