@@ -357,6 +357,14 @@ def test_the_roi_head_losses_compare_its_read_at_the_true_boxes_with_those_objec
     assert deep["loss_roi_trans"].item() < 1e-5 and "loss_roi_depth" not in off
     with pytest.raises(ValueError, match="depth in metres"):
         sized.roi_losses({**read, "centre": centre, "log_depth": depth.log()}, placed)
+    # The class read: the cross-entropy to the true class, per object.
+    labels = torch.cat([t["labels"] for t in targets])
+    logits = torch.zeros(2, catalog.num_classes)
+    logits[0, labels[0]] = 5.0  # the first read right and sure, the second uniform
+    classed = crit.roi_losses({**read, "class_logits": logits}, targets)["loss_roi_cls"].item()
+    first = -torch.log_softmax(logits[0], -1)[labels[0]].item()
+    assert classed == pytest.approx((first + math.log(catalog.num_classes)) / 2, rel=1e-4)
+    assert "loss_roi_cls" not in losses
     with pytest.raises(ValueError, match="roi_rotation must be one of"):
         SetCriterion.from_catalog(catalog, HungarianMatcher(), num_points=20, roi_rotation="l1")
     total = SetCriterion.from_catalog(catalog, HungarianMatcher(), LossWeights(roi_rot=3.0), num_points=200)

@@ -961,6 +961,48 @@ def test_the_roi_head_depth_reader_sets_the_queries_depth_on_the_centre_ray_and_
         RoIHead(8, translation=False, depth=True)
 
 
+def test_the_roi_head_class_reader_shares_out_the_detectors_object_probability():
+    from motpose_core.model.roi_head import class_logits, unpack
+
+    logits = torch.tensor([[2.0, 0.5, -1.0, 1.0], [0.0, 0.0, 0.0, 3.0]])  # 3 classes + no object
+    read = torch.tensor([[-1.0, 3.0, 0.0], [0.0, 0.0, 0.0]])
+    p = class_logits(logits, read).softmax(-1)
+    p_no = logits.softmax(-1)[:, -1]
+    assert torch.allclose(p[:, -1], p_no)  # the detector's no-object probability, kept
+    assert torch.allclose(p[:, :-1], (1 - p_no)[:, None] * read.softmax(-1))  # the rest, as the reader reads
+    assert p[0, :-1].argmax() == 1 and logits[0, :-1].argmax() == 0
+    cfg = tiny_cfg(roi_head=True, roi_class=True, reader_box_noise=0.0)
+    model = MOTPose(cfg).eval()
+    perturb_zero_init(model)
+    images, K = torch.rand(2, T, 3, H, W), camera()
+    with torch.no_grad():
+        out = model(images, K)
+        fine = model.roi_map(images[:, -1])
+        plain = MOTPose(dataclasses.replace(cfg, roi_class=False)).eval()
+        plain.load_state_dict({k: v for k, v in model.state_dict().items()
+                               if not k.startswith("roi_head.class_reader.")})
+        without = plain(images, K)
+        headless = MOTPose(dataclasses.replace(cfg, roi_head=False, roi_class=False)).eval()
+        headless.load_state_dict({k: v for k, v in model.state_dict().items()
+                                  if not k.startswith("roi_head.")})
+        read = unpack(model.roi_head(fine, headless(images, K)["pred_boxes"]), cfg.num_classes)
+    assert read["class_logits"].shape == (2, N, cfg.num_classes)
+    assert torch.allclose(out["pred_logits"], class_logits(without["pred_logits"], read["class_logits"]),
+                          atol=1e-5)
+    for name in ("pred_boxes", "pred_R", "pred_half_turn"):
+        assert torch.allclose(out[name], without[name], atol=1e-5), name  # the other reads unchanged
+    model.train()
+    true_boxes = [torch.tensor([[0.4, 0.5, 0.3, 0.2]]), torch.tensor([[0.5, 0.5, 0.5, 0.5]])]
+    teacher = model(images, K, boxes=true_boxes)["teacher_roi"]
+    assert teacher["class_logits"].shape == (2, cfg.num_classes)
+    weighted_sum([teacher["class_logits"]]).backward()
+    head = model.roi_head
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in head.class_reader.parameters())
+    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in head.rotation_reader.parameters())
+    with pytest.raises(ValueError, match="'roi_class'"):
+        ModelConfig.from_dict({"roi_class": True})
+
+
 @pytest.mark.parametrize("detach", [False, True])
 def test_the_roi_head_losses_train_the_trunk_unless_it_reads_a_detached_map(detach):
     cfg = tiny_cfg(roi_features=True, roi_head=True, roi_head_detach=detach)

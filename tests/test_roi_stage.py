@@ -80,26 +80,28 @@ def test_a_detector_fitted_with_the_head_keeps_its_weights_and_reads_its_trainin
     continued = load_checkpoint(again)[0].state_dict()
     assert all(torch.allclose(after[k], continued[k], atol=1e-6) for k in after)
     # By default (--translation, --depth) fresh translation and depth readers beside the fitted head,
-    # which it keeps.
+    # which it keeps; --classes adds the class reader.
     placed = tmp_path / "placed.pt"
     assert cli_main(["fit-roi-head", "--checkpoint", str(out), "--data", train, "--val", train,
                      "--out", str(placed), "--steps", "200", "--frames-per-step", "2", "--box-noise", "0.05",
-                     "--no-progress"]) == 0
+                     "--classes", "--no-progress"]) == 0
     printed = capsys.readouterr().out
-    assert "px off" in printed and "cm off" in printed
+    assert "px off" in printed and "cm off" in printed and "class right" in printed
     model, cfg, _ = load_checkpoint(placed)
     grown = model.state_dict()
-    assert cfg.roi_translation and cfg.roi_depth and set(grown) - set(after)
+    assert cfg.roi_translation and cfg.roi_depth and cfg.roi_class and set(grown) - set(after)
     readers = {k.split(".")[1] for k in set(grown) - set(after)}
-    assert readers == {"translation_reader", "depth_reader"}
+    assert readers == {"translation_reader", "depth_reader", "class_reader"}
     summary = json.loads(placed.with_suffix(".json").read_text())
-    assert summary["settings"]["translation"] and summary["settings"]["depth"]
+    assert all(summary["settings"][name] for name in ("translation", "depth", "classes"))
     first, last = summary["losses"][0], summary["losses"][-1]
     assert last["loss_roi_trans"] < 0.7 * first["loss_roi_trans"]
     assert last["loss_roi_depth"] < 0.7 * first["loss_roi_depth"]
+    assert last["loss_roi_cls"] < 0.7 * first["loss_roi_cls"]
     scored = {name: summary["val"][name][train] for name in ("before", "after")}
     assert scored["after"]["centre_px"] < scored["before"]["centre_px"]
     assert scored["after"]["depth_cm"] < 0.7 * scored["before"]["depth_cm"]
+    assert scored["after"]["class_right"] > scored["before"]["class_right"]
     assert scored["after"]["box_centre_px"] == scored["before"]["box_centre_px"]  # the same displaced boxes
 
 
@@ -125,6 +127,7 @@ def test_with_roi_head_adds_a_fresh_head_only_where_there_is_none(detector):
     (["--translation-weight", "0"], "--translation-weight must be positive"),
     (["--depth-weight", "0"], "--depth-weight must be positive"),
     (["--depth", "--no-translation"], "--depth needs --translation"),
+    (["--classes-weight", "0"], "--classes-weight must be positive"),
 ])
 def test_bad_options_are_named(generated, detector, tmp_path, capsys, args, message):
     rc = cli_main(["fit-roi-head", "--checkpoint", str(detector), "--data", str(generated / "train_pick3"),

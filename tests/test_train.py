@@ -78,6 +78,7 @@ def test_shipped_configs(repo_root):
     ("loss", {"roi_rotation": "frobenius"}, "loss.roi_rotation"),  # needs model.roi_head
     ("loss", {"weights": {"roi_trans": 1.0}}, "loss.weights.roi_trans"),  # needs model.roi_translation
     ("loss", {"weights": {"roi_depth": 1.0}}, "loss.weights.roi_depth"),  # needs model.roi_depth
+    ("loss", {"weights": {"roi_cls": 1.0}}, "loss.weights.roi_cls"),  # needs model.roi_class
     ("loss", {"rotation_half_turns": True, "weights": {"half_turn": 1.0}}, "loss.weights.half_turn"),
     ("device", "tpu", "device"),
 ])
@@ -260,9 +261,9 @@ def test_the_teacher_forced_reader_trains_on_its_own_loss(tmp_path):
 def test_the_roi_head_trains_on_its_own_losses(tmp_path, translation):
     weights = {"roi_bbox": 5.0, "roi_giou": 2.0, "roi_rot": 100.0, "roi_half_turn": 1.0}
     model = {"roi_features": True, "roi_head": True, "reader_box_noise": 0.0}
-    if translation:  # with the centre and the depth readers
-        weights.update(roi_trans=1.0, roi_depth=1.0)
-        model.update(roi_translation=True, roi_depth=True)
+    if translation:  # with the centre, depth and class readers
+        weights.update(roi_trans=1.0, roi_depth=1.0, roi_cls=1.0)
+        model.update(roi_translation=True, roi_depth=True, roi_class=True)
     cfg = train_config_from_dict(tiny_config(tmp_path, model=model, log_every=1,
                                              optim={"epochs": 8, "lr_pose": 1e-3}, loss={"weights": weights}))
     trainer = Trainer(cfg, (ToyWindows(4, 2, seed=1), ToyWindows(2, 2, seed=2)), progress=False,
@@ -271,7 +272,8 @@ def test_the_roi_head_trains_on_its_own_losses(tmp_path, translation):
         id(p) for g in trainer.optimizer.param_groups if g["lr"] == 1e-3 for p in g["params"]}
     head = trainer.model.roi_head
     # their zero last layers move: the reads train (the centre's and depth's fall: tests/test_roi_stage.py)
-    readers = [head.rotation_reader, *([head.translation_reader, head.depth_reader] if translation else [])]
+    more = [head.translation_reader, head.depth_reader, head.class_reader] if translation else []
+    readers = [head.rotation_reader, *more]
     last_layers = [reader.mlp.layers[-1].weight for reader in readers]
     assert not any(layer.any() for layer in last_layers)
     trainer.fit()
@@ -279,10 +281,11 @@ def test_the_roi_head_trains_on_its_own_losses(tmp_path, translation):
     records = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     steps = [r for r in records if r["type"] == "step"]
     keys = ["loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn"]
-    for key in keys + (["loss_roi_trans", "loss_roi_depth"] if translation else []):
+    more = ["loss_roi_trans", "loss_roi_depth", "loss_roi_cls"]
+    for key in keys + (more if translation else []):
         values = [r[key] for r in steps]
         assert len(values) == 16 and all(math.isfinite(v) for v in values), key
-    assert translation or not {"loss_roi_trans", "loss_roi_depth"} & set(steps[0])
+    assert translation or not set(more) & set(steps[0])
     rotation = [r["loss_roi_rot"] for r in steps]
     assert sum(rotation[-2:]) < 0.7 * sum(rotation[:2])  # the same 4 windows in the first and the last epoch
     epochs = [r for r in records if r["type"] == "epoch"]  # validated in eval mode: the RoI head's boxes

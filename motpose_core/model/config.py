@@ -117,6 +117,10 @@ class ModelConfig:
     # trained by loss.weights.roi_depth; at inference the centre's ray is taken at that depth instead of
     # the pose head's
     roi_depth: bool = False
+    # with roi_head: a last reader of the RoI head reads each object's class (as a two-stage detector's
+    # RoI head classifies its proposals), trained by loss.weights.roi_cls; at inference a query keeps
+    # the detector's no-object probability and the reader's class distribution shares out the rest
+    roi_class: bool = False
     # convergence aid (not in the paper): a dense head (model.dense_head) on the backbone map of this
     # stride, trained per pixel to the class and normalised object coordinates (criterion dense_cls /
     # dense_coords); 0 = none. 8 = layer2's map; the backbone's output stride (16 with
@@ -184,7 +188,7 @@ class ModelConfig:
                      "encoder_class_head", "query_selection", "keypoints_in_box",
                      "rotation_from_embedding", "roi_features", "keypoint_reader", "keypoint_reader_teacher",
                      "half_turn_class", "roi_head", "roi_head_detach", "roi_translation",
-                     "roi_depth"):
+                     "roi_depth", "roi_class"):
             if not isinstance(getattr(self, name), bool):
                 _fail(where, name, f"must be true or false, got {getattr(self, name)!r}")
         if self.query_selection and not self.encoder_class_head:
@@ -212,6 +216,8 @@ class ModelConfig:
             _fail(where, "roi_translation", "needs roi_head: true (the head whose reader it is)")
         if self.roi_depth and not self.roi_translation:
             _fail(where, "roi_depth", "needs roi_translation: true (the depth is taken on its centre's ray)")
+        if self.roi_class and not self.roi_head:
+            _fail(where, "roi_class", "needs roi_head: true (the head whose reader it is)")
         if self.roi_head and self.half_turn_class:
             _fail(where, "half_turn_class", "must be false with roi_head (the RoI head reads the half turn)")
         if self.keypoint_reader_teacher and not self.keypoint_reader:

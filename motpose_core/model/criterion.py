@@ -89,6 +89,7 @@ class LossWeights:
     roi_half_turn: float = 0.0  # not in the paper: cross-entropy of the RoI head's half-turn logits
     roi_trans: float = 0.0  # not in the paper: L1 of the RoI head's centre read (roi_translation)
     roi_depth: float = 0.0  # not in the paper: L1 of the log of the RoI head's depth read (roi_depth)
+    roi_cls: float = 0.0  # not in the paper: cross-entropy of the RoI head's class read (roi_class)
 
     def per_term(self) -> dict[str, float]:
         """Weight of each loss key the criterion returns (both pose parts share the pose weight)."""
@@ -100,7 +101,7 @@ class LossWeights:
                 "loss_reader_kp": self.reader_kp, "loss_half_turn": self.half_turn,
                 "loss_roi_bbox": self.roi_bbox, "loss_roi_giou": self.roi_giou, "loss_roi_rot": self.roi_rot,
                 "loss_roi_half_turn": self.roi_half_turn, "loss_roi_trans": self.roi_trans,
-                "loss_roi_depth": self.roi_depth}
+                "loss_roi_depth": self.roi_depth, "loss_roi_cls": self.roi_cls}
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -327,8 +328,9 @@ class SetCriterion(nn.Module):
         symmetric objects; with roi_rotation "frobenius" `half_turn_frobenius`) and the half-turn
         cross-entropy (`half_turn_loss`), and with a "centre" read (roi_translation) its L1 to the read
         of the true translation's projection at the refined box (`roi_head.centre_targets`), and with
-        a "log_depth" read (roi_depth) the L1 of the log of its "depth" to the true depth, each summed
-        over the reads / (number of objects x c)."""
+        a "log_depth" read (roi_depth) the L1 of the log of its "depth" to the true depth, and with
+        "class_logits" (roi_class) their cross-entropy to the true class, each summed over the reads /
+        (number of objects x c)."""
         device, copies = roi["boxes"].device, int(roi.get("copies", 1))
 
         def cat(key: str) -> torch.Tensor:
@@ -362,6 +364,9 @@ class SetCriterion(nn.Module):
                                  "(MOTPose.boxed_roi(..., K=) gives it)")
             z_gt = cat("t")[:, 2].float().clamp(min=MIN_DEPTH)  # (reads,)
             losses["loss_roi_depth"] = (roi["depth"].float().log() - z_gt.log()).abs().sum() / num
+        if "class_logits" in roi:
+            read = roi["class_logits"].float()  # (reads, C)
+            losses["loss_roi_cls"] = F.cross_entropy(read, labels, reduction="sum") / num
         return losses
 
     def layer_losses(self, outputs: dict, targets: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:

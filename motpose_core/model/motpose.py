@@ -45,7 +45,8 @@ pred_half_turn (B, N, 4) holds the logits of which half turn of pred_R about the
 the regressed rotation and `postprocess.turned_rotations` turns it. With `roi_head` the RoI head's
 read inside each query's box gives pred_boxes, pred_rot6d, pred_R and pred_half_turn out of training
 mode, and with `roi_translation` also pred_t (`roi_head.centre_translation`: its centre read at the
-pose head's depth, or with `roi_depth` at its own depth read); in training mode, with
+pose head's depth, or with `roi_depth` at its own depth read), and with `roi_class` pred_logits
+(`roi_head.class_logits`: the detector's no-object probability, the reader's classes); in training mode, with
 `forward(..., boxes=)`, teacher_roi holds its read at the true boxes for the criterion's roi losses.
 """
 
@@ -64,7 +65,7 @@ from motpose_core.model.position_encoding import PositionEmbeddingSine, relative
 from motpose_core.model.preprocess import normalize_images
 from motpose_core.model.query_selection import QuerySelection
 from motpose_core.model.roi import RoIFeatures, displaced_boxes
-from motpose_core.model.roi_head import RoIHead, centre_translation, read_depth, unpack
+from motpose_core.model.roi_head import RoIHead, centre_translation, class_logits, read_depth, unpack
 from motpose_core.model.temporal import TEFM, TOFM
 from motpose_core.model.transformer import Transformer
 from motpose_core.torchfile import read_torch_file
@@ -116,7 +117,10 @@ class MOTPose(nn.Module):
         if cfg.half_turn_class:
             self.half_turn_head = MLP(d, d, len(HALF_TURNS), 3)
             self.half_turn_head.zero_last()  # ties: the identity, the regressed rotation unturned
-        self.roi_head = RoIHead(roi_channels, cfg.roi_translation, cfg.roi_depth) if cfg.roi_head else None
+        self.roi_head = None
+        if cfg.roi_head:
+            classes = cfg.num_classes if cfg.roi_class else 0
+            self.roi_head = RoIHead(roi_channels, cfg.roi_translation, cfg.roi_depth, classes)
 
     # ---- single-frame path -------------------------------------------------------------------
     def encode_frames(self, images: torch.Tensor
@@ -223,7 +227,8 @@ class MOTPose(nn.Module):
         shown, counts = _padded_boxes(fine, boxes, noise)  # (B, G, 4)
         packed = self.roi_head(fine, shown)  # (B, G, PACKED ...)
         flat = torch.cat([packed[b, :n] for b, n in enumerate(counts)])
-        out = {**unpack(flat), "shown": torch.cat([shown[b, :n] for b, n in enumerate(counts)])}
+        shown = torch.cat([shown[b, :n] for b, n in enumerate(counts)])  # (sum G_b, 4)
+        out = {**unpack(flat, self.roi_head.classes), "shown": shown}
         if "log_depth" in out and K is not None:
             cameras = torch.cat([K[b].expand(n, 3, 3) for b, n in enumerate(counts)]).to(flat)
             out["depth"] = read_depth(out["log_depth"], cameras, self.cfg.depth_prior, self.cfg.f_train)
@@ -322,7 +327,9 @@ class MOTPose(nn.Module):
         if self.half_turn_head is not None:
             out["pred_half_turn"] = self.half_turn_head(fused).float()  # (B, N, 4)
         if roi_map is not None:
-            read_out = unpack(self.roi_head(roi_map, out["pred_boxes"]))
+            read_out = unpack(self.roi_head(roi_map, out["pred_boxes"]), self.roi_head.classes)
+            if "class_logits" in read_out:  # the detector's no-object probability, the reader's classes
+                out["pred_logits"] = class_logits(out["pred_logits"], read_out["class_logits"])
             out.update(pred_boxes=read_out["boxes"], pred_rot6d=read_out["rot6d"], pred_R=read_out["R"],
                        pred_half_turn=read_out["half_turn"])
             if "centre" in read_out:  # its centre at its own depth read, else at the pose head's

@@ -26,10 +26,14 @@ relative to the box's size alone, as CDPN does, the depth was 3-4 times worse th
 better than a constant at the bin's distance, while a reader of the patch and the box size, trained by
 the L1 of the log depth, read it 2-4 times better (docs/EXPERIMENTS.md, 2026-12-24 (3)).
 
+With `classes` (`model.roi_class`, the number of object classes) a last reader, at the refined box,
+reads the object's class, as a two-stage detector's RoI head classifies its proposals: at inference the
+query keeps the detector's no-object probability and the reader's distribution shares out the rest.
+
 The model trains it on the true boxes of the supervised frame displaced as a detector's would be
 (`reader_box_noise`), by its own losses (criterion roi_bbox, roi_giou, roi_rot, roi_half_turn,
-roi_trans); at inference it reads inside each query's predicted box, and its box, rotation and half
-turn (and translation) are the query's.
+roi_trans, roi_depth, roi_cls); at inference it reads inside each query's predicted box, and its box,
+rotation and half turn (and translation, and class) are the query's.
 """
 
 from __future__ import annotations
@@ -48,7 +52,8 @@ MIN_SIDE = 1e-4  # a box side (normalised) the size read clamps to
 MAX_LOG_SCALE = 2.0  # a refined side is at most e^2 times the given one (or 1 / e^2)
 # the packed output per box: refined box (4), 6-D rotation (6), half-turn logits (4); with the
 # translation reader 2 more: the projected centre's offset from the box centre in units of its sides;
-# with the depth reader 1 more: the log of the depth's ratio to the prior (`read_depth`)
+# with the depth reader 1 more: the log of the depth's ratio to the prior (`read_depth`); with the class
+# reader the class logits last
 PACKED = 4 + 6 + len(HALF_TURNS)
 CENTRE = 2
 DEPTH = 1
@@ -119,18 +124,21 @@ def read_depth(log_depth: torch.Tensor, K: torch.Tensor, depth_prior: float, f_t
 
 
 class RoIHead(nn.Module):
-    """RoI map (M, C, h8, w8) + boxes (M, G, 4) -> packed (M, G, PACKED (+ CENTRE (+ DEPTH)))
+    """RoI map (M, C, h8, w8) + boxes (M, G, 4) -> packed (M, G, PACKED (+ CENTRE (+ DEPTH)) (+ classes))
     (`unpack`): the refined box, the 6-D rotation read at it and the half-turn logits (and the centre
-    read, and the depth read)."""
+    read, and the depth read; and the class logits)."""
 
-    def __init__(self, in_channels: int, translation: bool = False, depth: bool = False) -> None:
+    def __init__(self, in_channels: int, translation: bool = False, depth: bool = False,
+                 classes: int = 0) -> None:
         super().__init__()
         if depth and not translation:
             raise ValueError("RoIHead: the depth reader needs the translation reader (the centre's ray)")
+        self.classes = classes
         self.box_reader = PatchReader(in_channels, 4)
         self.rotation_reader = PatchReader(in_channels, 6 + len(HALF_TURNS))
         self.translation_reader = PatchReader(in_channels, CENTRE) if translation else None
         self.depth_reader = PatchReader(in_channels, DEPTH, box_size=True) if depth else None
+        self.class_reader = PatchReader(in_channels, classes) if classes else None
         self.register_buffer("rot6d_offset", torch.tensor(geometry.IDENTITY_6D), persistent=False)
 
     def forward(self, fine: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
@@ -138,20 +146,33 @@ class RoIHead(nn.Module):
         refined = refine_boxes(boxes, self.box_reader(fine, boxes).float())  # (M, G, 4)
         read = self.rotation_reader(fine, refined.detach()).float()  # (M, G, 10)
         parts = [refined, read[..., :6] + self.rot6d_offset, read[..., 6:]]
-        for reader in (self.translation_reader, self.depth_reader):
-            if reader is not None:
-                parts.append(reader(fine, refined.detach()).float())  # (M, G, 2), (M, G, 1)
+        for reader in (self.translation_reader, self.depth_reader, self.class_reader):
+            if reader is not None:  # (M, G, 2), (M, G, 1), (M, G, classes)
+                parts.append(reader(fine, refined.detach()).float())
         return torch.cat(parts, dim=-1)
 
 
-def unpack(packed: torch.Tensor) -> dict[str, torch.Tensor]:
-    """(..., PACKED (+ CENTRE (+ DEPTH))) -> "boxes" (..., 4), "rot6d" (..., 6), "R" (..., 3, 3),
-    "half_turn" (..., 4) (and "centre" (..., 2), and "log_depth" (...), `read_depth`'s input)."""
+def unpack(packed: torch.Tensor, classes: int = 0) -> dict[str, torch.Tensor]:
+    """(..., PACKED (+ CENTRE (+ DEPTH)) (+ classes)) -> "boxes" (..., 4), "rot6d" (..., 6), "R"
+    (..., 3, 3), "half_turn" (..., 4) (and "centre" (..., 2), and "log_depth" (...), `read_depth`'s
+    input; with `classes` (`RoIHead.classes`), "class_logits" (..., classes))."""
     rot6d = packed[..., 4:10]
     out = {"boxes": packed[..., :4], "rot6d": rot6d, "R": geometry.rot6d_to_matrix(rot6d),
            "half_turn": packed[..., 10:PACKED]}
-    if packed.shape[-1] >= PACKED + CENTRE:
+    width = packed.shape[-1] - classes
+    if width >= PACKED + CENTRE:
         out["centre"] = packed[..., PACKED:PACKED + CENTRE]
-    if packed.shape[-1] == PACKED + CENTRE + DEPTH:
+    if width == PACKED + CENTRE + DEPTH:
         out["log_depth"] = packed[..., PACKED + CENTRE]
+    if classes:
+        out["class_logits"] = packed[..., width:]
     return out
+
+
+def class_logits(logits: torch.Tensor, read: torch.Tensor) -> torch.Tensor:
+    """The detector's logits (..., C+1) (the last: no object) and the class reader's (..., C) -> logits
+    (..., C+1) whose softmax keeps the detector's no-object probability and shares the rest out as the
+    reader's softmax."""
+    log_p = logits.float().log_softmax(-1)
+    log_object = torch.log1p(-log_p[..., -1:].exp().clamp(max=1.0 - 1e-6))  # (..., 1): log(1 - p_no)
+    return torch.cat([log_object + read.float().log_softmax(-1), log_p[..., -1:]], dim=-1)

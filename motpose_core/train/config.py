@@ -320,6 +320,9 @@ def _validate(cfg: TrainConfig) -> None:
     if (lo.weights.roi_trans > 0) != cfg.model.roi_translation:
         fail_field(src, "loss.weights.roi_trans", "must be > 0 exactly when model.roi_translation is true "
                    f"(the loss that trains the RoI head's translation reader), got {lo.weights.roi_trans}")
+    if (lo.weights.roi_cls > 0) != cfg.model.roi_class:
+        fail_field(src, "loss.weights.roi_cls", "must be > 0 exactly when model.roi_class is true "
+                   f"(the loss that trains the RoI head's class reader), got {lo.weights.roi_cls}")
     if (lo.weights.roi_depth > 0) != cfg.model.roi_depth:
         fail_field(src, "loss.weights.roi_depth", "must be > 0 exactly when model.roi_depth is true "
                    f"(the loss that trains the RoI head's depth reader), got {lo.weights.roi_depth}")

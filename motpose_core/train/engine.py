@@ -45,7 +45,8 @@ ValidateFn = Callable[[nn.Module, TrainConfig, int], dict[str, float]]
 MAIN_TERMS = ("loss", "loss_ce", "loss_bbox", "loss_giou", "loss_kp", "loss_cr", "loss_t", "loss_rot",
               "loss_temporal", "loss_enc_cls", "loss_enc_bbox", "loss_enc_giou", "loss_dense_cls",
               "loss_dense_coords", "loss_reader_kp", "loss_half_turn", "loss_roi_bbox", "loss_roi_giou",
-              "loss_roi_rot", "loss_roi_half_turn", "loss_roi_trans", "loss_roi_depth", "class_error")
+              "loss_roi_rot", "loss_roi_half_turn", "loss_roi_trans", "loss_roi_depth",
+              "loss_roi_cls", "class_error")
 DENSE_HEAD_PREFIX = "dense_head."  # the training-only dense head (model.dense_stride)
 BACKBONE_PREFIX = "backbone.body."  # the ResNet trunk; its 1x1 projection trains at the full lr
 # the pose path of optim.lr_pose

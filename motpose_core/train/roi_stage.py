@@ -14,16 +14,18 @@ fixed backbone:
    criterion's RoI losses (`SetCriterion.roi_losses`: refined box L1 and GIoU, the rotation's
    distance to the nearest half turn of the truth (`--rotation-loss`), half-turn cross-entropy, and
    the L1 of the reader of the projected centre, `model.roi_translation`, which `--translation`, the
-   default, adds, and the L1 of the log depth of the depth reader, `model.roi_depth`, which `--depth`,
-   the default, adds), AdamW with cosine decay, seeded (`--seed`);
+   default, adds, the L1 of the log depth of the depth reader, `model.roi_depth`, which `--depth`,
+   the default, adds, and the cross-entropy of the class reader, `model.roi_class`, which `--classes`
+   adds), AdamW with cosine decay, seeded (`--seed`);
 3. the detector with the fitted head is written as a new checkpoint: everything but `roi_head.*` is
-   the input checkpoint's, and the config gains `roi_head: true` (and `roi_translation`, `roi_depth`).
+   the input checkpoint's, and the config gains `roi_head: true` (and `roi_translation`, `roi_depth`,
+   `roi_class`).
    A checkpoint without the head (or a reader) gets a fresh one; one with it continues from its head.
 
 With `--val` split folders, the head's read at their true boxes is scored before and after
 (rotation error modulo half turns and in full, the half turn right, the refined boxes' IoU at boxes
 displaced as in training, the centre read's distance from the projected centre in pixels, the depth
-read's error in centimetres), printed and written to the JSON beside the checkpoint.
+read's error in centimetres, the class read right), printed and written to the JSON beside the checkpoint.
 
     motpose fit-roi-head --checkpoint runs/synpick_lite/best.pt --data data/synpick_lite_faces/train_pick3 \\
         --val data/synpick_lite_faces_test/test_pick3 --out runs/synpick_lite/best_roi.pt
@@ -66,6 +68,7 @@ from motpose_core.train.config import ConfigError
 LOSS_KEYS = ("loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn")
 TRANSLATION_KEY = "loss_roi_trans"  # with the head's translation reader (--translation, the default)
 DEPTH_KEY = "loss_roi_depth"  # with the head's depth reader (--depth, the default)
+CLASS_KEY = "loss_roi_cls"  # with the head's class reader (--classes)
 # the RoI losses' weights with the Frobenius rotation loss, the stage's best in its sweep
 # (docs/EXPERIMENTS.md, 2026-12-24 (2)); with ploss the detector A/B's were 5, 2, 100, 1
 DEFAULT_WEIGHTS = (5.0, 2.0, 1.0, 1.0)
@@ -89,6 +92,8 @@ class StageConfig:
     translation_weight: float = 1.0
     depth: bool = True
     depth_weight: float = 1.0
+    classes: bool = False
+    classes_weight: float = 1.0
 
     def validate(self) -> None:
         for name in ("steps", "frames_per_step", "stride"):
@@ -113,17 +118,21 @@ class StageConfig:
             raise ConfigError(f"--translation-weight must be positive, got {self.translation_weight}")
         if not self.depth_weight > 0:
             raise ConfigError(f"--depth-weight must be positive, got {self.depth_weight}")
+        if not self.classes_weight > 0:
+            raise ConfigError(f"--classes-weight must be positive, got {self.classes_weight}")
         if self.depth and not self.translation:
             raise ConfigError("--depth needs --translation (the depth is taken on the centre's ray)")
 
     def loss_weights(self) -> dict[str, float]:
         """The weight of each RoI loss the fit sums (the translation's with a translation reader, the
-        depth's with a depth reader)."""
+        depth's with a depth reader, the class's with a class reader)."""
         weights = dict(zip(LOSS_KEYS, self.weights, strict=True))
         if self.translation:
             weights[TRANSLATION_KEY] = self.translation_weight
         if self.depth:
             weights[DEPTH_KEY] = self.depth_weight
+        if self.classes:
+            weights[CLASS_KEY] = self.classes_weight
         return weights
 
 
@@ -136,13 +145,14 @@ class FrameMaps:
     targets: list[dict[str, torch.Tensor]]
 
 
-def with_roi_head(model: MOTPose, translation: bool = False, depth: bool = False) -> MOTPose:
-    """`model` if it has the RoI head (and, with `translation` / `depth`, its translation / depth
-    reader), else the same detector with a fresh head or readers (every other weight copied, in the
-    same mode; new readers' last layers are zero: the query's box, no rotation, the centre of the box,
-    the prior depth)."""
+def with_roi_head(model: MOTPose, translation: bool = False, depth: bool = False,
+                  classes: bool = False) -> MOTPose:
+    """`model` if it has the RoI head (and, with `translation` / `depth` / `classes`, its translation /
+    depth / class reader), else the same detector with a fresh head or readers (every other weight
+    copied, in the same mode; new readers' last layers are zero: the query's box, no rotation, the
+    centre of the box, the prior depth, every class alike)."""
     wanted = {"roi_head": True, "roi_translation": translation or model.cfg.roi_translation,
-              "roi_depth": depth or model.cfg.roi_depth}
+              "roi_depth": depth or model.cfg.roi_depth, "roi_class": classes or model.cfg.roi_class}
     if all(getattr(model.cfg, key) == value for key, value in wanted.items()):
         return model
     cfg = dataclasses.replace(model.cfg, **wanted)
@@ -218,10 +228,11 @@ def score_roi_head(model: MOTPose, frames: FrameMaps, box_noise: float, device: 
     turn right, and the mean IoU of boxes displaced by `box_noise` before and after its refinement;
     with a translation reader, the median distance in pixels of its centre read at those displaced
     boxes from the projected centre (and that of the displaced boxes' own centres); with a depth
-    reader, the median error in centimetres of its depth read there."""
+    reader, the median error in centimetres of its depth read there; with a class reader, how often its
+    most likely class there is the object's."""
     model.eval()
     generator = torch.Generator().manual_seed(seed)
-    rows = []
+    rows, classes = [], []
     for i, target in enumerate(frames.targets):
         maps = frames.maps[i:i + 1].to(device).float()
         read = model.boxed_roi(maps, [target["boxes"].to(device)], 0.0)
@@ -237,6 +248,9 @@ def score_roi_head(model: MOTPose, frames: FrameMaps, box_noise: float, device: 
             row += centre_errors(at_shown, shown, target, model.cfg.image_size)
         if "depth" in at_shown:
             row.append(100 * (at_shown["depth"].cpu().double() - target["t"][:, 2].double()).abs().numpy())
+        if "class_logits" in at_shown:
+            right = at_shown["class_logits"].argmax(-1).cpu() == target["labels"]
+            classes.append(right.double().numpy())
         rows.append(np.stack(row, -1))
     table = np.concatenate(rows)  # (objects, 4 (+ 2 (+ 1)))
     out = {"objects": len(table), **rotation_summary(table[:, 1], table[:, 0]),
@@ -245,6 +259,8 @@ def score_roi_head(model: MOTPose, frames: FrameMaps, box_noise: float, device: 
         out.update(centre_px=float(np.median(table[:, 4])), box_centre_px=float(np.median(table[:, 5])))
     if table.shape[1] > 6:
         out["depth_cm"] = float(np.median(table[:, 6]))
+    if classes:
+        out["class_right"] = float(np.concatenate(classes).mean())
     return out
 
 
@@ -267,6 +283,7 @@ def describe(row: dict[str, float | int]) -> str:
             + (f", centre {row['centre_px']:.1f} px off (the box's {row['box_centre_px']:.1f})"
                if "centre_px" in row else "")
             + (f", depth {row['depth_cm']:.2f} cm off" if "depth_cm" in row else "")
+            + (f", class right {100 * row['class_right']:.0f} %" if "class_right" in row else "")
             + f", {row['objects']} objects")
 
 
@@ -311,6 +328,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "case")
     parser.add_argument("--depth-weight", type=float, default=defaults.depth_weight,
                         help="the depth loss's weight (loss.weights.roi_depth)")
+    parser.add_argument("--classes", action=argparse.BooleanOptionalAction, default=defaults.classes,
+                        help="add the head's class reader (model.roi_class) where the detector has none; "
+                             "a detector's own reader is fitted in any case")
+    parser.add_argument("--classes-weight", type=float, default=defaults.classes_weight,
+                        help="the class loss's weight (loss.weights.roi_cls)")
     parser.add_argument("--stride", type=int, default=defaults.stride, help="every N-th frame of --data")
     parser.add_argument("--min-visib", type=float, default=defaults.min_visib,
                         help="objects less visible than this are left out")
@@ -325,7 +347,8 @@ def run(args: argparse.Namespace) -> int:
         cfg = StageConfig(args.steps, args.frames_per_step, args.lr, args.weight_decay, args.box_noise,
                           args.rotation_loss, tuple(args.weights), args.stride, args.min_visib, args.seed,
                           args.translation, args.translation_weight,
-                          args.translation if args.depth is None else args.depth, args.depth_weight)
+                          args.translation if args.depth is None else args.depth, args.depth_weight,
+                          args.classes, args.classes_weight)
         cfg.validate()
         summary = fit_stage(args.checkpoint, args.data, args.val, args.out, cfg, args.device,
                             progress=not args.no_progress)
@@ -346,9 +369,10 @@ def fit_stage(checkpoint: str, data: list[str], val: list[str], out: str, cfg: S
     device = resolve_device(device_name)
     model, _, extra = load_checkpoint(checkpoint, device)
     torch.manual_seed(cfg.seed)  # a fresh head's weights: the same whatever ran before
-    model = with_roi_head(model.float(), cfg.translation, cfg.depth)
+    model = with_roi_head(model.float(), cfg.translation, cfg.depth, cfg.classes)
     # a detector's own readers are fitted too
-    cfg = dataclasses.replace(cfg, translation=model.cfg.roi_translation, depth=model.cfg.roi_depth)
+    cfg = dataclasses.replace(cfg, translation=model.cfg.roi_translation, depth=model.cfg.roi_depth,
+                              classes=model.cfg.roi_class)
     catalog = load_catalog()
     criterion = SetCriterion.from_catalog(catalog, HungarianMatcher(), rotation_half_turns=True,
                                           roi_rotation=cfg.rotation_loss,

@@ -77,14 +77,15 @@ def main() -> None:
     for name, fresh, overrides in variants:
         # the checkpoint's readers are fitted
         cfg = StageConfig(**{**overrides, "translation": model.cfg.roi_translation,
-                             "depth": model.cfg.roi_depth})
+                             "depth": model.cfg.roi_depth, "classes": model.cfg.roi_class})
         cfg.validate()
         criterion = SetCriterion.from_catalog(catalog, HungarianMatcher(), rotation_half_turns=True,
                                               roi_rotation=cfg.rotation_loss, image_size=model.cfg.image_size)
         torch.manual_seed(cfg.seed)
         if fresh:
             channels = model.roi_head.box_reader.reduce.in_channels
-            model.roi_head = RoIHead(channels, model.cfg.roi_translation, model.cfg.roi_depth)
+            classes = model.cfg.num_classes if model.cfg.roi_class else 0
+            model.roi_head = RoIHead(channels, model.cfg.roi_translation, model.cfg.roi_depth, classes)
         else:
             model.roi_head.load_state_dict(start)
         log = fit_roi_head(model, frames, criterion, cfg, device)
