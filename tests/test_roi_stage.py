@@ -50,10 +50,11 @@ def test_a_detector_fitted_with_the_head_keeps_its_weights_and_reads_its_trainin
     train = str(generated / "train_pick3")
     rc = cli_main(["fit-roi-head", "--checkpoint", str(detector), "--data", train, "--val", train,
                    "--out", str(out), "--steps", "200", "--frames-per-step", "2", "--box-noise", "0.05",
-                   "--no-translation", "--no-progress"])
+                   "--no-translation", "--no-classes", "--no-progress"])
     assert rc == 0
     printed = capsys.readouterr().out
     assert "before" in printed and "after" in printed and f"wrote {out}" in printed
+    assert "class right" not in printed
     model, cfg, extra = load_checkpoint(out)
     assert cfg.roi_head and not cfg.roi_features and extra["step"] == 7  # the input's extra kept
     before, _, _ = read_checkpoint(detector)
@@ -80,11 +81,11 @@ def test_a_detector_fitted_with_the_head_keeps_its_weights_and_reads_its_trainin
     continued = load_checkpoint(again)[0].state_dict()
     assert all(torch.allclose(after[k], continued[k], atol=1e-6) for k in after)
     # By default (--translation, --depth) fresh translation and depth readers beside the fitted head,
-    # which it keeps; --classes adds the class reader.
+    # which it keeps, and (--classes) the class reader.
     placed = tmp_path / "placed.pt"
     assert cli_main(["fit-roi-head", "--checkpoint", str(out), "--data", train, "--val", train,
                      "--out", str(placed), "--steps", "200", "--frames-per-step", "2", "--box-noise", "0.05",
-                     "--classes", "--no-progress"]) == 0
+                     "--no-progress"]) == 0
     printed = capsys.readouterr().out
     assert "px off" in printed and "cm off" in printed and "class right" in printed
     model, cfg, _ = load_checkpoint(placed)

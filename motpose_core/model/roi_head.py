@@ -136,9 +136,10 @@ class RoIHead(nn.Module):
         self.classes = classes
         self.box_reader = PatchReader(in_channels, 4)
         self.rotation_reader = PatchReader(in_channels, 6 + len(HALF_TURNS))
+        # built before the translation readers: a fresh head's other weights whichever of those it has
+        self.class_reader = PatchReader(in_channels, classes) if classes else None
         self.translation_reader = PatchReader(in_channels, CENTRE) if translation else None
         self.depth_reader = PatchReader(in_channels, DEPTH, box_size=True) if depth else None
-        self.class_reader = PatchReader(in_channels, classes) if classes else None
         self.register_buffer("rot6d_offset", torch.tensor(geometry.IDENTITY_6D), persistent=False)
 
     def forward(self, fine: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:

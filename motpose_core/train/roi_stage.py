@@ -15,8 +15,8 @@ fixed backbone:
    distance to the nearest half turn of the truth (`--rotation-loss`), half-turn cross-entropy, and
    the L1 of the reader of the projected centre, `model.roi_translation`, which `--translation`, the
    default, adds, the L1 of the log depth of the depth reader, `model.roi_depth`, which `--depth`,
-   the default, adds, and the cross-entropy of the class reader, `model.roi_class`, which `--classes`
-   adds), AdamW with cosine decay, seeded (`--seed`);
+   the default, adds, and the cross-entropy of the class reader, `model.roi_class`, which `--classes`,
+   the default, adds), AdamW with cosine decay, seeded (`--seed`);
 3. the detector with the fitted head is written as a new checkpoint: everything but `roi_head.*` is
    the input checkpoint's, and the config gains `roi_head: true` (and `roi_translation`, `roi_depth`,
    `roi_class`).
@@ -68,7 +68,7 @@ from motpose_core.train.config import ConfigError
 LOSS_KEYS = ("loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_turn")
 TRANSLATION_KEY = "loss_roi_trans"  # with the head's translation reader (--translation, the default)
 DEPTH_KEY = "loss_roi_depth"  # with the head's depth reader (--depth, the default)
-CLASS_KEY = "loss_roi_cls"  # with the head's class reader (--classes)
+CLASS_KEY = "loss_roi_cls"  # with the head's class reader (--classes, the default)
 # the RoI losses' weights with the Frobenius rotation loss, the stage's best in its sweep
 # (docs/EXPERIMENTS.md, 2026-12-24 (2)); with ploss the detector A/B's were 5, 2, 100, 1
 DEFAULT_WEIGHTS = (5.0, 2.0, 1.0, 1.0)
@@ -92,7 +92,7 @@ class StageConfig:
     translation_weight: float = 1.0
     depth: bool = True
     depth_weight: float = 1.0
-    classes: bool = False
+    classes: bool = True
     classes_weight: float = 1.0
 
     def validate(self) -> None:
@@ -324,13 +324,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the translation loss's weight (loss.weights.roi_trans)")
     parser.add_argument("--depth", action=argparse.BooleanOptionalAction, default=None,
                         help="add the head's depth reader (model.roi_depth) where the detector has none "
-                             "(the default with --translation); a detector's own reader is fitted in any "
-                             "case")
+                             "(the default with --translation: +5.3 ADD(-S) AUC in docs/EXPERIMENTS.md, "
+                             "2026-12-24 (4)); a detector's own reader is fitted in any case")
     parser.add_argument("--depth-weight", type=float, default=defaults.depth_weight,
                         help="the depth loss's weight (loss.weights.roi_depth)")
     parser.add_argument("--classes", action=argparse.BooleanOptionalAction, default=defaults.classes,
-                        help="add the head's class reader (model.roi_class) where the detector has none; "
-                             "a detector's own reader is fitted in any case")
+                        help="add the head's class reader (model.roi_class) where the detector has none "
+                             "(the default: +4.8 ADD(-S) AUC, AP 0.47 -> 0.54 in docs/EXPERIMENTS.md, "
+                             "2026-12-24 (4)); a detector's own reader is fitted in any case")
     parser.add_argument("--classes-weight", type=float, default=defaults.classes_weight,
                         help="the class loss's weight (loss.weights.roi_cls)")
     parser.add_argument("--stride", type=int, default=defaults.stride, help="every N-th frame of --data")
