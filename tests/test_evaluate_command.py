@@ -148,6 +148,28 @@ def test_evaluate_checkpoint_smoke(split_dir, tiny_checkpoints, tmp_path, capsys
     assert result["informed"]["cardinality"]["all"]["gt_instances"] == 2 * (FRAMES - 1)
 
 
+def test_evaluate_suppresses_duplicates_as_asked(split_dir, tiny_checkpoints, tmp_path, capsys):
+    from motpose_core.model.postprocess import DUPLICATE_IOU
+
+    counts = {}
+    for name, extra in (("default", []), ("strict", ["--duplicate-iou", "0.05"]),
+                        ("all", ["--duplicate-iou", "1"])):
+        out, csv_path = tmp_path / f"{name}.json", tmp_path / f"{name}.csv"
+        assert main(["evaluate", "--checkpoint", str(tiny_checkpoints["fused"]), "--data", str(split_dir),
+                     "--out", str(out), "--write-csv", str(csv_path), "--detect-threshold", "0.0",
+                     "--no-progress", *extra]) == 0
+        counts[name] = sum(len(p) for p in read_results_csv(csv_path).values())
+        source = json.loads(out.read_text())["source"]
+        assert source["duplicate_iou"] == {"default": DUPLICATE_IOU, "strict": 0.05, "all": 1.0}[name]
+    capsys.readouterr()
+    # An untrained model's queries pile onto one box: suppressed down to one per class and frame, unless
+    # 1 keeps every query.
+    assert counts["strict"] <= counts["default"] < counts["all"] == 6 * FRAMES, counts
+    assert main(["evaluate", "--checkpoint", str(tiny_checkpoints["fused"]), "--data", str(split_dir),
+                 "--duplicate-iou", "0"]) == 2
+    assert "--duplicate-iou must be in (0, 1]" in capsys.readouterr().err
+
+
 class _RecordingPredictor:
     """Stands in for StreamingPredictor: records resets and known-object lists, detects nothing."""
 

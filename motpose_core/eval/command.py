@@ -49,6 +49,10 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
                         help="score a detection needs for the pose and set metrics (COCO uses all)")
     parser.add_argument("--detect-threshold", type=float, default=0.05,
                         help="score threshold of the predictor when running a checkpoint")
+    parser.add_argument("--duplicate-iou", type=float, default=None,
+                        help="same-class detections whose boxes overlap more are one, the best kept (the "
+                             "predictor's suppression; default: the node's, DUPLICATE_IOU in "
+                             "motpose_core/model/postprocess.py; 1 keeps all)")
     parser.add_argument("--min-iou", type=float, default=0.0,
                         help="box IoU a prediction needs over its ground truth to be matched")
     parser.add_argument("--num-points", type=int, default=1000, help="model points for ADD / ADD-S")
@@ -145,6 +149,7 @@ def evaluate_checkpoint(path: Path, sequences: Seq[Sequence], catalog: ObjectCat
     """
     from motpose_core.checkpoint import load_checkpoint
     from motpose_core.device import resolve_device
+    from motpose_core.model.postprocess import DUPLICATE_IOU
     from motpose_core.model.streaming import StreamingPredictor
     from motpose_core.precision import checkpoint_precision
 
@@ -153,8 +158,10 @@ def evaluate_checkpoint(path: Path, sequences: Seq[Sequence], catalog: ObjectCat
     device = resolve_device(args.device)
     model, cfg, extra = load_checkpoint(path, device)
     precision = checkpoint_precision(args.precision, extra.get("precision"), device)
+    duplicate_iou = DUPLICATE_IOU if args.duplicate_iou is None else args.duplicate_iou
     predictor = StreamingPredictor(model, catalog, device=device, score_threshold=args.detect_threshold,
-                                   pose_source=args.pose_source, precision=precision)
+                                   pose_source=args.pose_source, precision=precision,
+                                   duplicate_iou=duplicate_iou)
     if skip_first is None:
         skip_first = args.skip_first if args.skip_first is not None else cfg.window - 1
     progress = not args.no_progress
@@ -166,7 +173,8 @@ def evaluate_checkpoint(path: Path, sequences: Seq[Sequence], catalog: ObjectCat
     if args.informed:
         informed = run_model(predictor, sequences, True, progress)
         result["informed"] = _evaluate(sequences, informed, catalog, args, skip_first, "visib")
-    result["source"] = {"checkpoint": str(path), "window": cfg.window, "model": cfg.to_dict()}
+    result["source"] = {"checkpoint": str(path), "window": cfg.window, "duplicate_iou": duplicate_iou,
+                        "model": cfg.to_dict()}
     return result
 
 
@@ -188,6 +196,8 @@ def _check_args(args: argparse.Namespace) -> None:
         raise EvaluationError(f"--skip-first must be >= 0, got {args.skip_first}")
     if not 0.0 <= args.min_visib <= 1.0:
         raise EvaluationError(f"--min-visib must be in [0, 1], got {args.min_visib}")
+    if args.duplicate_iou is not None and not 0.0 < args.duplicate_iou <= 1.0:
+        raise EvaluationError(f"--duplicate-iou must be in (0, 1], got {args.duplicate_iou}")
     if args.num_points < 1:
         raise EvaluationError(f"--num-points must be positive, got {args.num_points}")
     if args.detect_threshold > args.score_threshold:
