@@ -78,7 +78,7 @@ DEFAULT_WEIGHTS = (5.0, 2.0, 1.0, 1.0)
 class StageConfig:
     """The fitting's settings (each checked by `validate`, which names the bad option)."""
 
-    steps: int = 2400
+    steps: int = 4800  # 2,400 read ADD(-S) 3.9 lower (docs/EXPERIMENTS.md, 2026-12-24 (4))
     frames_per_step: int = 8
     lr: float = 1e-3
     weight_decay: float = 1e-4
