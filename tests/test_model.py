@@ -76,6 +76,14 @@ def perturb_zero_init(model: torch.nn.Module) -> None:
                 p.normal_(0, 0.01)
 
 
+def reloaded(model: MOTPose, dropped: str, **changes) -> MOTPose:
+    """The model's config with `changes`, in eval mode, holding the model's weights but those whose names
+    start with `dropped` (a reader or head the changed config leaves out)."""
+    other = MOTPose(dataclasses.replace(model.cfg, **changes))
+    other.load_state_dict({k: v for k, v in model.state_dict().items() if not k.startswith(dropped)})
+    return other.eval()
+
+
 # ---- config --------------------------------------------------------------------------------------
 def test_config_defaults_are_the_papers():
     cfg = ModelConfig()
@@ -875,11 +883,8 @@ def test_the_roi_head_translation_reader_gives_the_queries_translation_and_train
     with torch.no_grad():
         out = model(images, K)
         fine = model.roi_map(images[:, -1])
-        others = {}
-        for head, prefix in ((False, "roi_head."), (True, "roi_head.translation_reader.")):
-            other = MOTPose(dataclasses.replace(cfg, roi_head=head, roi_translation=False)).eval()
-            other.load_state_dict({k: v for k, v in model.state_dict().items() if not k.startswith(prefix)})
-            others[head] = other(images, K)
+        others = {head: reloaded(model, prefix, roi_head=head, roi_translation=False)(images, K)
+                  for head, prefix in ((False, "roi_head."), (True, "roi_head.translation_reader."))}
         read = unpack(model.roi_head(fine, others[False]["pred_boxes"]))  # at the queries' own boxes
     assert model.roi_head(fine, out["pred_boxes"]).shape == (2, N, PACKED + CENTRE)
     depth = others[True]["pred_uvz"][..., 2]  # the pose head's depth (as fused)
@@ -928,14 +933,9 @@ def test_the_roi_head_depth_reader_sets_the_queries_depth_on_the_centre_ray_and_
     with torch.no_grad():
         out = model(images, K)
         fine = model.roi_map(images[:, -1])
-        without = MOTPose(dataclasses.replace(cfg, roi_depth=False)).eval()
-        without.load_state_dict({k: v for k, v in model.state_dict().items()
-                                 if not k.startswith("roi_head.depth_reader.")})
-        plain = without(images, K)
-        headless = MOTPose(dataclasses.replace(cfg, roi_head=False, roi_translation=False, roi_depth=False))
-        headless.load_state_dict({k: v for k, v in model.state_dict().items()
-                                  if not k.startswith("roi_head.")})
-        packed = model.roi_head(fine, headless.eval()(images, K)["pred_boxes"])  # at the queries' own boxes
+        plain = reloaded(model, "roi_head.depth_reader.", roi_depth=False)(images, K)
+        headless = reloaded(model, "roi_head.", roi_head=False, roi_translation=False, roi_depth=False)
+        packed = model.roi_head(fine, headless(images, K)["pred_boxes"])  # at the queries' own boxes
     assert packed.shape == (2, N, PACKED + CENTRE + DEPTH)
     read = unpack(packed)
     depth = read_depth(read["log_depth"], K[:, -1, None], cfg.depth_prior, cfg.f_train)  # (B, N)
@@ -978,13 +978,8 @@ def test_the_roi_head_class_reader_shares_out_the_detectors_object_probability()
     with torch.no_grad():
         out = model(images, K)
         fine = model.roi_map(images[:, -1])
-        plain = MOTPose(dataclasses.replace(cfg, roi_class=False)).eval()
-        plain.load_state_dict({k: v for k, v in model.state_dict().items()
-                               if not k.startswith("roi_head.class_reader.")})
-        without = plain(images, K)
-        headless = MOTPose(dataclasses.replace(cfg, roi_head=False, roi_class=False)).eval()
-        headless.load_state_dict({k: v for k, v in model.state_dict().items()
-                                  if not k.startswith("roi_head.")})
+        without = reloaded(model, "roi_head.class_reader.", roi_class=False)(images, K)
+        headless = reloaded(model, "roi_head.", roi_head=False, roi_class=False)
         read = unpack(model.roi_head(fine, headless(images, K)["pred_boxes"]), cfg.num_classes)
     assert read["class_logits"].shape == (2, N, cfg.num_classes)
     assert torch.allclose(out["pred_logits"], class_logits(without["pred_logits"], read["class_logits"]),

@@ -117,10 +117,7 @@ class MOTPose(nn.Module):
         if cfg.half_turn_class:
             self.half_turn_head = MLP(d, d, len(HALF_TURNS), 3)
             self.half_turn_head.zero_last()  # ties: the identity, the regressed rotation unturned
-        self.roi_head = None
-        if cfg.roi_head:
-            classes = cfg.num_classes if cfg.roi_class else 0
-            self.roi_head = RoIHead(roi_channels, cfg.roi_translation, cfg.roi_depth, classes)
+        self.roi_head = RoIHead.from_config(roi_channels, cfg) if cfg.roi_head else None
 
     # ---- single-frame path -------------------------------------------------------------------
     def encode_frames(self, images: torch.Tensor

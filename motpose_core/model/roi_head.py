@@ -38,6 +38,8 @@ rotation and half turn (and translation, and class) are the query's.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 from torch import nn
 
@@ -45,6 +47,9 @@ from motpose_core.geometry import HALF_TURNS
 from motpose_core.model import geometry
 from motpose_core.model.heads import MLP
 from motpose_core.model.roi import GRID, REDUCED_CHANNELS, sample_patches
+
+if TYPE_CHECKING:
+    from motpose_core.model.config import ModelConfig
 
 CONV_CHANNELS = 64  # the first two convolutions' width; the last doubles it
 HIDDEN = 256  # the MLPs' width
@@ -141,6 +146,11 @@ class RoIHead(nn.Module):
         self.translation_reader = PatchReader(in_channels, CENTRE) if translation else None
         self.depth_reader = PatchReader(in_channels, DEPTH, box_size=True) if depth else None
         self.register_buffer("rot6d_offset", torch.tensor(geometry.IDENTITY_6D), persistent=False)
+
+    @classmethod
+    def from_config(cls, in_channels: int, cfg: ModelConfig) -> RoIHead:
+        """The head a model config asks for (`roi_translation`, `roi_depth`, `roi_class`)."""
+        return cls(in_channels, cfg.roi_translation, cfg.roi_depth, cfg.num_classes if cfg.roi_class else 0)
 
     def forward(self, fine: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
         boxes = boxes.detach().float()

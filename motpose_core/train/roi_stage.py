@@ -69,6 +69,8 @@ LOSS_KEYS = ("loss_roi_bbox", "loss_roi_giou", "loss_roi_rot", "loss_roi_half_tu
 TRANSLATION_KEY = "loss_roi_trans"  # with the head's translation reader (--translation, the default)
 DEPTH_KEY = "loss_roi_depth"  # with the head's depth reader (--depth, the default)
 CLASS_KEY = "loss_roi_cls"  # with the head's class reader (--classes, the default)
+# each optional reader: its StageConfig switch (its weight is `<switch>_weight`) and its loss key
+READER_LOSSES = (("translation", TRANSLATION_KEY), ("depth", DEPTH_KEY), ("classes", CLASS_KEY))
 # the RoI losses' weights with the Frobenius rotation loss, the stage's best in its sweep
 # (docs/EXPERIMENTS.md, 2026-12-24 (2)); with ploss the detector A/B's were 5, 2, 100, 1
 DEFAULT_WEIGHTS = (5.0, 2.0, 1.0, 1.0)
@@ -114,12 +116,10 @@ class StageConfig:
                               f"half turn), got {list(self.weights)}")
         if not 0 <= self.min_visib <= 1:
             raise ConfigError(f"--min-visib must be in [0, 1], got {self.min_visib}")
-        if not self.translation_weight > 0:
-            raise ConfigError(f"--translation-weight must be positive, got {self.translation_weight}")
-        if not self.depth_weight > 0:
-            raise ConfigError(f"--depth-weight must be positive, got {self.depth_weight}")
-        if not self.classes_weight > 0:
-            raise ConfigError(f"--classes-weight must be positive, got {self.classes_weight}")
+        for name, _ in READER_LOSSES:
+            weight = getattr(self, f"{name}_weight")
+            if not weight > 0:
+                raise ConfigError(f"--{name}-weight must be positive, got {weight}")
         if self.depth and not self.translation:
             raise ConfigError("--depth needs --translation (the depth is taken on the centre's ray)")
 
@@ -127,12 +127,9 @@ class StageConfig:
         """The weight of each RoI loss the fit sums (the translation's with a translation reader, the
         depth's with a depth reader, the class's with a class reader)."""
         weights = dict(zip(LOSS_KEYS, self.weights, strict=True))
-        if self.translation:
-            weights[TRANSLATION_KEY] = self.translation_weight
-        if self.depth:
-            weights[DEPTH_KEY] = self.depth_weight
-        if self.classes:
-            weights[CLASS_KEY] = self.classes_weight
+        for name, key in READER_LOSSES:
+            if getattr(self, name):
+                weights[key] = getattr(self, f"{name}_weight")
         return weights
 
 

@@ -84,8 +84,7 @@ def main() -> None:
         torch.manual_seed(cfg.seed)
         if fresh:
             channels = model.roi_head.box_reader.reduce.in_channels
-            classes = model.cfg.num_classes if model.cfg.roi_class else 0
-            model.roi_head = RoIHead(channels, model.cfg.roi_translation, model.cfg.roi_depth, classes)
+            model.roi_head = RoIHead.from_config(channels, model.cfg)
         else:
             model.roi_head.load_state_dict(start)
         log = fit_roi_head(model, frames, criterion, cfg, device)
