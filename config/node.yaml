@@ -20,6 +20,10 @@
     precision: auto
     # Minimum detection score in [0, 1]. Changeable at runtime.
     score_threshold: 0.5
+    # Same-class detections whose 2-D boxes overlap with an IoU above this are one object: only the
+    # highest-scoring one is published (class-wise non-maximum suppression, before known_objects'
+    # limits). In (0, 1]; 1 = no suppression. Changeable at runtime.
+    duplicate_iou: 0.5
     # Temporal window T in frames (current frame included); 0 = the model's trained window.
     # Cannot exceed the trained window. Until T frames have arrived, the available ones are fused.
     window: 0

@@ -98,13 +98,15 @@ def live(ros, checkpoint, tmp_path_factory):
         yield pair
 
 
-def reference_detections(checkpoint, images, K_frames, known=None, score_threshold: float = 0.0):
+def reference_detections(checkpoint, images, K_frames, known=None, score_threshold: float = 0.0,
+                         duplicate_iou: float | None = NodeParams().duplicate_iou):
     """The detections of the same model in this process, frame by frame from an empty buffer."""
     from motpose_core.checkpoint import load_checkpoint
     from motpose_core.model.streaming import StreamingPredictor
 
     model, _, _ = load_checkpoint(checkpoint)
-    predictor = StreamingPredictor(model, CATALOG, score_threshold=score_threshold, known_objects=known)
+    predictor = StreamingPredictor(model, CATALOG, score_threshold=score_threshold, known_objects=known,
+                                   duplicate_iou=duplicate_iou)
     return [predictor.step(img, k) for img, k in zip(images, K_frames, strict=True)]
 
 
@@ -302,6 +304,7 @@ def test_informed_detection_and_parameter_updates(live, checkpoint):
 
     for values, words in (({"known_objects": ["no_such_object"]}, "unknown object"),
                           ({"score_threshold": 1.5}, "score_threshold must be in [0, 1]"),
+                          ({"duplicate_iou": 0.0}, "duplicate_iou must be in (0, 1]"),
                           ({"pose_source": "magic"}, "pose_source"),
                           ({"checkpoint": "/tmp/other.pt"}, "cannot change while the node is active")):
         [res] = set_parameters(h.node, NODE, values)
@@ -314,6 +317,20 @@ def test_informed_detection_and_parameter_updates(live, checkpoint):
     out = h.send_and_wait(imgs[0], 71.0, "cam_known", K=K, timeout=OUTPUT_S)
     assert out is not None
     _assert_same_as_model(out, reference_detections(checkpoint, [*imgs, imgs[0]], [K] * 4)[-1])
+
+    # no duplicate suppression: every query of the random model (its boxes overlap) is a detection
+    [res] = set_parameters(h.node, NODE, {"duplicate_iou": 1.0})
+    assert res.successful, res.reason
+    try:
+        out = h.send_and_wait(imgs[1], 71.1, "cam_known", K=K, timeout=OUTPUT_S)
+        assert out is not None
+        every = reference_detections(checkpoint, [*imgs, imgs[0], imgs[1]], [K] * 5, duplicate_iou=None)[-1]
+        suppressed = reference_detections(checkpoint, [*imgs, imgs[0], imgs[1]], [K] * 5)[-1]
+        assert len(out["detections"].detections) == len(every) > len(suppressed)
+        _assert_same_as_model(out, every)
+    finally:
+        [res] = set_parameters(h.node, NODE, {"duplicate_iou": NodeParams().duplicate_iou})
+        assert res.successful, res.reason
 
 
 def test_debug_image_while_subscribed(live):
@@ -498,6 +515,7 @@ def test_lifecycle_lossless_compressed(ros, checkpoint, tmp_path):
 
 @pytest.mark.parametrize(("params", "code", "words"), [
     ({"score_threshold": 1.5}, 2, "score_threshold must be in [0, 1]"),
+    ({"duplicate_iou": 1.5}, 2, "duplicate_iou must be in (0, 1]"),
     ({"known_objects": ["no_such_object"]}, 2, "unknown object 'no_such_object'"),
     ({"qos_reliability": "sometimes"}, 2, "qos_reliability must be one of"),
     ({"checkpoint": "/nonexistent/model.pt"}, 1, "checkpoint not found"),

@@ -200,6 +200,24 @@ def test_pipeline_runs_an_export_at_its_recorded_precision_unless_told_otherwise
     recorded.process(_Header(0.0), np.zeros((48, 64, 3), np.uint8), [])
 
 
+def test_duplicate_iou_is_the_predictors_validated_and_runtime_changeable(random_tiny_checkpoint):
+    from motpose_core.catalog import load_catalog
+    from motpose_core.model.postprocess import DUPLICATE_IOU
+    from motpose_ros.runtime.pipeline import FramePipeline
+
+    assert NodeParams().duplicate_iou == DUPLICATE_IOU  # the node's default is the predictor's
+    assert validate("duplicate_iou", 1) == 1.0 and validate("duplicate_iou", 0.5) == 0.5
+    for bad in (0.0, -0.1, 1.01, float("nan"), True, "0.5"):
+        with pytest.raises(ParamError, match="duplicate_iou must be"):
+            validate("duplicate_iou", bad)
+    assert apply_updates(NodeParams(), {"duplicate_iou": 0.5}, active=True).duplicate_iou == 0.5
+    params = NodeParams(checkpoint=str(random_tiny_checkpoint), duplicate_iou=0.6)
+    pipeline = FramePipeline(params, load_catalog())
+    assert pipeline.predictor.duplicate_iou == 0.6
+    pipeline.update({"duplicate_iou": 0.4})
+    assert pipeline.predictor.duplicate_iou == 0.4
+
+
 def test_known_objects_refuses_a_plain_string_and_publish_tf_is_a_bool():
     with pytest.raises(ParamError, match="got the string 'cracker_box'"):
         validate("known_objects", "cracker_box")

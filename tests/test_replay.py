@@ -106,12 +106,11 @@ def test_replay_direct_on_sample_bag(tmp_path, checkpoint, capsys):
 def test_through_node_equals_direct(tmp_path, checkpoint, monkeypatch):
     monkeypatch.setenv("ROS_DOMAIN_ID", "199")
     monkeypatch.setenv("ROS_LOCALHOST_ONLY", "1")
-    direct = replay(
-        SAMPLE, _settings(checkpoint), out=tmp_path / "direct", progress=False, log=lambda _: None
-    )
+    every = _settings(checkpoint, duplicate_iou=1.0)  # the node gets it too: every query of every frame
+    direct = replay(SAMPLE, every, out=tmp_path / "direct", progress=False, log=lambda _: None)
     node = replay(
         SAMPLE,
-        _settings(checkpoint),
+        every,
         out=tmp_path / "node",
         through_node=True,
         progress=False,
@@ -119,7 +118,7 @@ def test_through_node_equals_direct(tmp_path, checkpoint, monkeypatch):
         log=lambda _: None,
     )
     assert direct.frames == node.frames > 0
-    assert direct.detections == node.detections > 0
+    assert direct.detections == node.detections == direct.frames * 5  # the tiny model's 5 queries
     assert 0.0 < direct.model_seconds < direct.seconds
     assert node.model_seconds is None  # the node's model time is not seen in this process
     assert (os.environ["ROS_DOMAIN_ID"], os.environ["ROS_LOCALHOST_ONLY"]) == ("199", "1")  # restored
@@ -349,6 +348,20 @@ def test_prefetched_raises_the_producers_error_and_stops_on_early_exit():
 def test_replay_settings_pass_the_precision_to_the_node(checkpoint):
     assert _settings(checkpoint).node_params().precision == "auto"
     assert _settings(checkpoint, precision="fp32").node_params().precision == "fp32"
+    assert _settings(checkpoint, duplicate_iou=0.5).node_params().duplicate_iou == 0.5
+
+
+@pytest.mark.parametrize(("flag", "value", "words"), [
+    ("--duplicate-iou", "0", "duplicate_iou must be in (0, 1]"),
+    ("--score-threshold", "1.5", "score_threshold must be in [0, 1]"),
+])
+def test_bad_settings_stop_before_the_bag_is_read(tmp_path, checkpoint, capsys, flag, value, words):
+    before = sorted(p.name for p in tmp_path.iterdir())
+    code = cli_main(["replay", str(SAMPLE), "--checkpoint", str(checkpoint), "--out", str(tmp_path / "out"),
+                     flag, value, "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 1 and words in err and "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
 
 
 def test_private_domains_stay_in_the_range_ros_calls_safe():

@@ -16,7 +16,6 @@ from motpose_core.model.config import ModelConfig
 from motpose_core.model.motpose import MOTPose
 from motpose_core.model.pnp import apply_pnp, solve_pnp
 from motpose_core.model.postprocess import (
-    DUPLICATE_IOU,
     Detection,
     apply_known_objects,
     postprocess,
@@ -182,7 +181,6 @@ def test_suppress_duplicates_keeps_the_best_of_each_overlapping_same_class_group
     assert suppress_duplicates(boxes, labels, scores).tolist() == [1, 2, 3]  # tie: the lower index
     assert suppress_duplicates(boxes, labels, scores, iou_threshold=0.95).tolist() == [1, 0, 2, 3]
     assert suppress_duplicates(boxes[:0], labels[:0], scores[:0]).tolist() == []
-    assert DUPLICATE_IOU == 0.7
 
 
 def _outputs(class_probs: list[list[float]], boxes: list[list[float]]) -> dict:
@@ -206,6 +204,7 @@ def test_postprocess_suppresses_duplicates_before_the_known_object_limits():
     dets = postprocess(out, (100, 50))[0]
     assert [(d.obj_id, d.query) for d in dets] == [(1, 0), (2, 3), (2, 4), (1, 2)]
     assert len(postprocess(out, (100, 50), duplicate_iou=None)[0]) == 5
+    assert len(postprocess(out, (100, 50), duplicate_iou=1.0)[0]) == 5  # 1: no suppression either
     known = postprocess(out, (100, 50), known=Counter({1: 2}))[0]  # the duplicate takes no slot
     assert [(d.obj_id, d.query) for d in known] == [(1, 0), (1, 2)]
     known = postprocess(out, (100, 50), known=Counter({1: 1, 2: 1}))[0]

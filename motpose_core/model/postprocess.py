@@ -7,7 +7,7 @@ other classes cannot be predicted and no class gets more instances than listed.
 
 `suppress_duplicates` removes the duplicates an under-trained DETR gives (several queries on one
 object): among detections of the same class whose 2-D boxes overlap with IoU above
-`DUPLICATE_IOU` (0.7), only the highest-scoring one stays (greedy class-wise non-maximum
+`DUPLICATE_IOU` (0.5), only the highest-scoring one stays (greedy class-wise non-maximum
 suppression; ties go to the lower query index, so the result is deterministic). Distinct objects of
 one class rarely overlap that much: their visible boxes differ. `postprocess` applies it after the
 score threshold and before the known-object limits, so a duplicate never takes an instance slot.
@@ -27,7 +27,7 @@ import torch
 from motpose_core.geometry import HALF_TURNS
 from motpose_core.model.matcher import box_cxcywh_to_xyxy, box_iou
 
-DUPLICATE_IOU = 0.7  # same-class boxes overlapping more than this are one object
+DUPLICATE_IOU = 0.5  # same-class boxes overlapping more than this are one object
 
 
 @dataclass
@@ -110,8 +110,8 @@ def postprocess(outputs: dict, image_size: tuple[int, int], score_threshold: flo
     """Batched outputs -> per image the detections with score >= threshold, best first.
 
     `image_size` (W, H) is the size of the images the pixel coordinates refer to. Duplicates (same
-    class, box IoU > `duplicate_iou`) are suppressed before the known-object limits apply; None
-    keeps every query.
+    class, box IoU > `duplicate_iou`) are suppressed before the known-object limits apply; None or
+    1 keeps every query.
     """
     w, h = image_size
     scale = torch.tensor([w, h], dtype=torch.float32)
@@ -125,7 +125,7 @@ def postprocess(outputs: dict, image_size: tuple[int, int], score_threshold: flo
         _, labels = apply_known_objects(probs[b], known)  # (N,) the known classes' argmax
         scores = probs[b].gather(1, labels[:, None]).squeeze(1)  # (N,)
         chosen = torch.nonzero(scores >= score_threshold).flatten()
-        if duplicate_iou is not None:
+        if duplicate_iou is not None and duplicate_iou < 1.0:
             kept = suppress_duplicates(boxes[b, chosen], labels[chosen], scores[chosen], duplicate_iou)
             chosen = chosen[kept]
         keep, _ = apply_known_objects(probs[b, chosen], known)  # instance limits among the survivors

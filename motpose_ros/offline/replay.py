@@ -55,6 +55,7 @@ from motpose_ros.offline.replay_node import (
     output_topic,
 )
 from motpose_ros.offline.replay_results import Results
+from motpose_ros.runtime.params import NodeParams, validate
 
 
 @dataclass
@@ -69,22 +70,24 @@ class ReplaySettings:
     known_objects: tuple[str, ...] = ()
     debug_image: bool = False
     precision: str = "auto"
+    duplicate_iou: float = NodeParams.duplicate_iou
 
-    def node_params(self):
-        from motpose_ros.runtime.params import NodeParams
-
-        return NodeParams(
-            checkpoint=str(self.checkpoint),
-            catalog=str(self.catalog or ""),
-            device=self.device,
-            score_threshold=self.score_threshold,
-            pose_source=self.pose_source,
-            known_objects=tuple(self.known_objects),
-            precision=self.precision,
-            lossless=True,
-            qos_reliability="reliable",
-            qos_depth=100,
-        )
+    def node_params(self) -> NodeParams:
+        """The node's parameters for these settings, validated (ParamError naming a bad value)."""
+        values = {
+            "checkpoint": str(self.checkpoint),
+            "catalog": str(self.catalog or ""),
+            "device": self.device,
+            "score_threshold": self.score_threshold,
+            "duplicate_iou": self.duplicate_iou,
+            "pose_source": self.pose_source,
+            "known_objects": tuple(self.known_objects),
+            "precision": self.precision,
+            "lossless": True,
+            "qos_reliability": "reliable",
+            "qos_depth": 100,
+        }
+        return NodeParams(**{name: validate(name, value) for name, value in values.items()})
 
 
 @dataclass
@@ -147,6 +150,7 @@ def replay(
     out_path, csv_path = default_outputs(Path(bag_path), out and Path(out), csv and Path(csv))
     check_destination(out_path, overwrite)
     check_destination(csv_path, overwrite)
+    settings.node_params()  # a bad value stops here, before the bag is opened
     try:
         catalog = load_catalog(settings.catalog)
     except CatalogError as exc:
@@ -366,6 +370,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--precision", default="auto", choices=PRECISIONS,
                         help="compute precision (auto: bf16 where the CPU / GPU has bf16 units, else fp32)")
     parser.add_argument("--score-threshold", type=float, default=0.5)
+    parser.add_argument("--duplicate-iou", type=float, default=NodeParams.duplicate_iou,
+                        help="same-class boxes overlapping with a larger IoU are one detection "
+                             "(the node's duplicate_iou; 1 = no suppression)")
     parser.add_argument("--pose-source", default="regressed", choices=("regressed", "pnp"))
     parser.add_argument(
         "--known-objects", nargs="*", default=[], help="informed detection: object names / ids"
@@ -419,6 +426,7 @@ def run(args: argparse.Namespace) -> int:
             tuple(args.known_objects),
             args.debug_image,
             args.precision,
+            args.duplicate_iou,
         )
         res = replay(
             args.bag,

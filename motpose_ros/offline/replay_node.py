@@ -81,6 +81,7 @@ class NodeRunner:
             "checkpoint": p.checkpoint,
             "device": p.device,
             "score_threshold": p.score_threshold,
+            "duplicate_iou": p.duplicate_iou,
             "pose_source": p.pose_source,
             "precision": p.precision,
             "lossless": True,

@@ -265,7 +265,7 @@ class MotposeNode(LifecycleNode):
         with self._lock:
             if "known_objects" in changes:
                 self._pending["known_objects"] = known_ids
-            for name in ("score_threshold", "max_gap_s"):
+            for name in ("score_threshold", "duplicate_iou", "max_gap_s"):
                 if name in changes:
                     self._pending[name] = getattr(new, name)
         if "known_objects" in changes:

@@ -32,7 +32,7 @@ LIVE_AUTO_DEPTH = 5  # live mode, qos_depth 0: a few frames, so that none falls 
 # the executor waits (the GIL); the node itself still keeps only the newest
 POSE_SOURCES = ("regressed", "pnp")
 PRECISIONS = ("auto", "fp32", "bf16")  # motpose_core.precision; fp16 is left to training on CUDA
-RUNTIME = frozenset({"known_objects", "score_threshold", "max_gap_s"})
+RUNTIME = frozenset({"known_objects", "score_threshold", "duplicate_iou", "max_gap_s"})
 _DEVICE = re.compile(r"^(cpu|cuda(:\d+)?)$")
 
 
@@ -49,6 +49,8 @@ class NodeParams:
     device: str = "cpu"
     precision: str = "auto"
     score_threshold: float = 0.5
+    duplicate_iou: float = 0.5  # motpose_core.model.postprocess.DUPLICATE_IOU (a test holds them equal;
+    # this module loads without torch)
     window: int = 0
     temporal_fusion: bool = True
     pose_source: str = "regressed"
@@ -70,6 +72,8 @@ DESCRIPTIONS: dict[str, str] = {
     "precision": "inference precision: auto (the checkpoint's `motpose export --precision` if it "
                  "records one, else bf16 where the hardware computes it natively, else fp32), fp32 or bf16",
     "score_threshold": "minimum detection score in [0, 1] (runtime-changeable)",
+    "duplicate_iou": "same-class detections whose boxes overlap with a larger IoU are one object, the "
+                     "highest-scoring one is published; in (0, 1], 1 = no suppression (runtime-changeable)",
     "window": "temporal window T in frames; 0 = the model's trained window, never more than it",
     "temporal_fusion": "fuse the last T frames (false: single-frame inference)",
     "pose_source": "regressed (pose head) or pnp (PnP on the predicted keypoints)",
@@ -121,12 +125,14 @@ def validate(name: str, value: Any) -> Any:
         raise ParamError(f"unknown parameter '{name}'")
     if name == "known_objects":
         return _known_objects_value(value)
-    if name in ("score_threshold", "max_gap_s"):
+    if name in ("score_threshold", "duplicate_iou", "max_gap_s"):
         if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
             raise ParamError(f"{name} must be a finite number, got {value!r}")
         value = float(value)
         if name == "score_threshold" and not 0.0 <= value <= 1.0:
             raise ParamError(f"score_threshold must be in [0, 1], got {value}")
+        if name == "duplicate_iou" and not 0.0 < value <= 1.0:
+            raise ParamError(f"duplicate_iou must be in (0, 1] (1 = no suppression), got {value}")
         if name == "max_gap_s" and not value > 0.0:
             raise ParamError(f"max_gap_s must be positive, got {value}")
         return value

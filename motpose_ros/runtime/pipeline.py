@@ -190,7 +190,7 @@ class FramePipeline:
     parameters that may change between frames.
     """
 
-    UPDATABLE = ("known_objects", "score_threshold", "max_gap_s")
+    UPDATABLE = ("known_objects", "score_threshold", "duplicate_iou", "max_gap_s")
 
     def __init__(self, params: NodeParams, catalog: ObjectCatalog, camera: Camera | None = None,
                  on_reset: Callable[[str], None] | None = None,
@@ -211,7 +211,8 @@ class FramePipeline:
         known = resolve_known_objects(params.known_objects, catalog)
         precision = checkpoint_precision(params.precision, extra.get("precision"), self.device)
         self.predictor = StreamingPredictor(model, catalog, self.device, params.score_threshold,
-                                            params.pose_source, known, window=window, precision=precision)
+                                            params.pose_source, known, window=window, precision=precision,
+                                            duplicate_iou=params.duplicate_iou)
         self.tracker = Tracker()
         self.fallback = fallback_camera(self.model_cfg, extra)
         self._on_reset, self._on_fallback, self._on_rescale = on_reset, on_fallback, on_rescale
@@ -237,7 +238,7 @@ class FramePipeline:
 
     def update(self, changes: Mapping[str, Any]) -> None:
         """Apply parameter changes between frames: `known_objects` (object ids, None = all objects),
-        `score_threshold`, `max_gap_s`; ValueError for another name."""
+        `score_threshold`, `duplicate_iou`, `max_gap_s`; ValueError for another name."""
         unknown = set(changes) - set(self.UPDATABLE)
         if unknown:
             raise ValueError(f"cannot update {sorted(unknown)}; updatable: {', '.join(self.UPDATABLE)}")
@@ -245,6 +246,8 @@ class FramePipeline:
             self.predictor.set_known_objects(changes["known_objects"])
         if "score_threshold" in changes:
             self.predictor.score_threshold = changes["score_threshold"]
+        if "duplicate_iou" in changes:
+            self.predictor.duplicate_iou = changes["duplicate_iou"]
         if "max_gap_s" in changes:
             self.max_gap_s = changes["max_gap_s"]
 
