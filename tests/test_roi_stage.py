@@ -5,17 +5,20 @@ errors for bad options and data."""
 from __future__ import annotations
 
 import json
+import platform
 from pathlib import Path
 
 import pytest
 import torch
 
+from motpose_core.catalog import load_catalog
 from motpose_core.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
+from motpose_core.memory import release_free_memory
 from motpose_core.model.config import ModelConfig
 from motpose_core.model.motpose import MOTPose
 from motpose_core.synth import GeneratorConfig, generate_sequence
 from motpose_core.train.config import ConfigError
-from motpose_core.train.roi_stage import StageConfig, with_roi_head
+from motpose_core.train.roi_stage import StageConfig, collect_maps, split_dataset, with_roi_head
 from motpose_ros.cli import main as cli_main
 
 
@@ -104,6 +107,38 @@ def test_a_detector_fitted_with_the_head_keeps_its_weights_and_reads_its_trainin
     assert scored["after"]["depth_cm"] < 0.7 * scored["before"]["depth_cm"]
     assert scored["after"]["class_right"] > scored["before"]["class_right"]
     assert scored["after"]["box_centre_px"] == scored["before"]["box_centre_px"]  # the same displaced boxes
+
+
+def test_collect_maps_keeps_each_frame_with_objects_in_order(generated, detector, monkeypatch):
+    """Each frame's map (float16, as the model gives it) and targets, frames without an object left
+    out; the heap's free memory is handed back every TRIM_EVERY frames and at the end."""
+    import motpose_core.train.roi_stage as stage
+
+    model = with_roi_head(load_checkpoint(detector)[0])
+    dataset = split_dataset([str(generated / "train_pick3")], model, load_catalog(), 1, 0.3)
+    empty = 2  # a frame whose objects are all hidden, as min_visib leaves one
+    real_getitem = type(dataset).__getitem__
+
+    def getitem(self, i):
+        images, targets = real_getitem(self, i)
+        if i == empty:
+            targets = [{**targets[0], "labels": targets[0]["labels"][:0]}]
+        return images, targets
+
+    monkeypatch.setattr(type(dataset), "__getitem__", getitem)
+    trims = []
+    monkeypatch.setattr(stage, "TRIM_EVERY", 2)
+    monkeypatch.setattr(stage, "release_free_memory", lambda: trims.append(1))
+    frames = collect_maps(model, dataset, torch.device("cpu"), progress=False)
+    kept = [i for i in range(len(dataset)) if i != empty]
+    assert frames.maps.dtype == torch.float16 and len(frames.maps) == len(frames.targets) == len(kept)
+    with torch.no_grad():
+        for row, i in enumerate(kept):
+            images, targets = dataset[i]
+            torch.testing.assert_close(frames.maps[row], model.roi_map(images)[0].half())
+            torch.testing.assert_close(frames.targets[row]["boxes"], targets[0]["boxes"])
+    assert len(trims) == len(kept) // 2 + 1
+    assert release_free_memory() is (platform.libc_ver()[0] == "glibc")  # a no-op without glibc
 
 
 def test_with_roi_head_adds_a_fresh_head_only_where_there_is_none(detector):

@@ -8,7 +8,8 @@ command is that read as a second training stage, as two-stage detectors train th
 fixed backbone:
 
 1. the detector's RoI map (`MOTPose.roi_map`, layer2) of every frame of the given split folders is
-   computed once with the detector frozen, and kept (float16) with the frame's targets;
+   computed once with the detector frozen, and kept (float16, about 0.3 MB a frame at 320x240) with
+   the frame's targets;
 2. the RoI head alone is fitted on them: each step reads the true boxes of `--frames-per-step`
    random frames, each box displaced anew as a detector's (`--box-noise`), with the training
    criterion's RoI losses (`SetCriterion.roi_losses`: refined box L1 and GIoU, the rotation's
@@ -56,6 +57,7 @@ from motpose_core.eval.rotation import (
     rotation_error_modulo_half_turns_deg,
     rotation_summary,
 )
+from motpose_core.memory import release_free_memory
 from motpose_core.model.criterion import ROI_ROTATION_LOSSES, SetCriterion
 from motpose_core.model.geometry import project
 from motpose_core.model.matcher import HungarianMatcher, paired_box_iou
@@ -74,6 +76,7 @@ READER_LOSSES = (("translation", TRANSLATION_KEY), ("depth", DEPTH_KEY), ("class
 # the RoI losses' weights with the Frobenius rotation loss, the stage's best in its sweep
 # (docs/EXPERIMENTS.md, 2026-12-24 (2)); with ploss the detector A/B's were 5, 2, 100, 1
 DEFAULT_WEIGHTS = (5.0, 2.0, 1.0, 1.0)
+TRIM_EVERY = 64  # frames between `release_free_memory` calls while the maps are collected
 
 
 @dataclass(frozen=True)
@@ -165,17 +168,24 @@ def collect_maps(model: MOTPose, dataset: WindowDataset, device: torch.device,
                  progress: bool = True) -> FrameMaps:
     """The frozen model's RoI map of each single-frame item of `dataset` that shows an object."""
     model.eval()
-    maps, targets = [], []
+    maps: torch.Tensor | None = None  # (F, C, h8, w8) filled in place: no tensor per frame, no copy
+    targets = []
     for i in tqdm(range(len(dataset)), desc="RoI maps", unit="frame", disable=not progress, leave=False):
         images, frame_targets = dataset[i]  # (1, 3, H, W), [dict]
         target = frame_targets[0]
         if len(target["labels"]) == 0:
             continue
-        maps.append(model.roi_map(images.to(device)).half().cpu())  # (1, C, h8, w8)
+        fine = model.roi_map(images.to(device))[0]  # (C, h8, w8)
+        if maps is None:
+            maps = torch.empty((len(dataset), *fine.shape), dtype=torch.float16)
+        maps[len(targets)] = fine
         targets.append({key: target[key] for key in ("labels", "boxes", "R", "t", "K")})
-    if not maps:
+        if len(targets) % TRIM_EVERY == 0:
+            release_free_memory()
+    release_free_memory()
+    if maps is None:
         raise DataError("fit-roi-head: no frame shows an object of at least --min-visib visibility")
-    return FrameMaps(torch.cat(maps), targets)
+    return FrameMaps(maps[:len(targets)], targets)
 
 
 def lr_factor(step: int, steps: int) -> float:
