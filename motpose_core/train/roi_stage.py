@@ -83,7 +83,7 @@ TRIM_EVERY = 64  # frames between `release_free_memory` calls while the maps are
 class StageConfig:
     """The fitting's settings (each checked by `validate`, which names the bad option)."""
 
-    steps: int = 4800  # 2,400 read ADD(-S) 3.9 lower (docs/EXPERIMENTS.md, 2026-12-24 (4))
+    steps: int = 9600  # 4,800 read ADD(-S) 2.6 lower (docs/EXPERIMENTS.md, 2026-12-25 (5))
     frames_per_step: int = 8
     lr: float = 1e-3
     weight_decay: float = 1e-4
