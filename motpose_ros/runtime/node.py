@@ -50,6 +50,7 @@ from motpose_core.catalog import CatalogError, ObjectCatalog, load_catalog
 from motpose_ros.runtime import messages
 from motpose_ros.runtime.image_conversion import ImageConversionError, compressed_to_rgb, image_to_rgb
 from motpose_ros.runtime.params import (
+    RUNTIME,
     NodeParams,
     ParamError,
     apply_updates,
@@ -265,7 +266,7 @@ class MotposeNode(LifecycleNode):
         with self._lock:
             if "known_objects" in changes:
                 self._pending["known_objects"] = known_ids
-            for name in ("score_threshold", "duplicate_iou", "max_gap_s"):
+            for name in RUNTIME - {"known_objects"}:  # known_objects: as ids, above
                 if name in changes:
                     self._pending[name] = getattr(new, name)
         if "known_objects" in changes:

@@ -31,7 +31,7 @@ from motpose_core.geometry import centred_pinhole, scale_intrinsics
 from motpose_ros.runtime import messages
 from motpose_ros.runtime.image_conversion import camera_info_to_K, rgb_to_image
 from motpose_ros.runtime.overlay import draw_detections
-from motpose_ros.runtime.params import NodeParams, resolve_known_objects
+from motpose_ros.runtime.params import RUNTIME, NodeParams, resolve_known_objects
 
 FRAME_OUTPUTS = ("poses", "detections", "detections_2d", "tf", "markers", "debug_image")
 GAP_PERIODS = 2.5  # a gap of up to this many frame periods (one frame lost) never resets the buffer
@@ -190,7 +190,7 @@ class FramePipeline:
     parameters that may change between frames.
     """
 
-    UPDATABLE = ("known_objects", "score_threshold", "duplicate_iou", "max_gap_s")
+    UPDATABLE = RUNTIME  # the node's parameters that change while it is active
 
     def __init__(self, params: NodeParams, catalog: ObjectCatalog, camera: Camera | None = None,
                  on_reset: Callable[[str], None] | None = None,
@@ -239,9 +239,10 @@ class FramePipeline:
     def update(self, changes: Mapping[str, Any]) -> None:
         """Apply parameter changes between frames: `known_objects` (object ids, None = all objects),
         `score_threshold`, `duplicate_iou`, `max_gap_s`; ValueError for another name."""
-        unknown = set(changes) - set(self.UPDATABLE)
+        unknown = set(changes) - self.UPDATABLE
         if unknown:
-            raise ValueError(f"cannot update {sorted(unknown)}; updatable: {', '.join(self.UPDATABLE)}")
+            updatable = ", ".join(sorted(self.UPDATABLE))
+            raise ValueError(f"cannot update {sorted(unknown)}; updatable: {updatable}")
         if "known_objects" in changes:
             self.predictor.set_known_objects(changes["known_objects"])
         if "score_threshold" in changes:
